@@ -1,0 +1,423 @@
+"""The graph contract between the torch exporter and the numpy + onnxruntime runtime (stdlib only).
+
+``spec.json`` beside this file is the template: every name, dtype, shape, frame, unit and default that both sides
+read. A model bundle ships its own copy with the trained values filled in (``diffusion.alphas_cumprod``, the fixed
+sizes in ``dims``, the box normalisation). :func:`load_spec` reads and validates either; :func:`parse_spec`
+validates a dict (the exporter fills the template and parses it back with ``trained=True``).
+
+Shapes are lists of ints and symbols. A symbol listed in ``dims`` (``D``, the conditioning width) is a fixed size
+known once a model is trained; every other symbol (``N`` objects, ``P`` proposals, ``H``/``W`` the letterboxed
+image size and expressions such as ``H/8``) is a dynamic axis of the exported graph.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+#: The spec format this code reads and writes.
+SPEC_FORMAT_VERSION = 1
+#: The template shipped with the package.
+TEMPLATE_PATH = Path(__file__).with_name("spec.json")
+#: The three graphs of a bundle, in pipeline order.
+GRAPH_NAMES = ("backbone", "prompt_encoder", "denoise_step")
+#: Element types a graph tensor may have (numpy names).
+DTYPES = ("float32",)
+_SYMBOL = re.compile(r"^(?P<name>[A-Z][A-Za-z0-9_]*)(?:/(?P<div>[1-9][0-9]*))?$")
+
+
+class SpecError(ValueError):
+    """An invalid spec; the message names the file and the field (``spec.json: diffusion.T: ...``)."""
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    """One graph input or output: name, numpy dtype and shape (ints and symbols such as ``"N"`` or ``"H/8"``)."""
+
+    name: str
+    dtype: str
+    shape: tuple[int | str, ...]
+
+    def resolve(self, sizes: Mapping[str, int]) -> tuple[int, ...]:
+        """The concrete shape given a size per symbol (``{"N": 3, "H": 256, ...}``); ``H/8`` divides exactly."""
+        out = []
+        for dim in self.shape:
+            if isinstance(dim, int):
+                out.append(dim)
+                continue
+            match = _SYMBOL.match(dim)
+            assert match is not None  # validated at parse time
+            size = sizes[match["name"]]
+            div = int(match["div"] or 1)
+            if size % div:
+                raise ValueError(f"{self.name}: {match['name']}={size} is not a multiple of {div}")
+            out.append(size // div)
+        return tuple(out)
+
+    def symbols(self) -> set[str]:
+        """The symbol names this shape uses (``"H/8"`` counts as ``H``)."""
+        return {_SYMBOL.match(d)["name"] for d in self.shape if isinstance(d, str)}  # type: ignore[index]
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """One ONNX graph of a bundle: its file name and its ordered inputs and outputs."""
+
+    name: str
+    file: str
+    inputs: tuple[TensorSpec, ...]
+    outputs: tuple[TensorSpec, ...]
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.inputs)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.outputs)
+
+
+@dataclass(frozen=True)
+class ImageSpec:
+    """Backbone input preprocessing: letterbox the long side to ``input_long_side`` px, pad bottom/right with
+    ``pad_value`` to multiples of ``stride``, then ``(rgb - normalize_mean) / normalize_std``."""
+
+    channel_order: str
+    input_long_side: int
+    stride: int
+    pad_value: int
+    normalize_mean: float
+    normalize_std: float
+
+
+@dataclass(frozen=True)
+class BoxParamSpec:
+    """Box-parameter normalisation: ``x0 = scale * [2u/W-1, 2v/H-1, 2 dims/max_dims - 1, 6D]``.
+
+    ``max_dims`` in metres, a scalar or one per [w, h, l]; decoded dims are clamped below at ``min_dim`` m.
+    """
+
+    names: tuple[str, ...]
+    max_dims: float | tuple[float, float, float]
+    scale: float
+    min_dim: float
+
+
+@dataclass(frozen=True)
+class DiffusionSpec:
+    """The diffusion schedule: ``T`` timesteps, the trained ``alphas_cumprod`` table (None in the template).
+
+    ``objective`` "diffusion" samples with DDIM; "regress" is one pass on x_t = 0 at t = ``regress_t``.
+    """
+
+    T: int
+    schedule: str
+    prediction: str
+    objective: str
+    regress_t: int
+    alphas_cumprod: tuple[float, ...] | None
+
+
+@dataclass(frozen=True)
+class SamplingSpec:
+    """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM) and the selection rule."""
+
+    samples: int
+    steps: int
+    eta: float
+    selection: str
+
+
+@dataclass(frozen=True)
+class ParitySpec:
+    """Tolerances of ORT against torch: final corners (m), confidences (abs) and raw graph outputs (atol, rtol)."""
+
+    corners_m: float
+    confidence_abs: float
+    graph_atol: float
+    graph_rtol: float
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated spec. ``data`` is the JSON dict it was parsed from (write it back with :meth:`to_json`)."""
+
+    data: dict
+    source: str
+    trained: bool
+    image: ImageSpec
+    prompt_fields: tuple[str, ...]
+    box_params: BoxParamSpec
+    diffusion: DiffusionSpec
+    sampling: SamplingSpec
+    graphs: dict[str, GraphSpec]
+    parity: ParitySpec
+    dims: dict[str, int | None]
+
+    def sizes(self, **dynamic: int) -> dict[str, int]:
+        """Symbol sizes for :meth:`TensorSpec.resolve`: the fixed ``dims`` plus the given dynamic ones."""
+        fixed = {k: v for k, v in self.dims.items() if v is not None}
+        return {**fixed, **dynamic}
+
+    def to_json(self) -> str:
+        """The spec as JSON text (2-space indent, trailing newline)."""
+        return json.dumps(self.data, indent=2) + "\n"
+
+
+def template_dict() -> dict:
+    """A fresh copy of the template's JSON dict, for the exporter to fill with trained values."""
+    return json.loads(TEMPLATE_PATH.read_text(encoding="utf-8"))
+
+
+def load_spec(path: str | Path | None = None, *, trained: bool = False) -> Spec:
+    """Read and validate a spec file (default: the package template).
+
+    ``trained=True`` also requires the trained values (``alphas_cumprod``, every ``dims`` size), as a bundle's
+    copy must have. Raises :class:`SpecError` naming the file and field.
+    """
+    path = TEMPLATE_PATH if path is None else Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SpecError(f"{path.name}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SpecError(f"{path.name}: not readable JSON ({exc})") from None
+    return parse_spec(data, source=path.name, trained=trained)
+
+
+def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -> Spec:
+    """Validate a spec dict and return it as a :class:`Spec` (``source`` names it in error messages)."""
+    r = _Reader(source)
+    if not isinstance(data, dict):
+        r.fail("", "expected a JSON object")
+    version = r.integer(data, "format_version", minimum=1)
+    if version != SPEC_FORMAT_VERSION:
+        r.fail("format_version", f"this catfree3d reads format {SPEC_FORMAT_VERSION}, the file has {version}")
+
+    im = r.section(data, "image")
+    image = ImageSpec(
+        channel_order=r.choice(im, "image.channel_order", ("RGB",)),
+        input_long_side=r.integer(im, "image.input_long_side", minimum=1),
+        stride=r.integer(im, "image.stride", minimum=1),
+        pad_value=r.integer(im, "image.pad_value", minimum=0, maximum=255),
+        normalize_mean=r.number(im, "image.normalize_mean"),
+        normalize_std=r.number(im, "image.normalize_std", positive=True),
+    )
+    if image.input_long_side % image.stride:
+        r.fail("image.input_long_side", f"{image.input_long_side} is not a multiple of stride {image.stride}")
+
+    prompt_fields = r.names(r.section(data, "prompt"), "prompt.fields")
+
+    bp = r.section(data, "box_params")
+    names = r.names(bp, "box_params.names")
+    if len(names) != 11:
+        r.fail("box_params.names", f"expected 11 names [u, v, w, h, l, 6D], got {len(names)}")
+    max_dims_raw = r.get(bp, "box_params.max_dims")
+    if isinstance(max_dims_raw, list):
+        if len(max_dims_raw) != 3:
+            r.fail("box_params.max_dims", f"expected a number or 3 numbers [w, h, l], got {len(max_dims_raw)}")
+        max_dims: float | tuple[float, float, float] = tuple(  # type: ignore[assignment]
+            r.number({"v": v}, "box_params.max_dims", key="v", positive=True) for v in max_dims_raw
+        )
+    else:
+        max_dims = r.number(bp, "box_params.max_dims", positive=True)
+    box_params = BoxParamSpec(
+        names=names,
+        max_dims=max_dims,
+        scale=r.number(bp, "box_params.scale", positive=True),
+        min_dim=r.number(bp, "box_params.min_dim", positive=True),
+    )
+
+    df = r.section(data, "diffusion")
+    T = r.integer(df, "diffusion.T", minimum=1)
+    table = r.get(df, "diffusion.alphas_cumprod", required=False)
+    if table is None:
+        if trained:
+            r.fail("diffusion.alphas_cumprod", "missing: a bundle's spec must carry the trained schedule table")
+        alphas = None
+    else:
+        alphas = _alphas_cumprod(r, table, T)
+    diffusion = DiffusionSpec(
+        T=T,
+        schedule=r.string(df, "diffusion.schedule"),
+        prediction=r.choice(df, "diffusion.prediction", ("x0",)),
+        objective=r.choice(df, "diffusion.objective", ("diffusion", "regress")),
+        regress_t=r.integer(df, "diffusion.regress_t", minimum=0, maximum=T - 1),
+        alphas_cumprod=alphas,
+    )
+
+    sm = r.section(data, "sampling")
+    sampling = SamplingSpec(
+        samples=r.integer(sm, "sampling.samples", minimum=1),
+        steps=r.integer(sm, "sampling.steps", minimum=1, maximum=T),
+        eta=r.number(sm, "sampling.eta", minimum=0.0),
+        selection=r.choice(sm, "sampling.selection", ("min_mu",)),
+    )
+
+    dims_raw = r.section(data, "dims")
+    dims: dict[str, int | None] = {}
+    for key, value in dims_raw.items():
+        if not _SYMBOL.match(key) or "/" in key:
+            r.fail(f"dims.{key}", "not a symbol name")
+        if value is None:
+            if trained:
+                r.fail(f"dims.{key}", "missing: a bundle's spec must give every fixed size")
+            dims[key] = None
+        else:
+            dims[key] = r.integer(dims_raw, f"dims.{key}", key=key, minimum=1)
+
+    gr = r.section(data, "graphs")
+    if sorted(gr) != sorted(GRAPH_NAMES):
+        r.fail("graphs", f"expected exactly {', '.join(GRAPH_NAMES)}, got {', '.join(sorted(gr)) or 'none'}")
+    graphs = {name: _graph(r, gr[name], name) for name in GRAPH_NAMES}
+    _check_graphs(r, graphs, dims, len(prompt_fields), len(names))
+
+    pa = r.section(data, "parity")
+    parity = ParitySpec(*(r.number(pa, f"parity.{k}", positive=True)
+                          for k in ("corners_m", "confidence_abs", "graph_atol", "graph_rtol")))
+
+    return Spec(data=copy.deepcopy(data), source=source, trained=trained, image=image, prompt_fields=prompt_fields,
+                box_params=box_params, diffusion=diffusion, sampling=sampling, graphs=graphs, parity=parity,
+                dims=dims)
+
+
+def _alphas_cumprod(r: "_Reader", table: Any, T: int) -> tuple[float, ...]:
+    field = "diffusion.alphas_cumprod"
+    if not isinstance(table, list) or len(table) != T:
+        got = len(table) if isinstance(table, list) else type(table).__name__
+        r.fail(field, f"expected a list of T={T} numbers, got {got}")
+    values = tuple(r.number({"v": v}, field, key="v") for v in table)
+    if not all(0.0 < v <= 1.0 for v in values):
+        r.fail(field, "every value must lie in (0, 1]")
+    if any(b > a for a, b in zip(values, values[1:])):
+        r.fail(field, "values must not increase with t")
+    return values
+
+
+def _graph(r: "_Reader", raw: Any, name: str) -> GraphSpec:
+    where = f"graphs.{name}"
+    if not isinstance(raw, dict):
+        r.fail(where, "expected an object")
+    file = r.string(raw, f"{where}.file")
+    if "/" in file or "\\" in file or not file.endswith(".onnx"):
+        r.fail(f"{where}.file", f"expected a plain file name ending in .onnx, got {file!r}")
+    tensors = {}
+    for kind in ("inputs", "outputs"):
+        items = r.get(raw, f"{where}.{kind}")
+        if not isinstance(items, list) or not items:
+            r.fail(f"{where}.{kind}", "expected a non-empty list")
+        parsed = []
+        for i, item in enumerate(items):
+            field = f"{where}.{kind}[{i}]"
+            if not isinstance(item, dict):
+                r.fail(field, "expected an object")
+            shape = r.get(item, f"{field}.shape")
+            if not isinstance(shape, list):
+                r.fail(f"{field}.shape", "expected a list")
+            for d in shape:
+                ok = (isinstance(d, int) and not isinstance(d, bool) and d > 0) or (
+                    isinstance(d, str) and _SYMBOL.match(d))
+                if not ok:
+                    r.fail(f"{field}.shape", f"{d!r} is neither a positive int nor a symbol like N or H/8")
+            parsed.append(TensorSpec(r.string(item, f"{field}.name"), r.choice(item, f"{field}.dtype", DTYPES),
+                                     tuple(shape)))
+        seen = [t.name for t in parsed]
+        if len(set(seen)) != len(seen):
+            r.fail(f"{where}.{kind}", f"duplicate names in {seen}")
+        tensors[kind] = tuple(parsed)
+    return GraphSpec(name=name, file=file, inputs=tensors["inputs"], outputs=tensors["outputs"])
+
+
+def _check_graphs(r: "_Reader", graphs: dict[str, GraphSpec], dims: Mapping[str, int | None],
+                  n_prompt: int, n_params: int) -> None:
+    """Cross-field rules: distinct files, every fixed symbol declared, a tensor shared by two graphs agrees."""
+    files = [g.file for g in graphs.values()]
+    if len(set(files)) != len(files):
+        r.fail("graphs", f"two graphs share a file: {files}")
+    by_name: dict[str, tuple[str, TensorSpec]] = {}
+    for g in graphs.values():
+        for t in g.inputs + g.outputs:
+            if t.name in by_name and by_name[t.name][1] != t:
+                r.fail(f"graphs.{g.name}", f"tensor {t.name!r} differs from its twin in graphs.{by_name[t.name][0]}")
+            by_name.setdefault(t.name, (g.name, t))
+    prompt = by_name.get("prompt")
+    if prompt is not None and prompt[1].shape[-1] != n_prompt:
+        r.fail(f"graphs.{prompt[0]}", f"prompt's last axis {prompt[1].shape[-1]} != len(prompt.fields) {n_prompt}")
+    x_t = graphs["denoise_step"].inputs[0]
+    if x_t.shape[-1] != n_params:
+        r.fail("graphs.denoise_step", f"{x_t.name}'s last axis {x_t.shape[-1]} != len(box_params.names) {n_params}")
+    if "D" not in dims:
+        r.fail("dims", "must declare D (the conditioning width)")
+
+
+class _Reader:
+    """Typed field access that fails with ``<source>: <field>: <problem>``."""
+
+    _MISSING = object()
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, field: str, problem: str) -> None:
+        raise SpecError(f"{self.source}: {field or '(top level)'}: {problem}")
+
+    def get(self, obj: dict, field: str, key: str | None = None, required: bool = True) -> Any:
+        value = obj.get(key or field.rsplit(".", 1)[-1], self._MISSING)
+        if value is self._MISSING:
+            if required:
+                self.fail(field, "missing")
+            return None
+        return value
+
+    def section(self, obj: dict, field: str) -> dict:
+        value = self.get(obj, field)
+        if not isinstance(value, dict):
+            self.fail(field, "expected an object")
+        return value
+
+    def integer(self, obj: dict, field: str, key: str | None = None, minimum: int | None = None,
+                maximum: int | None = None) -> int:
+        value = self.get(obj, field, key)
+        if not isinstance(value, int) or isinstance(value, bool):
+            self.fail(field, f"expected an integer, got {value!r}")
+        if minimum is not None and value < minimum:
+            self.fail(field, f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            self.fail(field, f"must be <= {maximum}, got {value}")
+        return value
+
+    def number(self, obj: dict, field: str, key: str | None = None, positive: bool = False,
+               minimum: float | None = None) -> float:
+        value = self.get(obj, field, key)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            self.fail(field, f"expected a finite number, got {value!r}")
+        if positive and value <= 0:
+            self.fail(field, f"must be > 0, got {value}")
+        if minimum is not None and value < minimum:
+            self.fail(field, f"must be >= {minimum}, got {value}")
+        return float(value)
+
+    def string(self, obj: dict, field: str) -> str:
+        value = self.get(obj, field)
+        if not isinstance(value, str) or not value:
+            self.fail(field, f"expected a non-empty string, got {value!r}")
+        return value
+
+    def choice(self, obj: dict, field: str, allowed: tuple[str, ...]) -> str:
+        value = self.string(obj, field)
+        if value not in allowed:
+            self.fail(field, f"expected one of {', '.join(allowed)}, got {value!r}")
+        return value
+
+    def names(self, obj: dict, field: str) -> tuple[str, ...]:
+        value = self.get(obj, field)
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            self.fail(field, "expected a list of names")
+        if len(set(value)) != len(value):
+            self.fail(field, f"duplicate names in {value}")
+        return tuple(value)

@@ -1,7 +1,89 @@
-"""`catfree3d data`: (being written)."""
+"""`catfree3d data check|show`: validate an Omni3D-format annotation file, or draw its ground-truth boxes."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
 
 import typer
 
+data_app = typer.Typer(help="Omni3D-format annotation files: validate, draw.", no_args_is_help=True)
+
+
+def _summary(ds) -> dict:  # noqa: ANN001 - an Omni3DDataset (imported lazily)
+    import numpy as np
+
+    objs = ds.objects()
+    kept = [o for o in objs if not o.ignore]
+    per_cat = Counter(o.category for o in objs)
+    depth = np.array([o.depth for o in kept]) if kept else np.zeros(0)
+    return {
+        "file": str(ds.path),
+        "images": len(ds.images),
+        "objects": len(objs),
+        "ignored": len(objs) - len(kept),
+        "objects_per_image": round(len(objs) / max(len(ds.images), 1), 3),
+        "categories": {name: per_cat[name] for name in sorted(per_cat)},
+        "groups": dict(Counter(o.group or "none" for o in objs)),
+        "depth_m": {"min": round(float(depth.min()), 3), "median": round(float(np.median(depth)), 3),
+                    "max": round(float(depth.max()), 3)} if depth.size else None,
+    }
+
+
+@data_app.command("check")
+def check(
+    files: list[Path] = typer.Argument(..., help="Annotation JSON file(s)."),
+    image_root: Path = typer.Option(None, "--image-root", help="Folder relative file_paths resolve against "
+                                    "(default: each JSON file's folder)."),
+    test_rules: bool = typer.Option(False, "--test-rules", help="Count ignored objects with Omni3D's test-time "
+                                    "rules (truncation >= 0.33)."),
+) -> None:
+    """Validate annotation files (fields, rotations, box consistency, intrinsics, images) and print a summary."""
+    from catfree3d.data import IgnoreRules, load_omni3d
+
+    rules = IgnoreRules.test() if test_rules else IgnoreRules()
+    for path in files:
+        ds = load_omni3d(path, image_root=image_root, rules=rules, check_images=True)
+        typer.echo(json.dumps(_summary(ds)))
+
+
+@data_app.command("show")
+def show(
+    file: Path = typer.Argument(..., help="Annotation JSON file."),
+    out: Path = typer.Option(..., "--out", help="Folder for the PNG pictures."),
+    limit: int = typer.Option(20, "--limit", help="Draw at most this many images (0: all)."),
+    image_root: Path = typer.Option(None, "--image-root", help="Folder relative file_paths resolve against."),
+) -> None:
+    """Draw every image's ground-truth 3D boxes (front face marked, ignored objects grey) as PNGs in --out."""
+    import cv2
+    import numpy as np
+
+    from catfree3d.atomic import write_image_atomic
+    from catfree3d.data import load_omni3d
+    from catfree3d.errors import InputError
+    from catfree3d.viz import PALETTE, draw_boxes
+
+    if limit < 0:
+        raise InputError(f"--limit must be >= 0, got {limit}")
+    ds = load_omni3d(file, image_root=image_root)
+    images = ds.images[:limit] if limit else ds.images
+    written = []
+    for rec in images:
+        bgr = cv2.imread(str(rec.file_path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"{ds.path}: image {rec.id}: cannot decode {rec.file_path}")
+        objs = [o for o in rec.objects if o.valid3D]
+        corners = np.array([o.bbox3D_cam for o in objs]).reshape(-1, 8, 3)
+        colors = [(160, 160, 160) if o.ignore else PALETTE[o.category_id % len(PALETTE)] for o in objs]
+        labels = [o.category + (" (ignored)" if o.ignore else "") for o in objs]
+        drawn = draw_boxes(bgr[:, :, ::-1], corners, rec.K, labels, colors)
+        dest = out / f"{rec.file_path.stem}_{rec.id}.png"
+        write_image_atomic(dest, drawn)
+        written.append(str(dest))
+    typer.echo(json.dumps({"file": str(ds.path), "written": len(written), "out": str(out)}))
+
 
 def register(app: typer.Typer) -> None:
-    """Add this module's command(s) to the app."""
+    """Add the ``data`` sub-app to the app."""
+    app.add_typer(data_app, name="data")

@@ -1,7 +1,86 @@
-"""`catfree3d eval`: (being written)."""
+"""`catfree3d eval`: 3D box metrics on an Omni3D-format test set, prompted with GT 2D boxes and depths.
+
+One run (``--method model|unprojection|gt``) writes metrics.json, report.md and PNG plots to ``--out``;
+``--suite paper`` regenerates our counterparts of the paper's tables (docs/EVAL.md). The summary is printed as
+JSON on stdout; the progress bar goes to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
 
 import typer
 
+from catfree3d.errors import InputError
+
+SUITES = ("paper",)
+
+
+def parse_box_noise(text: str) -> tuple[float, float]:
+    """``"SCALE,TRANS"`` -> (sigma_scale, sigma_trans); InputError naming --box-noise when malformed."""
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 2 or not all(v >= 0 for v in values):
+        raise InputError(f"--box-noise: expected two non-negative numbers SCALE,TRANS (e.g. 0.05,0), got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def eval_command(
+    data: Path = typer.Option(..., "--data", help="Omni3D-format test JSON (e.g. a `catfree3d synth` split)."),
+    bundle: Optional[Path] = typer.Option(None, "--bundle", help="Model bundle folder (default: the shipped one)."),
+    method: str = typer.Option("model", "--method", help="model | unprojection | gt."),
+    seeds: int = typer.Option(10, "--seeds", help="Number of random seeds (0..N-1); results are averaged."),
+    samples: Optional[int] = typer.Option(None, "--samples", help="Proposals per object (default: the bundle spec)."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="DDIM steps (default: the bundle spec)."),
+    box_noise: str = typer.Option("0,0", "--box-noise", help="2D-box noise SIGMA_SCALE,SIGMA_TRANS (paper eq.)."),
+    depth_source: str = typer.Option("gt", "--depth-source", help="gt | noisy (GT depth x exp(N(0, s^2)))."),
+    depth_noise: float = typer.Option(0.1, "--depth-noise", help="Relative depth noise s for --depth-source noisy."),
+    out: Path = typer.Option(Path("out/eval"), "--out", help="Output folder."),
+    limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N images."),
+    image_root: Optional[Path] = typer.Option(None, "--image-root", help="Folder relative image paths resolve to."),
+    threads: Optional[int] = typer.Option(None, "--threads", help="onnxruntime threads (default: its choice)."),
+    suite: Optional[str] = typer.Option(None, "--suite", help="paper: regenerate the paper's tables."),
+    regress_bundle: Optional[Path] = typer.Option(
+        None, "--regress-bundle", help="--suite: a direct-regression bundle to compare as an extra row."
+    ),
+    ablation_seeds: int = typer.Option(3, "--ablation-seeds", help="--suite: seeds of the ablation tables."),
+) -> None:
+    """Evaluate 3D boxes against ground truth (IoU3D, NHD, GIoU3D, AP3D), or run the paper's table suite."""
+    from catfree3d.evaluation.evaluate import EvalConfig, run_eval
+    from catfree3d.evaluation.noise import BoxNoise
+
+    sigma_scale, sigma_trans = parse_box_noise(box_noise)
+    if samples is not None and samples < 1:
+        raise InputError(f"--samples: must be >= 1, got {samples}")
+    if steps is not None and steps < 1:
+        raise InputError(f"--steps: must be >= 1, got {steps}")
+    if suite is not None:
+        if suite not in SUITES:
+            raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
+        from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
+
+        result = run_paper_suite(
+            SuiteConfig(data=data, out=out, bundle=bundle, regress_bundle=regress_bundle, seeds=seeds,
+                        ablation_seeds=ablation_seeds, limit=limit, image_root=image_root, threads=threads)
+        )
+    else:
+        config = EvalConfig(
+            data=data, out=out, method=method, bundle=bundle, seeds=seeds, samples=samples, steps=steps,
+            box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
+            limit=limit, image_root=image_root, threads=threads,
+        )
+        full = run_eval(config)
+        result = {k: full[k] for k in ("setting", "n_images", "n_objects", "average", "randomness", "ap3d")}
+        result["seconds"] = full["meta"]["seconds"]
+    result["out"] = str(out)
+    typer.echo(json.dumps(result, indent=2))
+
 
 def register(app: typer.Typer) -> None:
-    """Add this module's command(s) to the app."""
+    """Add ``eval`` to the app."""
+    app.command("eval")(eval_command)

@@ -1,7 +1,48 @@
-"""`catfree3d export`: (being written)."""
+"""`catfree3d export`: a training checkpoint -> a runtime bundle (three ONNX graphs, spec, manifest)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
 
 import typer
+
+from catfree3d.errors import InputError
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's command(s) to the app."""
+
+    @app.command("export")
+    def export_command(
+        ckpt: Path = typer.Option(..., "--ckpt", help="Training checkpoint, e.g. runs/NAME/last.pt."),
+        out: Path = typer.Option(..., "--out", help="Bundle folder to write (replaced only once every check passed)."),
+        int8: bool = typer.Option(False, "--int8", help="Also write a static-QDQ int8 backbone variant."),
+        calib: Path | None = typer.Option(None, "--calib", help="Omni3D-format JSON of in-domain calibration images "
+                                                               "(required with --int8)."),
+        calib_images: int = typer.Option(64, "--calib-images", min=1, help="How many calibration images to use."),
+    ) -> None:
+        """Export the checkpoint's three graphs (backbone, prompt_encoder, denoise_step) with its spec and manifest,
+        then check onnxruntime against torch at new shapes; prints a JSON report on stdout."""
+        if int8 and calib is None:
+            raise InputError("--int8 needs --calib DATA.json (in-domain images to calibrate on)")
+        if calib is not None and not int8:
+            raise InputError("--calib is only used with --int8")
+        if calib is not None and not calib.is_file():
+            raise InputError(f"{calib}: calibration data not found")
+
+        from catfree3d.export.onnx_export import export_checkpoint
+
+        if sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+            with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                          console=Console(stderr=True), transient=True) as bar:
+                task = bar.add_task("export", total=None)
+                report = export_checkpoint(ckpt, out, calib=calib, calib_images=calib_images,
+                                           progress=lambda message: bar.update(task, description=message))
+        else:
+            report = export_checkpoint(ckpt, out, calib=calib, calib_images=calib_images)
+        typer.echo(json.dumps(report, indent=2))

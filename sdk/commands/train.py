@@ -1,7 +1,74 @@
-"""`catfree3d train`: (being written)."""
+"""`catfree3d train`: train the CatFree3D head (diffusion or direct regression) on an Omni3D-format set.
+
+Works unchanged under ``torchrun --nproc_per_node N`` (DDP, gloo on CPU). Heavy imports stay in the command body.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
 
 import typer
 
+from catfree3d.errors import InputError
+
+_OVERRIDES = ("steps", "max_minutes", "objective", "seed", "threads", "cache_threads", "n_train", "images_per_step",
+              "lr", "val_every", "cache")
+
 
 def register(app: typer.Typer) -> None:
-    """Add this module's command(s) to the app."""
+    """Add ``train`` to the app."""
+
+    @app.command("train")
+    def train_command(
+        data: Path = typer.Option(..., "--data", help="Training annotations (Omni3D JSON)."),
+        out: Path = typer.Option(..., "--out", help="Run folder: config.json, log.jsonl, curves.png, last.pt."),
+        val: Optional[Path] = typer.Option(None, "--val", help="Validation annotations (Omni3D JSON)."),
+        config: Optional[Path] = typer.Option(None, "--config", help="JSON file of training options (and 'model')."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
+        steps: Optional[int] = typer.Option(None, "--steps", help="Total optimiser steps (LR drops at 55%/75%)."),
+        max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Stop (and checkpoint) after M minutes."),
+        objective: Optional[str] = typer.Option(None, "--objective", help="diffusion (the paper) | regress."),
+        scale: Optional[float] = typer.Option(None, "--scale", help="Signal scale s of the box parameters."),
+        d_model: Optional[int] = typer.Option(None, "--d-model", help="Width D of the head."),
+        stages: Optional[int] = typer.Option(None, "--stages", help="Stages of the iterative head."),
+        n_train: Optional[int] = typer.Option(None, "--n-train", help="Noisy copies per object (diffusion)."),
+        images_per_step: Optional[int] = typer.Option(None, "--images-per-step", help="Images per step."),
+        lr: Optional[float] = typer.Option(None, "--lr", help="AdamW learning rate."),
+        seed: Optional[int] = typer.Option(None, "--seed", help="Seed of initialisation and data order."),
+        threads: Optional[int] = typer.Option(None, "--threads", help="Torch CPU threads per process."),
+        cache_threads: Optional[int] = typer.Option(None, "--cache-threads", help="Threads for feature caching."),
+        cache: Optional[Path] = typer.Option(None, "--cache", help="Feature-cache folder (default <out>/cache)."),
+        val_every: Optional[int] = typer.Option(None, "--val-every", help="Validate every N steps."),
+    ) -> None:
+        """Train on cached backbone features; prints the final metrics as JSON."""
+        from catfree3d.export.config import TrainConfig
+        from catfree3d.export.model import ModelConfig
+        from catfree3d.export.train import train
+
+        values: dict = {}
+        if config is not None:
+            try:
+                values = json.loads(config.read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError) as exc:
+                raise InputError(f"{config}: not a readable JSON config ({exc})") from None
+            if not isinstance(values, dict):
+                raise InputError(f"{config}: the config must be a JSON object")
+        given = dict(steps=steps, max_minutes=max_minutes, objective=objective, seed=seed, threads=threads,
+                     cache_threads=cache_threads, n_train=n_train, images_per_step=images_per_step, lr=lr,
+                     val_every=val_every, cache=str(cache) if cache else None)
+        values.update({k: v for k, v in given.items() if v is not None and k in _OVERRIDES})
+        model = dict(values.get("model", {}))
+        for key, value in (("scale", scale), ("d_model", d_model), ("stages", stages)):
+            if value is not None:
+                model[key] = value
+        values.update(data=str(data), out=str(out), val=str(val) if val else None, model=model)
+        tcfg = TrainConfig.from_dict(values, str(config or "options"))
+        if tcfg.objective not in ("diffusion", "regress"):
+            raise InputError(f"--objective must be diffusion or regress, got {tcfg.objective!r}")
+        unknown = sorted(set(model) - set(ModelConfig().to_dict()))
+        if unknown:
+            raise InputError(f"{config or 'options'}: unknown model option(s): {', '.join(unknown)}")
+        result = train(tcfg, resume=resume, say=lambda msg: typer.echo(msg, err=True))
+        typer.echo(json.dumps(result))

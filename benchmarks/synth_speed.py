@@ -1,0 +1,61 @@
+"""Synthetic data generation speed: images per second at 512 x 512, one process (target >= 25 images/s).
+
+Runs ``catfree3d.synth.writer.generate`` (scene sampling, rasterising, ground truth, JPEG + depth PNG encoding,
+atomic writes, JSON) into a temporary folder after a warm-up that loads the numba kernels, and times the stages of
+single images on the side. Prints one JSON object. Usage: ``python benchmarks/synth_speed.py [--images 200]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--images", type=int, default=200)
+    parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--seed", type=int, default=123)
+    args = parser.parse_args()
+
+    import cv2
+    import numpy as np
+
+    from catfree3d.synth.render import render_scene
+    from catfree3d.synth.scene import allowed_categories, sample_scene
+    from catfree3d.synth.writer import generate, scene_rng
+
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        generate(tmp, 4, seed=args.seed + 1, size=args.size)  # warm-up: numba kernels from cache / compiled
+        t0 = time.perf_counter()
+        _, n_obj = generate(tmp, args.images, seed=args.seed, size=args.size)
+        total = time.perf_counter() - t0
+    names = allowed_categories("train")
+    t_scene, t_render = [], []
+    for i in range(min(args.images, 50)):
+        a = time.perf_counter()
+        scene = sample_scene(scene_rng(args.seed, "train", i), args.size, "train", names)
+        b = time.perf_counter()
+        render_scene(scene)
+        c = time.perf_counter()
+        t_scene.append(b - a)
+        t_render.append(c - b)
+    print(json.dumps({
+        "images": args.images, "size": args.size, "objects_per_image": round(n_obj / args.images, 2),
+        "images_per_s": round(args.images / total, 1),
+        "median_ms": {"scene_sampling": round(1e3 * statistics.median(t_scene), 2),
+                      "render_and_gt": round(1e3 * statistics.median(t_render), 2),
+                      "whole_image_mean": round(1e3 * total / args.images, 2)},
+        "cpu_count": os.cpu_count(), "numpy": np.__version__,
+    }))
+
+
+if __name__ == "__main__":
+    main()

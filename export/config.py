@@ -1,0 +1,79 @@
+"""Configuration of the torch side: the graph contract (spec, loaded once) and the training options."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from functools import lru_cache
+from typing import Any
+
+from catfree3d.errors import InputError
+from catfree3d.models_spec import Spec, load_spec
+
+
+@lru_cache(maxsize=1)
+def spec() -> Spec:
+    """The validated template spec shipped in ``catfree3d.models_spec`` (read once)."""
+    return load_spec()
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on; written in full to ``<out>/config.json`` and into checkpoints.
+
+    Sizes: a step takes ``images_per_step`` images of one letterbox bucket and up to ``objects_per_image`` of
+    each image's usable objects (the GT objects the data reader's ignore rules keep), each copied ``n_train``
+    times with independent diffusion noise. Learning rate: linear warm-up over ``warmup_steps``, then x
+    ``lr_gamma`` at each fraction of ``steps`` in ``lr_drops`` (the paper: x0.1 at 55% and 75%).
+    Augmentation (per image / per step, drawn from the step's generator): mirror with probability 0.5 when
+    ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.evaluation.noise) with
+    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``; depth times exp(N(0, depth_noise^2)).
+    """
+
+    data: str = ""
+    val: str | None = None
+    out: str = ""
+    cache: str | None = None
+    objective: str = "diffusion"
+    steps: int = 20000
+    max_minutes: float | None = None
+    seed: int = 0
+    threads: int = 1
+    cache_threads: int | None = None
+    images_per_step: int = 16
+    objects_per_image: int = 8
+    n_train: int = 16
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 200
+    lr_drops: tuple[float, ...] = (0.55, 0.75)
+    lr_gamma: float = 0.1
+    grad_clip: float = 1.0
+    lambda_reg: float = 0.05
+    flip: bool = True
+    box_noise_prob: float = 0.5
+    box_noise_max: float = 0.05
+    depth_noise: float = 0.02
+    val_every: int = 500
+    val_images: int = 500
+    val_samples: int = 10
+    log_every: int = 20
+    checkpoint_minutes: float = 3.0
+    model: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict of every field."""
+        out = asdict(self)
+        out["lr_drops"] = list(self.lr_drops)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], source: str = "config") -> TrainConfig:
+        """Build from a dict (a config file or a checkpoint); unknown keys raise InputError naming ``source``."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise InputError(f"{source}: unknown training option(s): {', '.join(unknown)}")
+        values = dict(values)
+        if "lr_drops" in values:
+            values["lr_drops"] = tuple(float(v) for v in values["lr_drops"])
+        return cls(**values)

@@ -1,0 +1,189 @@
+"""Backbone feature cache: the frozen backbone's three maps of every image, computed once, stored fp16 in memmaps.
+
+Images are letterboxed and normalised exactly as the runtime does (:func:`catfree3d.runtime.preprocess.preprocess`)
+and run through the backbone exported to ONNX (onnxruntime is ~4x faster than eager torch on one core; the
+features match torch to ~1e-4). With ``flip`` the horizontally mirrored ORIGINAL image is cached too (mirror
+first, then letterbox, so the label transform :func:`catfree3d.export.train.flip_labels` applies unchanged).
+
+Layout of a cache folder (one per annotation file content, image size and flip setting)::
+
+    meta.json                      key, image count, buckets, rows
+    bucket_<H>x<W>/feat8.f16 ...   (rows, C, H/s, W/s) float16 memmaps, one per scale
+    done                           written last: a folder without it is incomplete and is rebuilt
+
+Rows: entry ``(image index, flipped)`` -> ``(bucket, row)``. A file lock makes concurrent runs that share a cache
+folder wait for the one building it instead of building it twice.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from catfree3d.data import Omni3DDataset
+from catfree3d.errors import InputError
+from catfree3d.export.backbone import TAP_CHANNELS
+from catfree3d.export.config import spec
+from catfree3d.export.model import STRIDES, Backbone
+from catfree3d.runtime.preprocess import LetterboxTransform, preprocess
+
+_FORMAT = 1
+
+
+def cache_key(dataset: Omni3DDataset, flip: bool) -> str:
+    """Name of the cache folder of ``dataset``: annotation-file stem + hash of its bytes, the image spec and flip."""
+    h = hashlib.sha256(dataset.path.read_bytes())
+    h.update(json.dumps([_FORMAT, spec().data["image"], flip], sort_keys=True).encode())
+    return f"{dataset.path.stem}-{h.hexdigest()[:12]}{'-flip' if flip else ''}"
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """An image file as (H, W, 3) uint8 RGB; InputError naming the file when it cannot be read."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InputError(f"{path}: cannot read image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+@lru_cache(maxsize=2)
+def _backbone_runner(threads: int) -> Callable[[np.ndarray], list[np.ndarray]]:
+    """A function image (1,3,H,W) float32 -> [feat8, feat16, feat32]: the backbone exported to ONNX, run by ORT
+    (exported once per process)."""
+    import onnxruntime as ort
+
+    workdir = Path(tempfile.mkdtemp(prefix="catfree3d-backbone-"))
+    path = workdir / "backbone.onnx"
+    example = torch.zeros(1, 3, 384, 384)
+    dims = {2: torch.export.Dim("H", min=32, max=4096), 3: torch.export.Dim("W", min=32, max=4096)}
+    torch.onnx.export(Backbone(), (example,), str(path), dynamo=True, opset_version=18, input_names=["image"],
+                      output_names=["feat8", "feat16", "feat32"], dynamic_shapes={"image": dims}, verbose=False)
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    shutil.rmtree(workdir)
+    return lambda image: session.run(None, {"image": image})
+
+
+@dataclass
+class FeatureCache:
+    """Read side of a built cache: ``load(entries)`` gives batched float32 maps of entries from one bucket."""
+
+    root: Path
+    meta: dict
+
+    @property
+    def buckets(self) -> list[str]:
+        """Bucket names ``<H>x<W>`` (letterboxed input size)."""
+        return list(self.meta["buckets"])
+
+    def locate(self, image_index: int, flipped: bool) -> tuple[str, int]:
+        """(bucket, row) of an image (``flipped``: its mirrored copy)."""
+        bucket, row = self.meta["rows"][str(image_index)][int(flipped)]
+        return bucket, row
+
+    def _maps(self, bucket: str) -> list[np.memmap]:
+        maps = self.__dict__.setdefault("_open", {})
+        if bucket not in maps:
+            info = self.meta["buckets"][bucket]
+            maps[bucket] = [
+                np.memmap(self.root / f"bucket_{bucket}" / f"feat{s}.f16", dtype=np.float16, mode="r",
+                          shape=(info["rows"], c, info["H"] // s, info["W"] // s))
+                for s, c in zip(STRIDES, TAP_CHANNELS)
+            ]
+        return maps[bucket]
+
+    def load(self, bucket: str, rows: list[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """float32 maps (B, C, H/s, W/s) of ``rows`` of ``bucket``, s = 8, 16, 32."""
+        maps = self._maps(bucket)
+        f8, f16, f32 = (torch.from_numpy(np.asarray(m[rows], dtype=np.float32)) for m in maps)
+        return f8, f16, f32
+
+
+def open_cache(root: Path) -> FeatureCache:
+    """The cache in ``root`` (built: it has ``done``)."""
+    return FeatureCache(root, json.loads((root / "meta.json").read_text(encoding="utf-8")))
+
+
+def build_cache(
+    dataset: Omni3DDataset,
+    cache_dir: Path,
+    flip: bool,
+    threads: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> FeatureCache:
+    """The feature cache of ``dataset`` under ``cache_dir`` (built now unless a complete one exists).
+
+    ``progress(done, total)`` is called after each image. Concurrent callers wait on a lock file.
+    """
+    root = cache_dir / cache_key(dataset, flip)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    with open(cache_dir / f".{root.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / "done").exists():
+            _build(dataset, root, flip, threads, progress)
+    return open_cache(root)
+
+
+def _build(dataset: Omni3DDataset, root: Path, flip: bool, threads: int,
+           progress: Callable[[int, int], None] | None) -> None:
+    image_spec = spec().image
+    if root.exists():
+        shutil.rmtree(root)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
+    try:
+        rows: dict[str, list[tuple[str, int]]] = {}
+        buckets: dict[str, dict] = {}
+        for i, rec in enumerate(dataset.images):
+            tf = LetterboxTransform.fit(rec.width, rec.height, image_spec.input_long_side, image_spec.stride)
+            name = f"{tf.input_size[1]}x{tf.input_size[0]}"
+            info = buckets.setdefault(name, {"H": tf.input_size[1], "W": tf.input_size[0], "rows": 0})
+            entries = []
+            for _ in range(2 if flip else 1):
+                entries.append((name, info["rows"]))
+                info["rows"] += 1
+            rows[str(i)] = entries
+        maps = {}
+        for name, info in buckets.items():
+            (tmp / f"bucket_{name}").mkdir()
+            maps[name] = [
+                np.memmap(tmp / f"bucket_{name}" / f"feat{s}.f16", dtype=np.float16, mode="w+",
+                          shape=(info["rows"], c, info["H"] // s, info["W"] // s))
+                for s, c in zip(STRIDES, TAP_CHANNELS)
+            ]
+        run = _backbone_runner(threads)
+        total = len(dataset.images)
+        for i, rec in enumerate(dataset.images):
+            rgb = read_rgb(rec.file_path)
+            if rgb.shape[:2] != (rec.height, rec.width):
+                raise InputError(f"{rec.file_path}: image is {rgb.shape[1]}x{rgb.shape[0]}, annotation says "
+                                 f"{rec.width}x{rec.height}")
+            for flipped, (name, row) in enumerate(rows[str(i)]):
+                image = np.ascontiguousarray(rgb[:, ::-1]) if flipped else rgb
+                x, _ = preprocess(image, image_spec)
+                for m, f in zip(maps[name], run(x)):
+                    m[row] = f[0].astype(np.float16)
+            if progress is not None:
+                progress(i + 1, total)
+        for bucket_maps in maps.values():
+            for m in bucket_maps:
+                m.flush()
+        meta = {"format": _FORMAT, "key": root.name, "images": total, "flip": flip, "buckets": buckets, "rows": rows}
+        (tmp / "meta.json").write_text(json.dumps(meta), encoding="utf-8")
+        (tmp / "done").write_text("", encoding="utf-8")
+        os.replace(tmp, root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

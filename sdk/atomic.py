@@ -1,0 +1,57 @@
+"""Atomic file writes: a failure (or a crash) never leaves a half-written file at the destination.
+
+Each writer puts the bytes into a temporary file in the destination's folder (same file system), flushes it to
+disk, then renames it over the destination with ``os.replace`` (atomic on POSIX and Windows). The temporary file
+is removed if anything fails. Missing parent folders are created. The new file gets the usual permissions
+(0o666 less the umask), not the private ones of ``tempfile``.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from pathlib import Path
+
+import numpy as np
+
+from catfree3d.errors import InputError
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, dest)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (UTF-8, newlines as given) to ``path`` atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_image_atomic(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
+    """Encode an (H, W, 3) uint8 RGB image in the format named by the path's suffix (.png, .jpg, ...) and write it
+    atomically. Raises InputError for an unsupported suffix or an image of the wrong shape/dtype."""
+    import cv2  # cv2 is a runtime dependency; imported here so that importing this module stays cheap
+
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise InputError(f"{path}: expected an (H, W, 3) uint8 RGB image, got {rgb.dtype} {rgb.shape}")
+    suffix = Path(path).suffix.lower()
+    try:
+        ok, encoded = cv2.imencode(suffix, np.ascontiguousarray(rgb[:, :, ::-1]))
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise InputError(f"{path}: cannot encode an image as '{suffix}' (use .png or .jpg)")
+    write_bytes_atomic(path, encoded.tobytes())

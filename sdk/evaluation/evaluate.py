@@ -1,0 +1,121 @@
+"""One ``catfree3d eval`` run: load the data, build the method, run it over seeds, score, write the outputs.
+
+Outputs in ``out``: ``metrics.json`` (the :func:`~catfree3d.evaluation.scores.summarize` dict under
+``results[0]`` plus ``meta``), ``report.md`` and the PNG plots ``per_category.png``, ``histograms.png`` and
+``gallery.png``. Objects ignored by Omni3D's test-time rules (:meth:`catfree3d.data.IgnoreRules.test`) are not
+evaluated; the report counts them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from catfree3d.atomic import write_text_atomic
+from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
+from catfree3d.errors import InputError
+from catfree3d.evaluation import plots
+from catfree3d.evaluation.methods import METHODS, GroundTruthMethod, Method, UnprojectionMethod
+from catfree3d.evaluation.noise import BoxNoise
+from catfree3d.evaluation.report import eval_report, write_json
+from catfree3d.evaluation.runner import Setting, run_settings
+from catfree3d.evaluation.scores import score, summarize
+
+DEPTH_SOURCES = ("gt", "noisy")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Options of ``catfree3d eval`` (see the command's help). ``samples`` / ``steps`` None: the bundle's
+    sampling defaults; ``depth_noise`` is the relative std used when ``depth_source`` is ``noisy``."""
+
+    data: Path
+    out: Path
+    method: str = "model"
+    bundle: Path | None = None
+    seeds: int = 10
+    samples: int | None = None
+    steps: int | None = None
+    box_noise: BoxNoise = BoxNoise()
+    depth_source: str = "gt"
+    depth_noise: float = 0.1
+    limit: int | None = None
+    image_root: Path | None = None
+    threads: int | None = None
+    gallery: int = 5
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"--method: expected one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.depth_source not in DEPTH_SOURCES:
+            raise InputError(f"--depth-source: expected one of {', '.join(DEPTH_SOURCES)}, got {self.depth_source!r}")
+        if self.seeds < 1:
+            raise InputError(f"--seeds: must be >= 1, got {self.seeds}")
+        if self.limit is not None and self.limit < 1:
+            raise InputError(f"--limit: must be >= 1, got {self.limit}")
+        if self.depth_noise < 0:
+            raise InputError(f"--depth-noise: must be >= 0, got {self.depth_noise}")
+
+
+def display_path(path: Path) -> str:
+    """``path`` as written into reports: as given when relative, else its file name only (no machine paths)."""
+    return path.name if path.is_absolute() else str(path)
+
+
+def load_eval_data(data: Path, image_root: Path | None) -> Omni3DDataset:
+    """The test set under Omni3D's test-time ignore rules (images must exist: the gallery and the model read them)."""
+    return load_omni3d(data, image_root=image_root, rules=IgnoreRules.test())
+
+
+def build_method(config: EvalConfig) -> tuple[Method, str]:
+    """The method named by ``config.method`` and a one-line description of it for the report."""
+    if config.method == "gt":
+        return GroundTruthMethod(), "ground truth as prediction (plumbing check)"
+    if config.method == "unprojection":
+        return UnprojectionMethod(), "Unprojection baseline (paper Sec. 5.2)"
+    from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
+
+    pipeline, bundle_name = load_pipeline(config.bundle, config.threads)
+    method = ModelMethod(pipeline, samples=config.samples, steps=config.steps)
+    return method, f"model bundle `{bundle_name}`, {method.samples} proposals, {method.steps} DDIM step(s)"
+
+
+def run_eval(config: EvalConfig) -> dict:
+    """Run one evaluation and write its outputs; returns the JSON-ready summary (with ``meta``)."""
+    dataset = load_eval_data(config.data, config.image_root)
+    method, method_line = build_method(config)
+    depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
+    setting = Setting(config.method, method, tuple(range(config.seeds)), config.box_noise, depth_noise)
+    start = time.perf_counter()
+    pred = run_settings(dataset, [setting], config.limit, description=f"eval {config.method}")[setting.name]
+    seconds = time.perf_counter() - start
+    if not pred.categories:
+        raise InputError(f"{config.data}: no evaluated objects (all images empty or every object ignored)")
+    scores = score(pred)
+    summary = summarize(pred, scores)
+    images = dataset.images if config.limit is None else dataset.images[: config.limit]
+    n_images = len(images)
+    meta = {
+        "data": display_path(config.data),
+        "method_line": method_line,
+        "depth_source": config.depth_source,
+        "n_images_visited": n_images,
+        "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
+        "seconds": seconds,
+        "seconds_per_100_images": 100.0 * seconds / max(n_images, 1),
+    }
+    out = config.out
+    out.mkdir(parents=True, exist_ok=True)
+    figures = {
+        "per-category IoU3D and NHD": "per_category.png",
+        "IoU3D and NHD histograms": "histograms.png",
+        "best and worst predictions": "gallery.png",
+    }
+    plots.per_category_bars(summary, out / figures["per-category IoU3D and NHD"])
+    plots.histograms(pred, scores, out / figures["IoU3D and NHD histograms"])
+    records = {im.id: im for im in images}
+    plots.gallery(pred, scores, records, out / figures["best and worst predictions"], per_row=config.gallery)
+    write_json(out / "metrics.json", {"meta": meta, "results": [summary]})
+    write_text_atomic(out / "report.md", eval_report(summary, meta, figures))
+    return {"meta": meta, **summary}

@@ -1,0 +1,56 @@
+"""The model under evaluation: the runtime :class:`~catfree3d.runtime.pipeline.Pipeline` of a bundle.
+
+Per image the backbone runs once (features cached in the image's :class:`ImageContext` and reused by every
+setting and seed); the prompt encoder runs once per distinct prompt set (clean prompts are shared by all seeds
+and by every setting without prompt noise); DDIM then samples all objects x proposals of the image in one batch
+per seed. The sampler's seed comes from the evaluation (distinct per seed and image).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from catfree3d.evaluation.methods import MethodOutput
+from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.runtime.bundle import Bundle, default_bundle_path
+from catfree3d.runtime.pipeline import Pipeline
+
+
+def load_pipeline(bundle: Path | None, threads: int | None) -> tuple[Pipeline, str]:
+    """The pipeline of ``bundle`` (default: the shipped bundle) and the bundle's folder name for reports."""
+    path = default_bundle_path() if bundle is None else Path(bundle)
+    return Pipeline(Bundle.load(path), threads=threads), path.name
+
+
+class ModelMethod:
+    """Boxes from a bundle's pipeline with ``samples`` proposals and ``steps`` DDIM steps (None: spec defaults)."""
+
+    def __init__(self, pipeline: Pipeline, samples: int | None = None, steps: int | None = None,
+                 name: str = "model") -> None:
+        self.pipeline = pipeline
+        self.samples = pipeline.spec.sampling.samples if samples is None else samples
+        self.steps = pipeline.spec.sampling.steps if steps is None else steps
+        self.name = name
+        #: A direct-regression bundle draws no noise: its predictions do not depend on the seed.
+        self.stochastic = pipeline.spec.diffusion.objective != "regress"
+
+    def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray):
+        key_f = ("features", id(self.pipeline))
+        if key_f not in ctx.cache:
+            ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb)
+        key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes())
+        if key_c not in ctx.cache:
+            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K)
+        return ctx.cache[key_c]
+
+    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, seed: int) -> MethodOutput:
+        """The min-mu proposal per object; confidence exp(-mu)."""
+        boxes = np.ascontiguousarray(boxes, dtype=np.float64)
+        depths = np.ascontiguousarray(depths, dtype=np.float64)
+        conditions = self._conditions(ctx, boxes, depths)
+        drawn = self.pipeline.sample(conditions, samples=self.samples, steps=self.steps, seed=seed)
+        size = (ctx.record.width, ctx.record.height)
+        pred = self.pipeline.decode(drawn, depths, ctx.record.K, size)
+        return MethodOutput(pred.corners, pred.confidence)

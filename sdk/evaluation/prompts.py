@@ -1,0 +1,111 @@
+"""The evaluation's prompts: the GT 2D box and depth of every evaluated object of an image, optionally corrupted.
+
+As in the paper's evaluation, each evaluated object (an object not ``ignore``d by the data's rules) is prompted
+with its ground-truth 2D box and depth. The 2D box is ``bbox2D_tight`` where the annotation has one, else
+``bbox2D_proj`` clipped to the image (Omni3D's ``bbox2D_trunc`` definition), else the same computed from the 3D
+corners; :attr:`ImageContext.box_source` records which, per object. The depth is the GT ``depth``
+(camera z of the 3D box centre, metres).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from catfree3d.data import ImageRecord, Object3D
+from catfree3d.errors import InputError
+from catfree3d.evaluation.noise import BoxNoise, perturb_boxes, perturb_depths
+from catfree3d.runtime.geometry import box_to_2d
+
+#: Names of the 2D box sources, in order of preference.
+BOX_SOURCES = ("tight", "proj_clipped", "computed")
+_MASK = (1 << 64) - 1  # SeedSequence takes non-negative integers
+
+
+def _gt_box(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, str]:
+    if np.all(np.isfinite(obj.bbox2D_tight)):
+        return obj.bbox2D_tight.copy(), "tight"
+    W, H = size
+    hi = np.array([W, H, W, H], dtype=np.float64) - 0.5
+    if np.all(np.isfinite(obj.bbox2D_proj)):
+        return np.clip(obj.bbox2D_proj, -0.5, hi), "proj_clipped"
+    _, trunc = box_to_2d(obj.bbox3D_cam, K, np.array(size, dtype=np.float64))
+    return trunc, "computed"
+
+
+@dataclass
+class ImageContext:
+    """One image under evaluation: its record, the evaluated objects and their GT prompts.
+
+    ``boxes`` (N, 4) xyxy pixels and ``depths`` (N,) metres are the clean GT prompts, ``gt_corners`` (N, 8, 3)
+    the GT boxes (camera frame, m). ``cache`` holds per-image work that methods share across settings and seeds
+    (the model's image features), so the image is encoded once however many settings run.
+    """
+
+    record: ImageRecord
+    objects: list[Object3D]
+    boxes: np.ndarray
+    box_source: list[str]
+    depths: np.ndarray
+    gt_corners: np.ndarray
+    cache: dict = field(default_factory=dict)
+    _image: np.ndarray | None = None
+
+    @classmethod
+    def from_record(cls, record: ImageRecord) -> "ImageContext":
+        """The context of ``record`` with its non-ignored objects (possibly none)."""
+        objects = [obj for obj in record.objects if not obj.ignore]
+        size = (record.width, record.height)
+        pairs = [_gt_box(obj, record.K, size) for obj in objects]
+        return cls(
+            record=record,
+            objects=objects,
+            boxes=np.array([b for b, _ in pairs], dtype=np.float64).reshape(-1, 4),
+            box_source=[s for _, s in pairs],
+            depths=np.array([obj.depth for obj in objects], dtype=np.float64),
+            gt_corners=np.array([obj.bbox3D_cam for obj in objects], dtype=np.float64).reshape(-1, 8, 3),
+        )
+
+    @property
+    def image_rgb(self) -> np.ndarray:
+        """The image (H, W, 3) uint8 RGB, read on first use; InputError when unreadable or of the wrong size."""
+        if self._image is None:
+            self._image = read_image_rgb(self.record)
+        return self._image
+
+    def prompts(
+        self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Prompt boxes (N, 4) px and depths (N,) m, corrupted by ``box_noise`` / relative ``depth_noise``.
+
+        The generator is always advanced by the same draws (box noise first, then depth), so two settings
+        given generators in the same state see the same noise.
+        """
+        boxes = perturb_boxes(self.boxes, (self.record.width, self.record.height), box_noise, rng)
+        depths = perturb_depths(self.depths, depth_noise, rng)
+        return boxes, depths
+
+
+def read_image_rgb(record: ImageRecord) -> np.ndarray:
+    """Read ``record.file_path`` as (H, W, 3) uint8 RGB; InputError naming the file when unreadable or mis-sized."""
+    bgr = cv2.imread(str(record.file_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InputError(f"{record.file_path}: image {record.id}: cannot read the image file")
+    if bgr.shape[:2] != (record.height, record.width):
+        raise InputError(
+            f"{record.file_path}: image {record.id}: size {bgr.shape[1]}x{bgr.shape[0]} differs from the "
+            f"annotated {record.width}x{record.height}"
+        )
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def image_rng(seed: int, image_id: int, stream: int) -> np.random.Generator:
+    """An independent generator for (seed, image, stream): stream 0 corrupts prompts, 1 seeds the sampler."""
+    return np.random.default_rng(np.random.SeedSequence([seed & _MASK, image_id & _MASK, stream]))
+
+
+def sampler_seed(seed: int, image_id: int) -> int:
+    """The integer seed handed to the sampler for (seed, image): distinct per image, reproducible."""
+    return int(image_rng(seed, image_id, 1).integers(0, 2**31 - 1))

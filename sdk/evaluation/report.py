@@ -1,0 +1,132 @@
+"""Markdown tables and the ``metrics.json`` / ``report.md`` files of ``catfree3d eval``.
+
+Reports print IoU3D and GIoU3D in percent (as the paper does) and NHD as a fraction of the GT box diagonal;
+``metrics.json`` keeps the raw fractions of :func:`catfree3d.evaluation.scores.summarize`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from catfree3d.atomic import write_text_atomic
+from catfree3d.evaluation.scores import AP_THRESHOLDS
+
+_ARROWS = {"iou3d": "IoU3D (%) ↑", "nhd": "NHD ↓", "giou3d": "GIoU3D (%) ↑", "ap3d": "AP3D (%) ↑"}
+
+
+def fmt(metric: str, value: float | None) -> str:
+    """A metric value as printed in tables: IoU / GIoU / AP in % with 1 decimal, NHD with 3; '-' for None/NaN."""
+    if value is None or value != value:
+        return "-"
+    if metric == "nhd":
+        return f"{value:.3f}"
+    return f"{100.0 * value:.1f}"
+
+
+def md_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A GitHub Markdown table (first column left-aligned, the others right-aligned)."""
+    align = [":--"] + ["--:"] * (len(headers) - 1)
+    lines = ["| " + " | ".join(str(h) for h in headers) + " |", "| " + " | ".join(align) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def averages_table(summary: dict) -> str:
+    """Category averages (mean over seeds) for all / seen / novel categories."""
+    cats = summary["per_category"]
+    rows = []
+    for group, values in summary["average"].items():
+        n = sum(1 for c in cats.values() if group == "all" or c["group"] == group)
+        if n:
+            rows.append([group, n] + [fmt(m, values.get(m)) for m in ("iou3d", "nhd", "giou3d")])
+    return md_table(["categories", "count", _ARROWS["iou3d"], _ARROWS["nhd"], _ARROWS["giou3d"]], rows)
+
+
+def randomness_table(summary: dict) -> str:
+    """Paper Table 5: mean / max / min / std over seeds of the category-averaged IoU3D and NHD."""
+    rows = []
+    for metric in ("iou3d", "nhd"):
+        st = summary["randomness"][metric]
+        scale, digits = (100.0, 2) if metric == "iou3d" else (1.0, 4)
+        vals = [f"{scale * st[k]:.{digits}f}" for k in ("mean", "max", "min")] + [f"{scale * st['std']:.2g}"]
+        rows.append([_ARROWS[metric]] + vals)
+    return md_table(["", "mean", "max", "min", "std"], rows)
+
+
+def per_category_table(summary: dict) -> str:
+    """One row per category: group, object count, IoU3D, NHD, GIoU3D and (when computed) AP3D."""
+    with_ap = "ap3d" in summary
+    headers = ["category", "group", "objects", _ARROWS["iou3d"], _ARROWS["nhd"], _ARROWS["giou3d"]]
+    headers += [_ARROWS["ap3d"]] if with_ap else []
+    rows = []
+    for name, c in summary["per_category"].items():
+        row = [name, c["group"] or "-", c["n"]] + [fmt(m, c.get(m)) for m in ("iou3d", "nhd", "giou3d")]
+        rows.append(row + ([fmt("ap3d", c.get("ap3d"))] if with_ap else []))
+    return md_table(headers, rows)
+
+
+def ap_table(summary: dict) -> str:
+    """AP3D (category average, mean over seeds) at each IoU threshold and their mean."""
+    ap = summary["ap3d"]
+    headers = [f"@{t:.2f}" for t in AP_THRESHOLDS] + ["AP3D"]
+    return md_table(headers, [[fmt("ap3d", v) for v in ap["per_threshold"]] + [fmt("ap3d", ap["mean"])]])
+
+
+def prompts_line(summary: dict, depth_source: str) -> str:
+    """One sentence saying which 2D boxes and depths prompted the method."""
+    src = summary["box_sources"]
+    names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
+             "computed": "the GT 3D box projected and clipped"}
+    boxes = ", ".join(f"{names[k]}: {v}" for k, v in src.items())
+    noise = summary["box_noise"]
+    box_noise = (
+        f"; box noise sigma_scale={noise['sigma_scale']:.2f}, sigma_trans={noise['sigma_trans']:.2f}"
+        if noise["sigma_scale"] > 0 or noise["sigma_trans"] > 0 else ""
+    )
+    depth = "GT depth" if depth_source == "gt" else f"GT depth x exp(N(0, {summary['depth_noise']:.2f}^2))"
+    return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}."
+
+
+def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
+    """The Markdown report of one ``catfree3d eval`` run; ``figures`` maps captions to PNG file names."""
+    lines = [
+        f"# catfree3d eval: {summary['method']}",
+        "",
+        f"Data: `{meta['data']}`: {summary['n_images']} images, {summary['n_objects']} evaluated objects "
+        f"({meta['n_ignored']} ignored by the data's rules). Method: {meta['method_line']}. "
+        f"Seeds: {len(summary['seeds'])}.",
+        "",
+        prompts_line(summary, meta["depth_source"]),
+        "",
+        f"Time: {meta['seconds']:.1f} s ({meta['seconds_per_100_images']:.1f} s per 100 images).",
+        "",
+        "IoU3D and GIoU3D in %, NHD as a fraction of the GT box diagonal; a metric is averaged over the objects of",
+        "each category, then over categories (the paper's average), then over seeds.",
+        "",
+        "## Category averages",
+        "",
+        averages_table(summary),
+        "",
+    ]
+    if len(summary["seeds"]) > 1:
+        lines += ["## Randomness over seeds (paper Table 5)", "", randomness_table(summary), ""]
+    lines += ["## Per category", "", per_category_table(summary), ""]
+    if "ap3d" in summary:
+        lines += [
+            "## AP3D (extra, Omni3D-style matching per image and category)",
+            "",
+            ap_table(summary),
+            "",
+        ]
+    if figures:
+        lines += ["## Figures", ""]
+        lines += [f"![{caption}]({name})" for caption, name in figures.items()]
+        lines += [""]
+    return "\n".join(lines)
+
+
+def write_json(path: Path, payload: dict) -> None:
+    """Write ``payload`` as indented JSON, atomically."""
+    write_text_atomic(path, json.dumps(payload, indent=2, allow_nan=False) + "\n")

@@ -1,0 +1,158 @@
+"""Run evaluation settings over a dataset: images outermost, so per-image work (image features) is shared.
+
+A :class:`Setting` is one row of a table: a method, its seeds and its prompt corruption. :func:`run_settings`
+visits each image once and runs every setting and seed on it; the prompts of seed k are corrupted by a generator
+that depends only on (seed, image), so all settings and methods see the same noisy boxes for the same seed.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from catfree3d.data import Omni3DDataset
+from catfree3d.evaluation.methods import Method
+from catfree3d.evaluation.noise import BoxNoise
+from catfree3d.evaluation.prompts import ImageContext, image_rng, sampler_seed
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One evaluated configuration: ``method`` run with each of ``seeds`` on prompts corrupted by ``box_noise``
+    and a relative depth noise ``depth_noise`` (0: GT depth)."""
+
+    name: str
+    method: Method
+    seeds: tuple[int, ...]
+    box_noise: BoxNoise = BoxNoise()
+    depth_noise: float = 0.0
+
+    @property
+    def effective_seeds(self) -> tuple[int, ...]:
+        """The seeds that can change the result: all of them, unless the method and the prompts are deterministic."""
+        if self.method.stochastic or self.box_noise.active or self.depth_noise > 0:
+            return self.seeds
+        return self.seeds[:1]
+
+
+@dataclass
+class Predictions:
+    """Everything a setting predicted, object-major (M evaluated objects over all images, S effective seeds).
+
+    ``corners`` (S, M, 8, 3) and ``gt_corners`` (M, 8, 3) are camera-frame metres; ``confidence`` (S, M);
+    ``image_ids`` / ``object_ids`` (M,) int; ``categories`` / ``groups`` / ``box_source`` per object;
+    ``prompt_boxes`` (M, 4) the clean GT 2D prompt boxes (xyxy px);
+    ``seconds``: wall time spent in the method's ``predict`` (the first setting of an image also pays for the
+    image's shared work, e.g. the backbone).
+    """
+
+    setting: Setting
+    seeds: tuple[int, ...]
+    image_ids: np.ndarray
+    object_ids: np.ndarray
+    categories: list[str]
+    groups: list[str | None]
+    box_source: list[str]
+    prompt_boxes: np.ndarray
+    gt_corners: np.ndarray
+    corners: np.ndarray
+    confidence: np.ndarray
+    seconds: float
+
+
+@dataclass
+class _Accumulator:
+    setting: Setting
+    image_ids: list[int] = field(default_factory=list)
+    object_ids: list[int] = field(default_factory=list)
+    categories: list[str] = field(default_factory=list)
+    groups: list[str | None] = field(default_factory=list)
+    box_source: list[str] = field(default_factory=list)
+    boxes: list[np.ndarray] = field(default_factory=list)
+    gt: list[np.ndarray] = field(default_factory=list)
+    corners: list[np.ndarray] = field(default_factory=list)  # per image: (S, N, 8, 3)
+    confidence: list[np.ndarray] = field(default_factory=list)  # per image: (S, N)
+    seconds: float = 0.0
+
+    def finish(self) -> Predictions:
+        seeds = self.setting.effective_seeds
+        S = len(seeds)
+        return Predictions(
+            setting=self.setting,
+            seeds=seeds,
+            image_ids=np.array(self.image_ids, dtype=np.int64),
+            object_ids=np.array(self.object_ids, dtype=np.int64),
+            categories=self.categories,
+            groups=self.groups,
+            box_source=self.box_source,
+            prompt_boxes=np.concatenate(self.boxes, axis=0) if self.boxes else np.zeros((0, 4)),
+            gt_corners=np.concatenate(self.gt, axis=0) if self.gt else np.zeros((0, 8, 3)),
+            corners=np.concatenate(self.corners, axis=1) if self.corners else np.zeros((S, 0, 8, 3)),
+            confidence=np.concatenate(self.confidence, axis=1) if self.confidence else np.zeros((S, 0)),
+            seconds=self.seconds,
+        )
+
+
+@contextmanager
+def progress_bar(total: int, description: str) -> Iterator:
+    """A callable ``advance(n=1)`` drawing a rich progress bar on stderr when it is a TTY (a no-op otherwise)."""
+    if not sys.stderr.isatty():
+        yield lambda n=1: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda n=1: bar.advance(task, n)
+
+
+def run_settings(
+    dataset: Omni3DDataset, settings: Sequence[Setting], limit: int | None = None, description: str = "eval"
+) -> dict[str, Predictions]:
+    """Run every setting on the first ``limit`` images (all when None) of ``dataset``; results by setting name.
+
+    Images without evaluated objects are skipped. Each image's context (and so its cached features) lives
+    only while that image is processed.
+    """
+    names = [s.name for s in settings]
+    if len(set(names)) != len(names):
+        raise ValueError(f"setting names must be unique, got {names}")
+    images = dataset.images if limit is None else dataset.images[:limit]
+    acc = {s.name: _Accumulator(s) for s in settings}
+    with progress_bar(len(images), description) as advance:
+        for record in images:
+            ctx = ImageContext.from_record(record)
+            if ctx.objects:
+                for setting in settings:
+                    _run_one(ctx, setting, acc[setting.name])
+            advance()
+    return {name: a.finish() for name, a in acc.items()}
+
+
+def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
+    seeds = setting.effective_seeds
+    image_id = ctx.record.id
+    corners, confidence = [], []
+    start = time.perf_counter()
+    for seed in seeds:
+        boxes, depths = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0))
+        out = setting.method.predict(ctx, boxes, depths, sampler_seed(seed, image_id))
+        corners.append(out.corners)
+        confidence.append(out.confidence)
+    acc.seconds += time.perf_counter() - start
+    acc.corners.append(np.stack(corners))
+    acc.confidence.append(np.stack(confidence))
+    acc.gt.append(ctx.gt_corners)
+    acc.boxes.append(ctx.boxes)
+    acc.image_ids += [image_id] * len(ctx.objects)
+    acc.object_ids += [obj.id for obj in ctx.objects]
+    acc.categories += [obj.category for obj in ctx.objects]
+    acc.groups += [obj.group for obj in ctx.objects]
+    acc.box_source += ctx.box_source

@@ -1,0 +1,278 @@
+"""3D box metrics of the paper (Sec. 4 and supplementary): IoU3D, GIoU3D, NHD and the corner Chamfer L1.
+
+Every function takes box corners in the Omni3D vertex order (see :mod:`catfree3d.runtime.geometry`), in metres in
+any common frame, shape (..., 8, 3), and works elementwise over the broadcast leading shape of its two arguments.
+
+IoU and GIoU are exact for arbitrarily rotated boxes. The corners are first fitted by a true box (centre, an
+orthonormal frame, half extents); corners that are not within ``1e-6`` of the box diagonal (plus the input dtype's
+rounding) of a box in Omni3D order, flat boxes and non-finite input are *invalid*: IoU 0 and GIoU -1, never an
+error (a degenerate prediction counts as a miss, as in Omni3D's evaluation). Each pair is computed relative to the
+first box's centre and in units of the pair's size, so boxes far from the origin lose no precision.
+
+The intersection A ∩ B of two boxes is a convex polyhedron whose vertices lie among a fixed set of 48 candidates:
+the ends of the 12 edges of each box clipped to the other box (Liang-Barsky; this covers the corners of one box
+inside the other and every edge crossing a face). Its volume is the sum over the 12 face planes of
+area(face polygon) * distance(interior point, plane) / 3, each face polygon made of the candidates on that plane,
+ordered by angle around their centroid (shoelace area). A face plane of B that coincides with a face plane of A
+with the same normal is dropped so the shared face is counted once. Vectorised over pairs, numpy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from catfree3d.errors import InputError
+from catfree3d.runtime.geometry import BOX_EDGES, CORNER_SIGNS
+
+#: Relative corner tolerance (of the box diagonal) within which corners count as a box.
+BOX_TOLERANCE = 1e-6
+#: Geometric tolerance of the intersection kernel, in units of the pair's largest half diagonal.
+_TOL = 1e-12
+#: Face planes of the two boxes closer than this (same units) are one plane (shared faces counted once).
+_MERGE = 1e-8
+#: Pairs per vectorised chunk (bounds the temporary memory to a few tens of MB).
+_CHUNK = 2048
+
+# Face planes in the order (axis, sign): (x,-) (x,+) (y,-) (y,+) (z,-) (z,+).
+_FACE_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_FACE_SIGN = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
+
+
+def _polygon_candidates() -> np.ndarray:
+    """Index table (12, 32) into the 48 candidate vertices of a pair: those that can lie on each face plane.
+
+    Candidates: [0, 24) the two ends (2 e, 2 e + 1) of edge e of A clipped to B, [24, 48) the same for B clipped
+    to A. Planes 0-5 are A's, 6-11 B's. A vertex of the intersection on a face of A ends the clipped part of an
+    edge of A in that face (8 candidates) or of an edge of B crossing it (24, kept where they lie on the plane).
+    """
+    table = []
+    for own, other in ((0, 24), (24, 0)):
+        for f in range(6):
+            j, s = _FACE_AXIS[f], _FACE_SIGN[f]
+            in_face = [e for e, (p, q) in enumerate(BOX_EDGES) if CORNER_SIGNS[p, j] == s and CORNER_SIGNS[q, j] == s]
+            table.append([own + 2 * e + k for e in in_face for k in (0, 1)] + list(range(other, other + 24)))
+    return np.array(table)
+
+
+_POLY_IDX = _polygon_candidates()
+#: Which candidates of a plane's row lie on it by construction (ends of the box's own edges in that face).
+_OWN = np.arange(32) < 8
+#: The two in-plane coordinates of each face plane, as columns of the (P, 48, 6) frame coordinates.
+_PLANE_COLS = np.array([[(a + 1) % 3 + 3 * box, (a + 2) % 3 + 3 * box] for box in (0, 1) for a in _FACE_AXIS])
+
+
+def _fit_boxes(corners: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fit boxes to corners (P, 8, 3): centre (P, 3), orthonormal axes U (P, 3, 3) (columns), half extents h (P, 3).
+
+    Returns also ``valid`` (P,): finite corners within tolerance of a non-flat box in Omni3D corner order.
+    ``eps`` is the rounding unit of the input dtype.
+    """
+    finite = np.isfinite(corners).all(axis=(-1, -2))
+    pts = np.where(finite[:, None, None], corners, 0.0)
+    center = pts.mean(axis=1)
+    local = pts - center[:, None, :]
+    M = np.einsum("pki,kj->pij", local, CORNER_SIGNS) / 8.0  # columns: axis_j * h_j
+    W, _, Vt = np.linalg.svd(M)
+    U = W @ Vt  # nearest orthogonal matrix (polar factor)
+    half = np.einsum("pij,pij->pj", U, M)
+    refit = np.einsum("pij,pkj->pki", U, CORNER_SIGNS * half[:, None, :])
+    diag = 2.0 * np.linalg.norm(half, axis=-1)
+    tol = BOX_TOLERANCE * diag + 16.0 * eps * np.abs(pts).max(axis=(-1, -2))
+    residual = np.abs(refit - local).max(axis=(-1, -2))
+    flat = half.min(axis=-1) <= 1e-9 * np.abs(half).max(axis=-1)
+    valid = finite & (residual <= tol) & ~flat
+    return center, U, np.abs(half), valid
+
+
+def _planes(center: np.ndarray, U: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward face planes n . x <= d of boxes: normals (P, 6, 3) and offsets (P, 6), face order (axis, sign)."""
+    normals = np.swapaxes(U, -1, -2)[:, _FACE_AXIS] * _FACE_SIGN[:, None]
+    offsets = np.einsum("pfi,pi->pf", normals, center) + half[:, _FACE_AXIS]
+    return normals, offsets
+
+
+def _clip_edges(corners: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Clip the 12 edges of boxes (corners (P, 8, 3)) to other boxes (planes (P, 6, 3), (P, 6)) grown by the tolerance.
+
+    Liang-Barsky: returns the ends of the clipped segments (P, 24, 3) (ends 2 e, 2 e + 1 of edge e) and whether
+    each edge meets the other box (P, 24).
+    """
+    dist = np.einsum("pki,pfi->pkf", corners, normals) - (offsets + _TOL)[:, None, :]  # (P, 8, 6)
+    d0, d1 = dist[:, BOX_EDGES[:, 0]], dist[:, BOX_EDGES[:, 1]]  # (P, 12, 6)
+    slope = d1 - d0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -d0 / slope
+    t_in = np.maximum(np.where(slope < 0, t, -np.inf).max(axis=-1), 0.0)
+    t_out = np.minimum(np.where(slope > 0, t, np.inf).min(axis=-1), 1.0)
+    hit = (t_in <= t_out) & ~((slope == 0) & (d0 > 0)).any(axis=-1)
+    p0, p1 = corners[:, BOX_EDGES[:, 0]], corners[:, BOX_EDGES[:, 1]]
+    ends = p0[:, :, None, :] + np.stack([t_in, t_out], axis=-1)[..., None] * (p1 - p0)[:, :, None, :]
+    n = len(corners)
+    return ends.reshape(n, 24, 3), np.repeat(hit, 2, axis=1)
+
+
+def _intersection_volume(
+    ca: np.ndarray, Ua: np.ndarray, ha: np.ndarray, cb: np.ndarray, Ub: np.ndarray, hb: np.ndarray
+) -> np.ndarray:
+    """Exact volume (P,) of the intersection of box pairs given as (centre, axes, half extents), same units."""
+    corners_a = ca[:, None, :] + np.einsum("pij,pkj->pki", Ua, CORNER_SIGNS * ha[:, None, :])
+    corners_b = cb[:, None, :] + np.einsum("pij,pkj->pki", Ub, CORNER_SIGNS * hb[:, None, :])
+    na, da = _planes(ca, Ua, ha)
+    nb, db = _planes(cb, Ub, hb)
+    # A face plane of B that coincides with one of A (same normal, within _MERGE) would count the shared face
+    # twice: B's plane is dropped, and A's edges are clipped by A's own plane in its place.
+    same = (np.abs(na[:, :, None, :] - nb[:, None, :, :]).max(axis=-1) <= _MERGE) & (
+        np.abs(da[:, :, None] - db[:, None, :]) <= _MERGE
+    )  # (P, f of A, g of B)
+    merged_b = same.any(axis=1)
+    partner = same.argmax(axis=1)  # (P, 6): the plane of A that plane g of B merges into
+    nb_clip = np.where(merged_b[..., None], np.take_along_axis(na, partner[..., None], axis=1), nb)
+    db_clip = np.where(merged_b, np.take_along_axis(da, partner, axis=1), db)
+    ends_a, hit_a = _clip_edges(corners_a, nb_clip, db_clip)
+    ends_b, hit_b = _clip_edges(corners_b, na, da)
+    points = np.concatenate([ends_a, ends_b], axis=1)  # (P, 48, 3)
+    valid = np.concatenate([hit_a, hit_b], axis=1)
+
+    normals = np.concatenate([na, nb], axis=1)  # (P, 12, 3)
+    offsets = np.concatenate([da, db], axis=1)
+    dist = np.matmul(normals, np.swapaxes(points, 1, 2)) - offsets[:, :, None]  # (P, 12, 48)
+    dist = np.take_along_axis(np.abs(dist), np.broadcast_to(_POLY_IDX, (len(ca), 12, 32)), axis=2)
+    # On-plane tolerance: a merged plane of A also collects B's candidates on B's (dropped) twin plane.
+    tol_a = np.where(same.any(axis=2), 4.0 * _MERGE, 2.0 * _TOL)
+    tol = np.concatenate([tol_a, np.full((len(ca), 6), 2.0 * _TOL)], axis=1)
+    active = np.concatenate([np.ones((len(ca), 6), dtype=bool), ~merged_b], axis=1)  # (P, 12)
+    mask = valid[:, _POLY_IDX] & (_OWN | (dist <= tol[..., None])) & active[:, :, None]  # (P, 12, 32)
+
+    # In-plane coordinates of each plane's candidates: two coordinates in the frame of the plane's box.
+    frame = np.concatenate([(points - ca[:, None, :]) @ Ua, (points - cb[:, None, :]) @ Ub], axis=-1)  # (P, 48, 6)
+    frame = np.ascontiguousarray(np.swapaxes(frame, 1, 2))  # (P, 6, 48)
+    x = frame[:, _PLANE_COLS[:, :1], _POLY_IDX]  # (P, 12, 32)
+    y = frame[:, _PLANE_COLS[:, 1:], _POLY_IDX]
+    weight = mask.astype(np.float64)
+    count = weight.sum(axis=-1)
+    weight /= np.maximum(count, 1.0)[..., None]
+    x = x - np.einsum("pfk,pfk->pf", x, weight)[..., None]  # relative to the centroid of the valid candidates
+    y = y - np.einsum("pfk,pfk->pf", y, weight)[..., None]
+    # Pseudo-angle, monotonic in atan2(y, x), in (-2, 2]; invalid points sort last.
+    l1 = np.abs(x) + np.abs(y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        angle = np.where(mask, np.copysign(1.0 - np.where(l1 > 0, x / l1, 1.0), y), 9.0)
+    order = np.argsort(angle, axis=-1)
+    x, y = np.take_along_axis(x, order, axis=2), np.take_along_axis(y, order, axis=2)
+    ms = np.take_along_axis(mask, order, axis=2)
+    x, y = np.where(ms, x, x[..., :1]), np.where(ms, y, y[..., :1])  # pad with the first vertex: closes it
+    twice = (x[..., :-1] * y[..., 1:] - y[..., :-1] * x[..., 1:]).sum(axis=-1)
+    twice += x[..., -1] * y[..., 0] - y[..., -1] * x[..., 0]
+    area = np.where(count >= 3, 0.5 * np.abs(twice), 0.0)  # (P, 12) shoelace
+
+    n_valid = valid.sum(axis=1)
+    interior = (points * valid[..., None]).sum(axis=1) / np.maximum(n_valid, 1)[:, None]
+    height = offsets - np.einsum("pfi,pi->pf", normals, interior)
+    volume = (area * height).sum(axis=1) / 3.0
+    return np.where(n_valid >= 4, np.maximum(volume, 0.0), 0.0)
+
+
+def _eps(x: np.ndarray) -> float:
+    return float(np.finfo(x.dtype).eps) if np.issubdtype(x.dtype, np.floating) else float(np.finfo(np.float64).eps)
+
+
+def _pair_iou(fit_a: tuple, fit_b: tuple) -> np.ndarray:
+    """IoU (P,) of fitted box pairs (centre, U, half, valid), chunked; invalid pairs give 0."""
+    ca, Ua, ha, va = fit_a
+    cb, Ub, hb, vb = fit_b
+    vol_a, vol_b = 8.0 * ha.prod(axis=-1), 8.0 * hb.prod(axis=-1)
+    iou = np.zeros(len(ca))
+    # Only pairs whose bounding spheres overlap can intersect.
+    reach = np.linalg.norm(ha, axis=-1) + np.linalg.norm(hb, axis=-1)
+    todo = np.flatnonzero(va & vb & (np.linalg.norm(cb - ca, axis=-1) < reach))
+    for start in range(0, len(todo), _CHUNK):
+        idx = todo[start : start + _CHUNK]
+        scale = np.maximum(np.linalg.norm(ha[idx], axis=-1), np.linalg.norm(hb[idx], axis=-1))[:, None]
+        inter = _intersection_volume(
+            np.zeros((len(idx), 3)), Ua[idx], ha[idx] / scale, (cb[idx] - ca[idx]) / scale, Ub[idx], hb[idx] / scale
+        ) * scale[:, 0] ** 3
+        union = vol_a[idx] + vol_b[idx] - inter
+        iou[idx] = np.clip(inter / union, 0.0, 1.0)
+    return iou
+
+
+def _as_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[int, ...], float]:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape[-2:] != (8, 3) or b.shape[-2:] != (8, 3):
+        raise InputError(f"box corners must have shape (..., 8, 3), got {a.shape} and {b.shape}")
+    eps = max(_eps(a), _eps(b))
+    lead = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    a = np.broadcast_to(a, lead + (8, 3)).reshape(-1, 8, 3).astype(np.float64)
+    b = np.broadcast_to(b, lead + (8, 3)).reshape(-1, 8, 3).astype(np.float64)
+    return a, b, lead, eps
+
+
+def iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Exact 3D IoU (...) of boxes with corners a, b (..., 8, 3) in metres; 0 where either box is invalid."""
+    a, b, lead, eps = _as_pairs(a, b)
+    return _pair_iou(_fit_boxes(a, eps), _fit_boxes(b, eps)).reshape(lead)
+
+
+def pairwise_iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix (N, M) between boxes a (N, 8, 3) and b (M, 8, 3) (corners in metres); each box is fitted once."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.ndim != 3 or b.ndim != 3 or a.shape[1:] != (8, 3) or b.shape[1:] != (8, 3):
+        raise InputError(f"pairwise_iou_3d takes (N, 8, 3) and (M, 8, 3) corners, got {a.shape} and {b.shape}")
+    eps = max(_eps(a), _eps(b))
+    fa = _fit_boxes(a.astype(np.float64), eps)
+    fb = _fit_boxes(b.astype(np.float64), eps)
+    ia, ib = np.repeat(np.arange(len(a)), len(b)), np.tile(np.arange(len(b)), len(a))
+    iou = _pair_iou(tuple(x[ia] for x in fa), tuple(x[ib] for x in fb))
+    return iou.reshape(len(a), len(b))
+
+
+def giou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Generalised 3D IoU (...) in [-1, 1]: IoU - (V_hull - V_union) / V_hull, V_hull = hull of the 16 corners.
+
+    a, b: corners (..., 8, 3) in metres; -1 where either box is invalid (see the module docstring).
+    """
+    from scipy.spatial import ConvexHull  # noqa: PLC0415 - scipy only for GIoU (eval extra)
+
+    a, b, lead, eps = _as_pairs(a, b)
+    fa, fb = _fit_boxes(a, eps), _fit_boxes(b, eps)
+    iou = _pair_iou(fa, fb)
+    (ca, Ua, ha, va), (cb, Ub, hb, vb) = fa, fb
+    giou = np.full(len(a), -1.0)
+    for i in np.flatnonzero(va & vb):
+        scale = max(np.linalg.norm(ha[i]), np.linalg.norm(hb[i]))
+        ka = np.einsum("ij,kj->ki", Ua[i], CORNER_SIGNS * ha[i]) / scale
+        kb = (cb[i] - ca[i]) / scale + np.einsum("ij,kj->ki", Ub[i], CORNER_SIGNS * hb[i]) / scale
+        hull = ConvexHull(np.concatenate([ka, kb])).volume * scale**3
+        vol_a, vol_b = 8.0 * ha[i].prod(), 8.0 * hb[i].prod()
+        union = (vol_a + vol_b) / (1.0 + iou[i])  # V_union = V_a + V_b - I and I = IoU * V_union
+        giou[i] = iou[i] - (hull - union) / hull
+    return giou.reshape(lead)
+
+
+def nhd(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Normalised Hungarian Distance (...): mean corner distance under the optimal one-to-one matching / d_gt.
+
+    pred, gt: corners (..., 8, 3) in metres (any corner order); d_gt is the GT box's space diagonal (its largest
+    corner-to-corner distance). The mean, not the paper equation's sum (design card, section 2). NaN where an input
+    is not finite or the GT box has zero size.
+    """
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 - scipy only for NHD (eval extra)
+
+    pred, gt, lead, _ = _as_pairs(pred, gt)
+    cost = np.linalg.norm(pred[:, :, None, :] - gt[:, None, :, :], axis=-1)  # (P, 8, 8)
+    diag = np.linalg.norm(gt[:, :, None, :] - gt[:, None, :, :], axis=-1).max(axis=(-1, -2))
+    out = np.full(len(pred), np.nan)
+    for i in np.flatnonzero(np.isfinite(cost).all(axis=(-1, -2)) & (diag > 0)):
+        rows, cols = linear_sum_assignment(cost[i])
+        out[i] = cost[i, rows, cols].mean() / diag[i]
+    return out.reshape(lead)
+
+
+def chamfer_l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Corner Chamfer distance (...) with L1 norms (paper supplementary): sum_a min_b |a-b|_1 + sum_b min_a |b-a|_1.
+
+    a (..., K, 3), b (..., L, 3) points in metres (box corners: K = L = 8); result in metres.
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    d = np.abs(a[..., :, None, :] - b[..., None, :, :]).sum(axis=-1)  # (..., K, L)
+    return d.min(axis=-1).sum(axis=-1) + d.min(axis=-2).sum(axis=-1)

@@ -1,0 +1,192 @@
+"""The Python API: Detector3D / Box3D on a tiny random-weight bundle built with the exporter."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from catfree3d.detector import ROUND_DIGITS, Box3D, _box_from_corners, json_ready
+from catfree3d.errors import BundleError, InputError
+from catfree3d.inputs import default_intrinsics
+from catfree3d.runtime.geometry import box_corners, box_to_2d, rotation_6d_to_matrix
+
+
+REPO = Path(__file__).resolve().parents[1]
+#: Sources a tiny bundle depends on: a change to any of them rebuilds the cached bundle.
+BUNDLE_SOURCES = sorted([*(REPO / "export").glob("*.py"), *(REPO / "runtime").glob("*.py"), REPO / "models_spec" / "spec.json"])
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(request: pytest.FixtureRequest) -> Path:
+    """A bundle of a tiny random-weight model (pretrained backbone, 1-stage d=32 head) made by the exporter.
+
+    Exporting takes ~45 s on one loaded core, so the bundle is kept in pytest's cache folder under the sha256 of
+    the exporter, runtime and spec sources and rebuilt when any of them changes. Skips without torch.
+    """
+    pytest.importorskip("torch")
+    import hashlib
+
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in BUNDLE_SOURCES)).hexdigest()[:16]
+    out = Path(request.config.cache.mkdir(f"catfree3d_tiny_bundle_{digest}")) / "bundle"
+    if not (out / "manifest.json").is_file():
+        import torch
+
+        from catfree3d.export.model import CatFree3D, ModelConfig
+        from catfree3d.export.onnx_export import export_bundle
+
+        torch.manual_seed(0)
+        model = CatFree3D(ModelConfig(d_model=32, attn_dim=16, attn_heads=2, stages=1, roi_channels=8))
+        export_bundle(model, out, {"sha256": digest * 4, "file": "tiny-random.pt"})
+    return out
+
+
+K = np.array([[400.0, 0.0, 160.0], [0.0, 400.0, 120.0], [0.0, 0.0, 1.0]])
+BOXES = np.array([[40.0, 50.0, 120.0, 170.0], [150.0, 80.0, 300.0, 200.0], [10.0, 10.0, 30.0, 40.0]])
+DEPTHS = np.array([3.0, 5.5, 8.0])
+
+
+@pytest.fixture(scope="module")
+def image() -> np.ndarray:
+    rng = np.random.default_rng(3)
+    return rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def detector(tiny_bundle: Path):  # noqa: ANN201, F811
+    from catfree3d import Detector3D
+
+    return Detector3D(tiny_bundle)
+
+
+def _dicts(boxes: list[Box3D]) -> str:
+    return json.dumps([b.to_dict() for b in boxes])
+
+
+# ------------------------------------------------------------------------------------------- no model needed
+
+
+def test_import_catfree3d_is_lazy() -> None:
+    code = "import sys, catfree3d; print(any(m in sys.modules for m in ('catfree3d.detector', 'onnxruntime', 'cv2')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+    code = "import catfree3d; print(catfree3d.Box3D.__name__, catfree3d.Detector3D.__name__)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split() == [
+        "Box3D", "Detector3D"
+    ]
+
+
+def test_box_from_corners_inverts_box_corners() -> None:
+    rng = np.random.default_rng(0)
+    center = rng.normal(size=(20, 3)) + [0, 0, 5]
+    dims = rng.uniform(0.1, 3.0, size=(20, 3))
+    R = rotation_6d_to_matrix(rng.normal(size=(20, 6)))
+    c, d, r = _box_from_corners(box_corners(center, dims, R))
+    np.testing.assert_allclose(c, center, atol=1e-12)
+    np.testing.assert_allclose(d, dims, atol=1e-12)
+    np.testing.assert_allclose(r, R, atol=1e-12)
+
+
+def test_json_ready_rounds_and_maps_non_finite() -> None:
+    assert json_ready(np.array([1.23456789, -1e-9, np.nan, np.inf])) == [round(1.23456789, ROUND_DIGITS), 0.0, None, None]
+    assert json.dumps(json_ready(-1e-12)) == "0.0"  # never "-0.0"
+
+
+# ----------------------------------------------------------------------------------------------- with a model
+
+
+def test_predict_returns_consistent_boxes_in_input_order(detector, image: np.ndarray) -> None:  # noqa: ANN001
+    boxes = detector.predict(image, BOXES, DEPTHS, K, labels=["a", None, {"k": 1}])
+    assert len(boxes) == 3
+    for box, xyxy, z, label in zip(boxes, BOXES, DEPTHS, ["a", None, {"k": 1}]):
+        assert box.bbox2D.tolist() == xyxy.tolist() and box.depth == z and box.label == label
+        assert box.center_cam[2] == pytest.approx(z)
+        np.testing.assert_allclose(box.bbox3D_cam, box_corners(box.center_cam, box.dimensions, box.R_cam), atol=1e-9)
+        np.testing.assert_allclose(box.R_cam @ box.R_cam.T, np.eye(3), atol=1e-9)
+        assert np.linalg.det(box.R_cam) == pytest.approx(1.0)
+        np.testing.assert_allclose(box.bbox2D_proj, box_to_2d(box.bbox3D_cam, K, (320, 240))[0], atol=1e-9)
+        assert np.all(box.dimensions > 0) and box.confidence > 0 and box.proposals is None
+        with pytest.raises(ValueError):
+            box.center_cam[0] = 1.0  # read-only
+    doc = json.loads(json.dumps(boxes[0].to_dict()))
+    assert list(doc) == ["label", "bbox2D", "depth", "center_cam", "dimensions", "R_cam", "bbox3D_cam",
+                         "bbox2D_proj", "confidence"]
+    assert np.array(doc["bbox3D_cam"]).shape == (8, 3) and np.array(doc["R_cam"]).shape == (3, 3)
+
+
+def test_same_seed_same_result_other_seed_other_result(detector, image: np.ndarray) -> None:  # noqa: ANN001
+    a = _dicts(detector.predict(image, BOXES, DEPTHS, K, seed=7))
+    assert _dicts(detector.predict(image, BOXES, DEPTHS, K, seed=7)) == a
+    assert _dicts(detector.predict(image, BOXES, DEPTHS, K, seed=8)) != a
+
+
+def test_path_array_scalar_depth_and_default_K(detector, image: np.ndarray, tmp_path: Path) -> None:  # noqa: ANN001
+    cv2.imwrite(str(tmp_path / "im.png"), image[:, :, ::-1])
+    from_path = detector.predict(tmp_path / "im.png", BOXES.tolist(), 4.0)
+    from_array = detector.predict(image, BOXES, np.full(3, 4.0), default_intrinsics((320, 240)))
+    assert _dicts(from_path) == _dicts(from_array)
+    assert detector.predict(image, np.zeros((0, 4)), 1.0, K) == []
+
+
+def test_proposals(detector, image: np.ndarray) -> None:  # noqa: ANN001
+    boxes = detector.predict(image, BOXES, DEPTHS, K, samples=6, return_proposals=True)
+    for box in boxes:
+        assert box.proposals is not None and len(box.proposals) == 6
+        best = max(box.proposals, key=lambda p: p.confidence)  # the box is its most confident proposal
+        assert best.confidence == pytest.approx(box.confidence)
+        np.testing.assert_allclose(best.bbox3D_cam, box.bbox3D_cam, atol=1e-9)
+        np.testing.assert_allclose(best.center_cam, box.center_cam, atol=1e-9)
+        np.testing.assert_allclose(best.dimensions, box.dimensions, atol=1e-9)
+        np.testing.assert_allclose(best.R_cam, box.R_cam, atol=1e-9)
+        assert len(box.to_dict()["proposals"]) == 6
+
+
+def test_threads_give_the_sequential_results(detector, image: np.ndarray) -> None:  # noqa: ANN001
+    jobs = [(BOXES[i % 3 : i % 3 + 1 + i % 2], DEPTHS[i % 3 : i % 3 + 1 + i % 2] * (1 + i / 10), i) for i in range(8)]
+    sequential = [_dicts(detector.predict(image, b, z, K, seed=s)) for b, z, s in jobs]
+    results: list[str | None] = [None] * len(jobs)
+
+    def work(i: int) -> None:
+        b, z, s = jobs[i]
+        results[i] = _dicts(detector.predict(image, b, z, K, seed=s))
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert results == sequential
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(boxes=[[10, 10, 5, 20]]), r"boxes: box 0: x2 \(5\.0\) <= x1 \(10\.0\)"),
+        (dict(depth=[1.0, 0.0, 2.0]), r"depth: box 1: depth must be finite and > 0"),
+        (dict(K=[[0, 0, 160], [0, 400, 120], [0, 0, 1]]), r"K: singular intrinsics matrix"),
+        (dict(labels=["a"]), r"labels: expected one label per box \(3\)"),
+        (dict(samples=0), r"samples: must be an integer >= 1"),
+        (dict(seed=-1), r"seed: must be an integer >= 0"),
+    ],
+)
+def test_bad_input(detector, image: np.ndarray, kwargs: dict, message: str) -> None:  # noqa: ANN001
+    args = dict(boxes=BOXES, depth=DEPTHS, K=K)
+    args.update({k: v for k, v in kwargs.items() if k in args})
+    extra = {k: v for k, v in kwargs.items() if k not in args}
+    with pytest.raises(InputError, match=message):
+        detector.predict(image, args["boxes"], args["depth"], args["K"], **extra)
+
+
+def test_bad_bundle_and_provider(tiny_bundle: Path, tmp_path: Path) -> None:  # noqa: F811
+    from catfree3d import Detector3D
+
+    with pytest.raises(BundleError, match="not found"):
+        Detector3D(tmp_path / "none")
+    with pytest.raises(InputError, match="'NoSuchExecutionProvider' is not available"):
+        Detector3D(tiny_bundle, providers=["NoSuchExecutionProvider"])

@@ -1,0 +1,205 @@
+"""Tests of the evaluation suite (catfree3d.evaluation, `catfree3d eval`)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from catfree3d.data import load_omni3d
+from catfree3d.evaluation.evaluate import EvalConfig, run_eval
+from catfree3d.evaluation.methods import GroundTruthMethod, UnprojectionMethod
+from catfree3d.evaluation.noise import MIN_BOX_PX, BoxNoise, perturb_boxes
+from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.evaluation.runner import Setting, run_settings
+from catfree3d.evaluation.scores import average_precision, score, summarize
+from catfree3d.runtime.geometry import box_corners, box_to_2d
+
+W, H = 640, 480
+K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _annotation(aid: int, image_id: int, category_id: int, center, dims, R, tight: bool = False) -> dict:
+    center, dims = np.asarray(center, float), np.asarray(dims, float)
+    corners = box_corners(center, dims, R)
+    proj, trunc = box_to_2d(corners, K, np.array([W, H], float))
+    return {
+        "id": aid, "image_id": image_id, "category_id": category_id, "valid3D": True,
+        "bbox2D_tight": (proj + [2, 2, -2, -2]).tolist() if tight else [-1, -1, -1, -1],
+        "bbox2D_proj": proj.tolist(), "bbox2D_trunc": trunc.tolist(), "bbox3D_cam": corners.tolist(),
+        "center_cam": center.tolist(), "dimensions": dims.tolist(), "R_cam": np.asarray(R).tolist(),
+        "depth": float(center[2]), "visibility": 1.0, "truncation": 0.0, "behind_camera": False,
+    }
+
+
+def _write_set(root: Path, annotations_per_image: list[list[dict]]) -> Path:
+    """An Omni3D-format JSON with grey 640x480 images; categories chair (seen) and lamp (novel)."""
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    images = []
+    for i in range(len(annotations_per_image)):
+        cv2.imwrite(str(root / "images" / f"{i}.png"), np.full((H, W, 3), 90 + 20 * i, np.uint8))
+        images.append({"id": i, "file_path": f"images/{i}.png", "width": W, "height": H, "K": K.tolist()})
+    payload = {
+        "info": {}, "images": images,
+        "categories": [{"id": 0, "name": "chair", "group": "seen"}, {"id": 1, "name": "lamp", "group": "novel"}],
+        "annotations": [a for anns in annotations_per_image for a in anns],
+    }
+    path = root / "test.json"
+    path.write_text(json.dumps(payload))
+    return path
+
+
+@pytest.fixture
+def tiny_set(tmp_path: Path) -> Path:
+    """Three images, five objects of a seen and a novel category, arbitrary rotations, one with a tight box."""
+    return _write_set(tmp_path, [
+        [_annotation(0, 0, 0, [0.0, 0.2, 5.0], [1.0, 2.0, 3.0], np.eye(3)),
+         _annotation(1, 0, 1, [1.2, -0.3, 7.0], [0.5, 0.8, 0.6], _rot_y(30), tight=True)],
+        [_annotation(2, 1, 0, [-0.8, 0.4, 4.0], [0.6, 0.9, 0.7], _rot_y(-50))],
+        [_annotation(3, 2, 1, [0.3, 0.1, 6.0], [0.4, 1.5, 0.4], _rot_y(80)),
+         _annotation(4, 2, 0, [-1.5, 0.5, 9.0], [1.0, 1.0, 2.0], _rot_y(10))],
+    ])
+
+
+@pytest.fixture
+def hand_scene(tmp_path: Path) -> Path:
+    """One axis-aligned [w, h, l] = [1, 2, 3] m box centred on the optical axis at z = 5 m, prompt = its projection."""
+    return _write_set(tmp_path, [[_annotation(0, 0, 0, [0.0, 0.0, 5.0], [1.0, 2.0, 3.0], np.eye(3))]])
+
+
+def test_gt_method_scores_perfectly(tiny_set: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = run_eval(EvalConfig(data=tiny_set, out=out, method="gt", seeds=3))
+    for group in ("all", "seen", "novel"):
+        assert result["average"][group]["iou3d"] == pytest.approx(1.0, abs=1e-9)
+        assert result["average"][group]["nhd"] == pytest.approx(0.0, abs=1e-9)
+        assert result["average"][group]["giou3d"] == pytest.approx(1.0, abs=1e-9)
+    assert result["ap3d"]["mean"] == pytest.approx(1.0)
+    assert result["n_objects"] == 5 and result["box_sources"] == {"proj_clipped": 4, "tight": 1}
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["results"][0]["per_category"]["lamp"]["group"] == "novel"
+    report = (out / "report.md").read_text()
+    assert "| seen | 1 |" in report and "bbox2D_tight: 1" in report
+    for name in ("per_category.png", "histograms.png", "gallery.png"):
+        assert cv2.imread(str(out / name)) is not None
+
+
+def test_unprojection_matches_hand_computed_values(hand_scene: Path) -> None:
+    # The tight 2D box is set by the front face (z = 4.5 m): back-projected at z = 5 m the box grows by 5 / 4.5 in
+    # x and y, keeps the GT z-extent 1 m and still contains the GT box, so IoU = (4.5 / 5)^2 = 0.81. Corners move
+    # by ((3.3333 - 3) / 2, (2.2222 - 2) / 2, 0) = 0.2003 m; the GT diagonal is sqrt(14): NHD = 0.053535.
+    dataset = load_omni3d(hand_scene)
+    pred = run_settings(dataset, [Setting("u", UnprojectionMethod(), (0,))])["u"]
+    s = score(pred)
+    assert s.iou3d[0, 0] == pytest.approx(0.81, abs=1e-9)
+    assert s.nhd[0, 0] == pytest.approx(np.hypot(1 / 6, 1 / 9) / np.sqrt(14), abs=1e-9)
+    assert s.nhd[0, 0] == pytest.approx(0.053535, abs=1e-6)
+    # Camera-aligned orientation, depth kept.
+    corners = pred.corners[0, 0]
+    assert np.allclose(corners.mean(axis=0), [0.0, 0.0, 5.0])
+    assert np.allclose(corners[:, 2].min(), 4.5) and np.allclose(corners[:, 2].max(), 5.5)
+
+
+def test_unprojection_z_extent_is_the_gt_boxs_extent_along_z(tiny_set: Path) -> None:
+    ctx = ImageContext.from_record(load_omni3d(tiny_set).images[2])
+    out = UnprojectionMethod().predict(ctx, ctx.boxes, ctx.depths, seed=0)
+    z_pred = np.ptp(out.corners[..., 2], axis=-1)
+    z_gt = np.ptp(ctx.gt_corners[..., 2], axis=-1)
+    assert np.allclose(z_pred, z_gt)
+    # x extent = 2D width * z / fx
+    assert np.allclose(np.ptp(out.corners[..., 0], axis=-1), (ctx.boxes[:, 2] - ctx.boxes[:, 0]) * ctx.depths / 500)
+
+
+def test_box_noise_follows_the_papers_equations() -> None:
+    # w' = w + N(0, s^2), x' = x + N(0, t^2 w) in normalised image units (w = 0.25 W, h = 0.5 H here).
+    n, s, t = 40000, 0.05, 0.1
+    box = np.array([[160.0, 120.0, 320.0, 360.0]])  # centre (240, 240), w = 160 px = 0.25 W, h = 240 px = 0.5 H
+    noisy = perturb_boxes(np.repeat(box, n, axis=0), (W, H), BoxNoise(s, t), np.random.default_rng(0))
+    dw = (noisy[:, 2] - noisy[:, 0] - 160.0) / W
+    dh = (noisy[:, 3] - noisy[:, 1] - 240.0) / H
+    dx = ((noisy[:, 0] + noisy[:, 2]) / 2 - 240.0) / W
+    dy = ((noisy[:, 1] + noisy[:, 3]) / 2 - 240.0) / H
+    for d, std in ((dw, s), (dh, s), (dx, t * np.sqrt(0.25)), (dy, t * np.sqrt(0.5))):
+        assert abs(d.mean()) < 4 * std / np.sqrt(n)
+        assert d.std() == pytest.approx(std, rel=0.02)
+    assert abs(np.corrcoef(dw, dx)[0, 1]) < 0.02  # scale and translation noise are independent
+
+
+def test_box_noise_is_off_at_zero_and_keeps_boxes_valid() -> None:
+    box = np.array([[100.0, 100.0, 104.0, 104.0]])
+    rng = np.random.default_rng(1)
+    assert np.array_equal(perturb_boxes(box, (W, H), BoxNoise(), rng), box)
+    noisy = perturb_boxes(np.repeat(box, 1000, axis=0), (W, H), BoxNoise(0.1, 0.0), rng)
+    assert np.all(noisy[:, 2] - noisy[:, 0] >= MIN_BOX_PX - 1e-9)
+    with pytest.raises(ValueError):
+        BoxNoise(-0.1, 0.0)
+
+
+def test_noisy_prompts_are_shared_across_methods_and_change_with_the_seed(tiny_set: Path) -> None:
+    dataset = load_omni3d(tiny_set)
+    noise = BoxNoise(0.05, 0.05)
+    settings = [Setting("u", UnprojectionMethod(), (0, 1), noise), Setting("u2", UnprojectionMethod(), (0, 1), noise)]
+    preds = run_settings(dataset, settings)
+    assert np.array_equal(preds["u"].corners, preds["u2"].corners)
+    assert not np.allclose(preds["u"].corners[0], preds["u"].corners[1])
+    clean = run_settings(dataset, [Setting("c", UnprojectionMethod(), (0, 1))])["c"]
+    assert clean.corners.shape[0] == 1  # a deterministic method on clean prompts runs one seed
+
+
+def test_summary_averages_over_categories_not_objects(tiny_set: Path) -> None:
+    pred = run_settings(load_omni3d(tiny_set), [Setting("gt", GroundTruthMethod(), (0,))])["gt"]
+    s = score(pred)
+    s.iou3d[:] = np.where(np.array(pred.categories) == "chair", 0.2, 0.8)[None]  # 3 chairs, 2 lamps
+    summary = summarize(pred, s, with_ap=False)
+    assert summary["average"]["all"]["iou3d"] == pytest.approx(0.5)  # not (3 * 0.2 + 2 * 0.8) / 5
+    assert summary["average"]["seen"]["iou3d"] == pytest.approx(0.2)
+    assert summary["average"]["novel"]["iou3d"] == pytest.approx(0.8)
+
+
+def test_randomness_table_reports_spread_over_seeds(tiny_set: Path) -> None:
+    pred = run_settings(load_omni3d(tiny_set), [Setting("n", UnprojectionMethod(), (0, 1, 2), BoxNoise(0.1, 0.1))])["n"]
+    s = score(pred, with_giou=False)
+    summary = summarize(pred, s, with_ap=False)
+    r = summary["randomness"]["iou3d"]
+    assert r["min"] < r["mean"] < r["max"] and r["std"] > 0
+    per_seed = [np.mean([s.iou3d[k, np.array(pred.categories) == c].mean() for c in ("chair", "lamp")]) for k in range(3)]
+    assert r["mean"] == pytest.approx(np.mean(per_seed)) and r["std"] == pytest.approx(np.std(per_seed))
+
+
+def test_average_precision_of_ranked_detections() -> None:
+    # Two GT boxes; detections ranked TP, FP, TP: precision at recall 0.5 is 1, at recall 1 it is 2/3.
+    ap = average_precision(np.array([0.9, 0.8, 0.7]), np.array([True, False, True]), 2)
+    expected = (51 * 1.0 + 50 * (2 / 3)) / 101
+    assert ap == pytest.approx(expected)
+    assert average_precision(np.array([0.9]), np.array([False]), 1) == 0.0
+
+
+def test_cli_reports_bad_input_in_one_line(tiny_set: Path, tmp_path: Path) -> None:
+    cmd = [sys.executable, "-c", "from catfree3d.cli import main; main()", "eval", "--data", str(tiny_set),
+           "--method", "gt", "--box-noise", "0.1", "--out", str(tmp_path / "o")]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 2
+    assert res.stderr.strip().startswith("error: --box-noise") and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_cli_gt_run_prints_a_json_summary(tiny_set: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from catfree3d.cli import app
+
+    res = CliRunner().invoke(app, ["eval", "--data", str(tiny_set), "--method", "unprojection", "--seeds", "2",
+                                   "--limit", "2", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["n_images"] == 2 and summary["n_objects"] == 3
+    assert 0.0 < summary["average"]["all"]["iou3d"] < 1.0

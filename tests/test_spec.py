@@ -1,0 +1,119 @@
+"""The graph contract: the shipped template loads, and invalid specs fail with the file and field named."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from catfree3d.models_spec import GRAPH_NAMES, SpecError, TensorSpec, load_spec, parse_spec, template_dict
+
+
+def _trained() -> dict:
+    data = template_dict()
+    T = data["diffusion"]["T"]
+    data["diffusion"]["alphas_cumprod"] = [1.0 - (t + 1) / (T + 1) for t in range(T)]
+    data["dims"]["D"] = 64
+    return data
+
+
+def test_template_loads_with_the_documented_contract():
+    spec = load_spec()
+    assert tuple(spec.graphs) == GRAPH_NAMES
+    assert spec.graphs["denoise_step"].output_names == ("x0", "mu")
+    assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
+    assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 11
+    assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
+    assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None}
+
+
+def test_template_is_not_a_bundle_spec():
+    with pytest.raises(SpecError, match=r"spec.json: diffusion.alphas_cumprod: missing"):
+        load_spec(trained=True)
+
+
+def test_trained_spec_round_trips_through_json(tmp_path):
+    spec = parse_spec(_trained(), trained=True)
+    path = tmp_path / "spec.json"
+    path.write_text(spec.to_json())
+    again = load_spec(path, trained=True)
+    assert again.dims == {"D": 64}
+    assert again.diffusion.alphas_cumprod == spec.diffusion.alphas_cumprod
+
+
+def test_shapes_resolve_symbols_and_strides():
+    spec = parse_spec(_trained(), trained=True)
+    sizes = spec.sizes(H=96, W=160, N=2, P=37)
+    assert spec.graphs["backbone"].outputs[0].resolve(sizes) == (1, 40, 12, 20)
+    assert spec.graphs["prompt_encoder"].outputs[0].resolve(sizes) == (2, 64)
+    assert spec.graphs["denoise_step"].inputs[0].resolve(sizes) == (2, 37, 11)
+    with pytest.raises(ValueError, match="not a multiple of 8"):
+        TensorSpec("feat8", "float32", (1, 40, "H/8")).resolve({"H": 100})
+
+
+def _set(data: dict, path: str, value) -> dict:
+    *parents, last = path.split(".")
+    node = data
+    for key in parents:
+        node = node[int(key)] if isinstance(node, list) else node[key]
+    node[last] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        ("format_version", 2, r"format_version: this catfree3d reads format 1"),
+        ("image.stride", 0, r"image.stride: must be >= 1"),
+        ("image.normalize_std", 0.0, r"image.normalize_std: must be > 0"),
+        ("box_params.max_dims", [1.0, 2.0], r"box_params.max_dims: expected a number or 3 numbers"),
+        ("box_params.scale", "2", r"box_params.scale: expected a finite number"),
+        ("diffusion.alphas_cumprod", [0.5, 0.4], r"diffusion.alphas_cumprod: expected a list of T=1000 numbers"),
+        ("diffusion.prediction", "eps", r"diffusion.prediction: expected one of x0"),
+        ("sampling.steps", 1001, r"sampling.steps: must be <= 1000"),
+        ("sampling.eta", -0.1, r"sampling.eta: must be >= 0"),
+        ("dims.D", None, r"dims.D: missing"),
+        ("parity.corners_m", 0, r"parity.corners_m: must be > 0"),
+    ],
+)
+def test_invalid_fields_are_named(path, value, message):
+    with pytest.raises(SpecError, match=r"^spec.json: " + message):
+        parse_spec(_set(_trained(), path, value), trained=True)
+
+
+def test_schedule_table_must_not_increase():
+    data = _trained()
+    data["diffusion"]["alphas_cumprod"][10] = 0.9999
+    with pytest.raises(SpecError, match="diffusion.alphas_cumprod: values must not increase"):
+        parse_spec(data, trained=True)
+
+
+def test_graph_structure_errors():
+    data = _trained()
+    del data["graphs"]["denoise_step"]
+    with pytest.raises(SpecError, match=r"graphs: expected exactly backbone, prompt_encoder, denoise_step"):
+        parse_spec(data)
+    data = _trained()
+    data["graphs"]["denoise_step"]["inputs"][3]["shape"] = ["N", 8]
+    with pytest.raises(SpecError, match=r"tensor 'prompt' differs from its twin"):
+        parse_spec(data)
+    data = _trained()
+    data["graphs"]["backbone"]["inputs"][0]["shape"] = [1, 3, "h", "W"]
+    with pytest.raises(SpecError, match=r"graphs.backbone.inputs\[0\].shape: 'h' is neither"):
+        parse_spec(data)
+    data = _trained()
+    data["graphs"]["backbone"]["outputs"][0]["dtype"] = "float16"
+    with pytest.raises(SpecError, match=r"graphs.backbone.outputs\[0\].dtype: expected one of float32"):
+        parse_spec(data)
+
+
+def test_unreadable_file_is_named(tmp_path):
+    path = tmp_path / "broken.json"
+    path.write_text("{not json")
+    with pytest.raises(SpecError, match=r"^broken.json: not readable JSON"):
+        load_spec(path)
+    with pytest.raises(SpecError, match=r"^missing.json: file not found"):
+        load_spec(tmp_path / "missing.json")
+    path.write_text(json.dumps([1, 2]))
+    with pytest.raises(SpecError, match=r"^broken.json: \(top level\): expected a JSON object"):
+        load_spec(path)
