@@ -27,6 +27,9 @@ class TrainConfig:
     Augmentation (per image / per step, drawn from the step's generator): mirror with probability 0.5 when
     ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.evaluation.noise) with
     sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``; depth times exp(N(0, depth_noise^2)).
+    ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
+    same mu gradient, but the box term weighted by eta_i / mean(eta) (detached), so the box gradient does not
+    shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).
     """
 
     data: str = ""
@@ -49,6 +52,7 @@ class TrainConfig:
     lr_gamma: float = 0.1
     grad_clip: float = 1.0
     lambda_reg: float = 0.05
+    eta_weighting: str = "normalized"
     flip: bool = True
     box_noise_prob: float = 0.5
     box_noise_max: float = 0.05

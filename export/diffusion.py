@@ -101,20 +101,29 @@ def training_loss(
     scale: float,
     min_dim: float,
     lambda_reg: float,
+    normalize_weights: bool = True,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss, averaged over the head's stages: mean_i eta_i chamfer_i / diag + lambda_reg mean_i mu_i.
 
     outputs: each stage's x0 (N,P,11); mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m;
     depth (N,) the prompt depth (m) the predictions are decoded at; K (N,3,3); image_size (N,2) (W, H).
     The Chamfer L1 of the 8 corners (paper supplementary) is divided by the GT box's space diagonal, so objects
-    of every size weigh alike. Returns the loss and floats for the log (last stage's mean chamfer/diag, mean mu).
+    of every size weigh alike. With ``normalize_weights`` the box term uses the weights eta_i / mean(eta)
+    (detached) and mu learns from eta_i * chamfer_i with the chamfer detached: mu has the paper's gradient (optimum
+    log(chamfer / lambda_reg)), the boxes keep the paper's relative weighting, but their gradient scale no longer
+    collapses by exp(-mu) ~ 1/100 once mu has grown (which stalls Adam for ~1/(1-beta2) steps).
+    Returns the loss and floats for the log (last stage's mean chamfer/diag, mean mu).
     """
     diag = (gt_corners[:, 6] - gt_corners[:, 0]).norm(dim=-1)  # v0 -> v6 is a space diagonal
     eta = torch.exp(-mu)
-    recon = []
-    for x0 in outputs:
-        corners = decode_corners(x0, depth, K, image_size, max_dims, scale, min_dim)
-        err = chamfer_l1(corners, gt_corners[:, None]) / diag[:, None]
-        recon.append((eta * err).mean())
-    loss = torch.stack(recon).mean() + lambda_reg * mu.mean()
+    errs = [chamfer_l1(decode_corners(x0, depth, K, image_size, max_dims, scale, min_dim), gt_corners[:, None])
+            / diag[:, None] for x0 in outputs]
+    err = errs[-1]
+    if normalize_weights:
+        w = (eta / eta.mean()).detach()
+        box_term = torch.stack([(w * e).mean() for e in errs]).mean()
+        mu_term = (eta * torch.stack(errs).mean(dim=0).detach()).mean()
+        loss = box_term + mu_term + lambda_reg * mu.mean()
+    else:
+        loss = torch.stack([(eta * e).mean() for e in errs]).mean() + lambda_reg * mu.mean()
     return loss, {"chamfer": float(err.detach().mean()), "mu": float(mu.detach().mean())}

@@ -77,6 +77,18 @@ def _backbone_runner(threads: int) -> Callable[[np.ndarray], list[np.ndarray]]:
     return lambda image: session.run(None, {"image": image})
 
 
+@lru_cache(maxsize=1)
+def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
+    """The same function with the eager torch backbone (no export cost: for tiny sets)."""
+    backbone = Backbone()
+
+    def run(image: np.ndarray) -> list[np.ndarray]:
+        with torch.inference_mode():
+            return [f.numpy() for f in backbone(torch.from_numpy(image))]
+
+    return run
+
+
 @dataclass
 class FeatureCache:
     """Read side of a built cache: ``load(entries)`` gives batched float32 maps of entries from one bucket."""
@@ -123,9 +135,11 @@ def build_cache(
     flip: bool,
     threads: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    engine: str = "onnx",
 ) -> FeatureCache:
     """The feature cache of ``dataset`` under ``cache_dir`` (built now unless a complete one exists).
 
+    ``engine``: "onnx" (onnxruntime, fast) or "torch" (eager, no export; same features to ~1e-4).
     ``progress(done, total)`` is called after each image. Concurrent callers wait on a lock file.
     """
     root = cache_dir / cache_key(dataset, flip)
@@ -133,11 +147,12 @@ def build_cache(
     with open(cache_dir / f".{root.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not (root / "done").exists():
-            _build(dataset, root, flip, threads, progress)
+            run = _backbone_runner(threads) if engine == "onnx" else _torch_runner()
+            _build(dataset, root, flip, run, progress)
     return open_cache(root)
 
 
-def _build(dataset: Omni3DDataset, root: Path, flip: bool, threads: int,
+def _build(dataset: Omni3DDataset, root: Path, flip: bool, run: Callable[[np.ndarray], list[np.ndarray]],
            progress: Callable[[int, int], None] | None) -> None:
     image_spec = spec().image
     if root.exists():
@@ -163,7 +178,6 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, threads: int,
                           shape=(info["rows"], c, info["H"] // s, info["W"] // s))
                 for s, c in zip(STRIDES, TAP_CHANNELS)
             ]
-        run = _backbone_runner(threads)
         total = len(dataset.images)
         for i, rec in enumerate(dataset.images):
             rgb = read_rgb(rec.file_path)

@@ -151,8 +151,7 @@ def sample_rois(feat: torch.Tensor, grid: torch.Tensor, image_index: torch.Tenso
     full[image_index, slot] = grid
     out = F.grid_sample(feat, full.reshape(b, slots * s, s, 2), mode="bilinear", padding_mode="zeros",
                         align_corners=False)  # (B, C, M*S, S)
-    out = out.reshape(b, c, slots, s * s).permute(0, 2, 3, 1)  # (B, M, S*S, C)
-    return out[image_index, slot]
+    return out.reshape(b, c, slots, s * s)[image_index, :, slot].transpose(1, 2)  # (N, S*S, C)
 
 
 def prompt_features(prompt: torch.Tensor) -> torch.Tensor:

@@ -18,12 +18,15 @@ import contextlib
 import datetime as _dt
 import inspect
 import json
+import logging
 import os
+import pickle
 import platform
 import shutil
 import subprocess
 import sys
 import tempfile
+import warnings
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -158,6 +161,22 @@ def dynamic_shapes(spec: Spec, graph: GraphSpec) -> dict[str, dict[int, Any]]:
     return out
 
 
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Silence the dynamo exporter's known, harmless chatter (torchvision ops it skips, a pytree deprecation, the
+    shared-axis rename note); its progress prints go to stderr, since stdout carries the command's JSON report."""
+    registration = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration.level
+    registration.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(sys.stderr):
+            warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated", category=FutureWarning)
+            warnings.filterwarnings("ignore", message=r"# The axis name: .* will not be used", category=UserWarning)
+            yield
+    finally:
+        registration.setLevel(level)
+
+
 def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: OrderedDict[str, torch.Tensor],
                  metadata: dict[str, str]) -> onnx.ModelProto:
     """Export one wrapper with the dynamo exporter; return the ModelProto with ``metadata`` stamped in."""
@@ -165,7 +184,7 @@ def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: Orde
     if params != list(example):
         raise ValueError(f"{type(wrapper).__name__}.forward takes {params}, the spec's {graph.name} inputs are "
                          f"{list(example)}")
-    with contextlib.redirect_stdout(sys.stderr):  # the exporter prints its progress; stdout carries the report
+    with _quiet_exporter():
         program = torch.onnx.export(
             wrapper.eval(), tuple(example.values()), input_names=list(example),
             output_names=list(graph.output_names), opset_version=OPSET, dynamo=True,
@@ -384,6 +403,7 @@ def quantize_backbone(fp32_path: Path, folder: Path, spec: Spec, images: list[np
             "feature_cosine_vs_fp32": mean_cosine, "holdout_images": len(check)}
 
 
+@torch.no_grad()
 def check_graphs(model: CatFree3D, folder: Path, spec: Spec) -> dict[str, float]:
     """Every graph's outputs under onnxruntime against torch at :data:`GRAPH_CHECK_SIZES`; ParityError beyond
     ``graph_atol + graph_rtol * |torch|``. Returns the largest absolute error per graph output."""
@@ -491,7 +511,7 @@ def load_checkpoint(path: str | Path) -> tuple[CatFree3D, dict[str, Any]]:
         # load checkpoints you trained or trust.
         checkpoint = torch.load(path, map_location="cpu", weights_only=False)
         model = CatFree3D.from_checkpoint(checkpoint)
-    except (OSError, RuntimeError, KeyError, TypeError, ValueError, EOFError) as exc:
+    except (OSError, RuntimeError, KeyError, TypeError, ValueError, EOFError, pickle.UnpicklingError) as exc:
         raise InputError(f"{path}: not a catfree3d checkpoint ({type(exc).__name__}: {exc})") from None
     return model, checkpoint_record(path, checkpoint)
 

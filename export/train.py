@@ -397,7 +397,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     net = CatFree3D(mcfg)
     trainable = Trainable(net)
     params = [p for p in trainable.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    opt = torch.optim.AdamW(params, lr=tcfg.lr, weight_decay=tcfg.weight_decay, foreach=True)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, tcfg))
     step, metrics, elapsed_before = 0, {}, 0.0
     if checkpoint is not None:
@@ -447,7 +447,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
             outputs, mu = model(batch, x_t, t)
             loss, parts = training_loss(outputs, mu, batch.corners, batch.depth, batch.K, batch.size,
                                         net.denoiser.max_dims, mcfg.scale, spec().box_params.min_dim,
-                                        tcfg.lambda_reg)
+                                        tcfg.lambda_reg, tcfg.eta_weighting == "normalized")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:

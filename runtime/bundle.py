@@ -302,7 +302,8 @@ def create_session(model: str | Path | bytes, providers: Sequence[str], threads:
     options.use_per_session_threads = False
     options.log_severity_level = 3
     try:
-        return ort.InferenceSession(model if isinstance(model, bytes) else str(model), options, providers=list(providers))
+        source = model if isinstance(model, bytes) else str(model)
+        return ort.InferenceSession(source, options, providers=list(providers))
     except Exception as exc:  # noqa: BLE001 - ORT's load errors have several types; report one line
         label = "model bytes" if isinstance(model, bytes) else Path(model).name
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -328,7 +329,7 @@ def check_session(session: ort.InferenceSession, graph: GraphSpec, sizes: Mappin
             if not _type_ok(a.type, e):
                 raise BundleError(f"{file}: {a.name} has type {a.type}, the spec says {e.dtype}")
             if len(a.shape) != len(e.shape):
-                raise BundleError(f"{file}: {a.name} has rank {len(a.shape)}, the spec says {len(e.shape)} {list(e.shape)}")
+                raise BundleError(f"{file}: {a.name} has rank {len(a.shape)}, the spec says {list(e.shape)}")
             for axis, (got, want) in enumerate(zip(a.shape, e.shape)):
                 fixed = want if isinstance(want, int) else sizes.get(want)
                 if fixed is not None and got != fixed:

@@ -50,11 +50,20 @@ def box_corners(center: np.ndarray, dims: np.ndarray, R: np.ndarray) -> np.ndarr
 
 
 def rotation_6d_to_matrix(d6: np.ndarray) -> np.ndarray:
-    """Gram-Schmidt decode of the 6D rotation (..., 6) (first two rows of R) into R (..., 3, 3), rows b1, b2, b1 x b2."""
+    """Gram-Schmidt decode of the 6D rotation (..., 6) (first two rows of R) into R (..., 3, 3), rows b1, b2, b1 x b2.
+
+    Degenerate input still gives a proper rotation: a1 = 0 takes b1 = x, and a2 parallel to a1 (within 1e-9 of
+    its length) takes the unit axis least aligned with b1 in place of a2.
+    """
     d6 = np.asarray(d6, dtype=np.float64)
     a1, a2 = d6[..., :3], d6[..., 3:6]
-    b1 = _normalize(a1)
-    b2 = _normalize(a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1)
+    n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
+    b1 = np.where(n1 > 1e-150, a1 / np.where(n1 > 1e-150, n1, 1.0), np.array([1.0, 0.0, 0.0]))
+    u2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+    spare = np.eye(3)[np.argmin(np.abs(b1), axis=-1)]
+    spare = spare - np.sum(b1 * spare, axis=-1, keepdims=True) * b1
+    degenerate = np.linalg.norm(u2, axis=-1, keepdims=True) <= 1e-9 * np.linalg.norm(a2, axis=-1, keepdims=True)
+    b2 = _normalize(np.where(degenerate, spare, u2))
     b3 = np.cross(b1, b2)
     return np.stack([b1, b2, b3], axis=-2)
 

@@ -121,7 +121,7 @@ class Box3D:
         return out
 
 
-def _positive_int(value: object, name: str, minimum: int = 1) -> int:
+def _int_at_least(value: object, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise InputError(f"{name}: must be an integer >= {minimum}, got {value!r}")
     return int(value)
@@ -182,9 +182,9 @@ class Detector3D:
         labels = (None,) * len(xyxy) if labels is None else tuple(labels)
         if len(labels) != len(xyxy):
             raise InputError(f"labels: expected one label per box ({len(xyxy)}), got {len(labels)}")
-        samples = _positive_int(samples, "samples")
-        steps = _positive_int(steps, "steps")
-        seed = _positive_int(seed, "seed", minimum=0)
+        samples = _int_at_least(samples, "samples", 1)
+        steps = _int_at_least(steps, "steps", 1)
+        seed = _int_at_least(seed, "seed", 0)
         if len(xyxy) == 0:
             return []
         pred = self._pipeline.predict(

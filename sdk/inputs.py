@@ -60,8 +60,8 @@ class BoxPrompts:
     """The 2D prompts of one image as read from a box file.
 
     boxes (N, 4) float64 xyxy pixels (not yet checked against the image); depths (N,) float64 metres, NaN where the
-    file gives none; labels: N JSON values (None where absent); K (3, 3) float64 from an Omni3D image entry, or None;
-    source: the name used in messages (file, plus the image key for mappings).
+    file gives none; labels: N JSON values (None where absent); K (3, 3) float64 and image_size (W, H) from an
+    Omni3D image entry, or None; source: the name used in messages (file, plus the image key for mappings).
     """
 
     boxes: np.ndarray
@@ -69,6 +69,15 @@ class BoxPrompts:
     labels: tuple[Any, ...]
     K: np.ndarray | None
     source: str
+    image_size: tuple[int, int] | None = None
+
+    def check_image_size(self, image_size: tuple[int, int]) -> None:
+        """InputError when the box file records another size (W, H) for this image than it has."""
+        if self.image_size is not None and tuple(self.image_size) != tuple(image_size):
+            w, h = self.image_size
+            raise InputError(
+                f"{self.source}: width x height {w}x{h} differs from the image's {image_size[0]}x{image_size[1]}"
+            )
 
 
 # ----------------------------------------------------------------------------------------------------- images
@@ -97,18 +106,28 @@ def load_image(image: PathLike | np.ndarray, source: str = "image") -> np.ndarra
     return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
-def list_images(pattern: PathLike) -> list[Path]:
-    """The images named by a folder (its files with an image suffix) or a glob pattern, sorted by path."""
+def list_images(patterns: Sequence[PathLike]) -> list[Path]:
+    """The image files named by paths, folders (their files with an image suffix) and glob patterns (``**``
+    recursive), in argument order, each folder or glob sorted, without repeats."""
     import glob
 
-    path = Path(pattern)
-    if path.is_dir():
-        found = [p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
-    else:
-        found = [Path(p) for p in glob.glob(str(pattern)) if Path(p).is_file()]
-    if not found:
-        raise InputError(f"{pattern}: no image files found")
-    return sorted(found)
+    found: dict[Path, None] = {}
+    for pattern in patterns:
+        path = Path(pattern)
+        if path.is_dir():
+            hits = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+            if not hits:
+                raise InputError(f"{path}: no image files in this folder")
+        elif path.exists():
+            hits = [path]
+        elif any(c in str(pattern) for c in "*?["):
+            hits = sorted(Path(p) for p in glob.glob(str(pattern), recursive=True) if Path(p).is_file())
+            if not hits:
+                raise InputError(f"{pattern}: no files match")
+        else:
+            raise InputError(f"{path}: no such image file")
+        found.update(dict.fromkeys(hits))
+    return list(found)
 
 
 # ------------------------------------------------------------------------------------------------------- boxes
@@ -324,12 +343,14 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
         where = f"{source}: image {img.get('id', j)}"
         items = by_image.get(img.get("id"), [])
         K = check_K(img["K"], f"{where}: K") if img.get("K") is not None else None
+        size = (img.get("width"), img.get("height"))
         out[img["file_path"]] = BoxPrompts(
             boxes=np.array([b for b, _, _ in items], dtype=np.float64).reshape(-1, 4),
             depths=np.array([z for _, z, _ in items], dtype=np.float64),
             labels=tuple(label for _, _, label in items),
             K=K,
             source=where,
+            image_size=size if all(isinstance(v, int) for v in size) else None,
         )
     return out
 
@@ -381,7 +402,9 @@ class BoxSource:
             return self._by_key[keys[0]]
         key = _match(keys, image)
         if key is None:
-            raise InputError(f"{self.path}: no entry for image '{image.name}' (matched by file name, then stem)")
+            kind = "images" if self._by_key is not None else "keys"
+            raise InputError(f"{self.path}: no entry for image '{image.name}' among its {len(keys)} {kind} "
+                             "(matched by file name, then stem)")
         if self._by_key is not None:
             return self._by_key[key]
         return parse_box_list((self._raw or {})[key], f"{self.path}: {key}")
@@ -410,7 +433,9 @@ def load_depth_map(path: PathLike, image_size: tuple[int, int]) -> np.ndarray:
         if raw is None:
             raise InputError(f"{p}: not a decodable PNG")
         if raw.dtype != np.uint16 or raw.ndim != 2:
-            raise InputError(f"{p}: a depth PNG must be 16-bit single-channel (millimetres), got {raw.dtype} {raw.shape}")
+            raise InputError(
+                f"{p}: a depth PNG must be 16-bit single-channel (millimetres), got {raw.dtype} {raw.shape}"
+            )
         depth = raw.astype(np.float64) / 1000.0
     elif suffix == ".npy":
         try:

@@ -55,8 +55,6 @@ def _polygon_candidates() -> np.ndarray:
 
 
 _POLY_IDX = _polygon_candidates()
-#: Which candidates of a plane's row lie on it by construction (ends of the box's own edges in that face).
-_OWN = np.arange(32) < 8
 #: The two in-plane coordinates of each face plane, as columns of the (P, 48, 6) frame coordinates.
 _PLANE_COLS = np.array([[(a + 1) % 3 + 3 * box, (a + 2) % 3 + 3 * box] for box in (0, 1) for a in _FACE_AXIS])
 
@@ -87,7 +85,7 @@ def _fit_boxes(corners: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray,
 def _planes(center: np.ndarray, U: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Outward face planes n . x <= d of boxes: normals (P, 6, 3) and offsets (P, 6), face order (axis, sign)."""
     normals = np.swapaxes(U, -1, -2)[:, _FACE_AXIS] * _FACE_SIGN[:, None]
-    offsets = np.einsum("pfi,pi->pf", normals, center) + half[:, _FACE_AXIS]
+    offsets = (normals @ center[:, :, None])[..., 0] + half[:, _FACE_AXIS]
     return normals, offsets
 
 
@@ -97,7 +95,7 @@ def _clip_edges(corners: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -
     Liang-Barsky: returns the ends of the clipped segments (P, 24, 3) (ends 2 e, 2 e + 1 of edge e) and whether
     each edge meets the other box (P, 24).
     """
-    dist = np.einsum("pki,pfi->pkf", corners, normals) - (offsets + _TOL)[:, None, :]  # (P, 8, 6)
+    dist = corners @ np.swapaxes(normals, 1, 2) - (offsets + _TOL)[:, None, :]  # (P, 8, 6)
     d0, d1 = dist[:, BOX_EDGES[:, 0]], dist[:, BOX_EDGES[:, 1]]  # (P, 12, 6)
     slope = d1 - d0
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -115,8 +113,8 @@ def _intersection_volume(
     ca: np.ndarray, Ua: np.ndarray, ha: np.ndarray, cb: np.ndarray, Ub: np.ndarray, hb: np.ndarray
 ) -> np.ndarray:
     """Exact volume (P,) of the intersection of box pairs given as (centre, axes, half extents), same units."""
-    corners_a = ca[:, None, :] + np.einsum("pij,pkj->pki", Ua, CORNER_SIGNS * ha[:, None, :])
-    corners_b = cb[:, None, :] + np.einsum("pij,pkj->pki", Ub, CORNER_SIGNS * hb[:, None, :])
+    corners_a = ca[:, None, :] + (CORNER_SIGNS * ha[:, None, :]) @ np.swapaxes(Ua, 1, 2)
+    corners_b = cb[:, None, :] + (CORNER_SIGNS * hb[:, None, :]) @ np.swapaxes(Ub, 1, 2)
     na, da = _planes(ca, Ua, ha)
     nb, db = _planes(cb, Ub, hb)
     # A face plane of B that coincides with one of A (same normal, within _MERGE) would count the shared face
@@ -133,41 +131,41 @@ def _intersection_volume(
     points = np.concatenate([ends_a, ends_b], axis=1)  # (P, 48, 3)
     valid = np.concatenate([hit_a, hit_b], axis=1)
 
+    # Which candidates of the other box lie on each plane (those of the plane's own box do by construction).
+    d_ba = np.abs(na @ np.swapaxes(ends_b, 1, 2) - da[:, :, None])  # (P, 6, 24): ends of B's edges, A's planes
+    d_ab = np.abs(nb @ np.swapaxes(ends_a, 1, 2) - db[:, :, None])
+    tol_a = np.where(same.any(axis=2), 4.0 * _MERGE, 2.0 * _TOL)  # a merged plane also takes its twin's points
+    mask = valid[:, _POLY_IDX]  # (P, 12, 32)
+    mask[:, :6, 8:] &= d_ba <= tol_a[..., None]
+    mask[:, 6:, 8:] &= (d_ab <= 2.0 * _TOL) & ~merged_b[..., None]
+    mask[:, 6:, :8] &= ~merged_b[..., None]
     normals = np.concatenate([na, nb], axis=1)  # (P, 12, 3)
     offsets = np.concatenate([da, db], axis=1)
-    dist = np.matmul(normals, np.swapaxes(points, 1, 2)) - offsets[:, :, None]  # (P, 12, 48)
-    dist = np.take_along_axis(np.abs(dist), np.broadcast_to(_POLY_IDX, (len(ca), 12, 32)), axis=2)
-    # On-plane tolerance: a merged plane of A also collects B's candidates on B's (dropped) twin plane.
-    tol_a = np.where(same.any(axis=2), 4.0 * _MERGE, 2.0 * _TOL)
-    tol = np.concatenate([tol_a, np.full((len(ca), 6), 2.0 * _TOL)], axis=1)
-    active = np.concatenate([np.ones((len(ca), 6), dtype=bool), ~merged_b], axis=1)  # (P, 12)
-    mask = valid[:, _POLY_IDX] & (_OWN | (dist <= tol[..., None])) & active[:, :, None]  # (P, 12, 32)
 
-    # In-plane coordinates of each plane's candidates: two coordinates in the frame of the plane's box.
+    # Face polygons: only (pair, plane) rows with 3 or more candidates have an area.
+    count = mask.sum(axis=-1)  # (P, 12)
+    pi, fi = np.nonzero(count >= 3)
+    m = mask[pi, fi]  # (R, 32)
+    # In-plane coordinates: two coordinates in the frame of the plane's box.
     frame = np.concatenate([(points - ca[:, None, :]) @ Ua, (points - cb[:, None, :]) @ Ub], axis=-1)  # (P, 48, 6)
-    frame = np.ascontiguousarray(np.swapaxes(frame, 1, 2))  # (P, 6, 48)
-    x = frame[:, _PLANE_COLS[:, :1], _POLY_IDX]  # (P, 12, 32)
-    y = frame[:, _PLANE_COLS[:, 1:], _POLY_IDX]
-    weight = mask.astype(np.float64)
-    count = weight.sum(axis=-1)
-    weight /= np.maximum(count, 1.0)[..., None]
-    x = x - np.einsum("pfk,pfk->pf", x, weight)[..., None]  # relative to the centroid of the valid candidates
-    y = y - np.einsum("pfk,pfk->pf", y, weight)[..., None]
-    # Pseudo-angle, monotonic in atan2(y, x), in (-2, 2]; invalid points sort last.
+    cand = _POLY_IDX[fi]
+    z = frame[pi[:, None], cand, _PLANE_COLS[fi, :1]] + 1j * frame[pi[:, None], cand, _PLANE_COLS[fi, 1:]]
+    z -= (z * m).sum(axis=-1, keepdims=True) / count[pi, fi][:, None]  # (R, 32), from the candidates' centroid
+    # Pseudo-angle, monotonic in the argument of z, in (-2, 2]; invalid points sort last.
+    x, y = z.real, z.imag
     l1 = np.abs(x) + np.abs(y)
     with np.errstate(divide="ignore", invalid="ignore"):
-        angle = np.where(mask, np.copysign(1.0 - np.where(l1 > 0, x / l1, 1.0), y), 9.0)
+        angle = np.where(m, np.copysign(1.0 - np.where(l1 > 0, x / l1, 1.0), y), 9.0)
     order = np.argsort(angle, axis=-1)
-    x, y = np.take_along_axis(x, order, axis=2), np.take_along_axis(y, order, axis=2)
-    ms = np.take_along_axis(mask, order, axis=2)
-    x, y = np.where(ms, x, x[..., :1]), np.where(ms, y, y[..., :1])  # pad with the first vertex: closes it
-    twice = (x[..., :-1] * y[..., 1:] - y[..., :-1] * x[..., 1:]).sum(axis=-1)
-    twice += x[..., -1] * y[..., 0] - y[..., -1] * x[..., 0]
-    area = np.where(count >= 3, 0.5 * np.abs(twice), 0.0)  # (P, 12) shoelace
+    z, m = np.take_along_axis(z, order, axis=1), np.take_along_axis(m, order, axis=1)
+    z = np.where(m, z, z[:, :1])  # pad with the first vertex: closes the polygon
+    twice = (np.conj(z) * np.roll(z, -1, axis=1)).imag.sum(axis=-1)  # shoelace: sum of cross products
+    area = np.zeros(count.shape)
+    area[pi, fi] = 0.5 * np.abs(twice)
 
     n_valid = valid.sum(axis=1)
     interior = (points * valid[..., None]).sum(axis=1) / np.maximum(n_valid, 1)[:, None]
-    height = offsets - np.einsum("pfi,pi->pf", normals, interior)
+    height = offsets - (normals @ interior[:, :, None])[..., 0]
     volume = (area * height).sum(axis=1) / 3.0
     return np.where(n_valid >= 4, np.maximum(volume, 0.0), 0.0)
 

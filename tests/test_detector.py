@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from catfree3d.detector import ROUND_DIGITS, Box3D, _box_from_corners, json_ready
+from catfree3d.detector import ROUND_DIGITS, Box3D, Detector3D, _box_from_corners, json_ready
 from catfree3d.errors import BundleError, InputError
 from catfree3d.inputs import default_intrinsics
 from catfree3d.runtime.geometry import box_corners, box_to_2d, rotation_6d_to_matrix
@@ -20,7 +20,9 @@ from catfree3d.runtime.geometry import box_corners, box_to_2d, rotation_6d_to_ma
 
 REPO = Path(__file__).resolve().parents[1]
 #: Sources a tiny bundle depends on: a change to any of them rebuilds the cached bundle.
-BUNDLE_SOURCES = sorted([*(REPO / "export").glob("*.py"), *(REPO / "runtime").glob("*.py"), REPO / "models_spec" / "spec.json"])
+BUNDLE_SOURCES = sorted(
+    [*(REPO / "export").glob("*.py"), *(REPO / "runtime").glob("*.py"), REPO / "models_spec" / "spec.json"]
+)
 
 
 @pytest.fixture(scope="session")
@@ -28,14 +30,18 @@ def tiny_bundle(request: pytest.FixtureRequest) -> Path:
     """A bundle of a tiny random-weight model (pretrained backbone, 1-stage d=32 head) made by the exporter.
 
     Exporting takes ~45 s on one loaded core, so the bundle is kept in pytest's cache folder under the sha256 of
-    the exporter, runtime and spec sources and rebuilt when any of them changes. Skips without torch.
+    the exporter, runtime and spec sources, rebuilt (and older ones removed) when any of them changes. Skips
+    without torch.
     """
     pytest.importorskip("torch")
     import hashlib
 
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in BUNDLE_SOURCES)).hexdigest()[:16]
-    out = Path(request.config.cache.mkdir(f"catfree3d_tiny_bundle_{digest}")) / "bundle"
+    folder = Path(request.config.cache.mkdir(f"catfree3d_tiny_bundle_{digest}"))
+    out = folder / "bundle"
     if not (out / "manifest.json").is_file():
+        import shutil
+
         import torch
 
         from catfree3d.export.model import CatFree3D, ModelConfig
@@ -44,6 +50,9 @@ def tiny_bundle(request: pytest.FixtureRequest) -> Path:
         torch.manual_seed(0)
         model = CatFree3D(ModelConfig(d_model=32, attn_dim=16, attn_heads=2, stages=1, roi_channels=8))
         export_bundle(model, out, {"sha256": digest * 4, "file": "tiny-random.pt"})
+        for stale in folder.parent.glob("catfree3d_tiny_bundle_*"):
+            if stale != folder:
+                shutil.rmtree(stale, ignore_errors=True)
     return out
 
 
@@ -59,9 +68,7 @@ def image() -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def detector(tiny_bundle: Path):  # noqa: ANN201, F811
-    from catfree3d import Detector3D
-
+def detector(tiny_bundle: Path) -> Detector3D:
     return Detector3D(tiny_bundle)
 
 
@@ -94,14 +101,15 @@ def test_box_from_corners_inverts_box_corners() -> None:
 
 
 def test_json_ready_rounds_and_maps_non_finite() -> None:
-    assert json_ready(np.array([1.23456789, -1e-9, np.nan, np.inf])) == [round(1.23456789, ROUND_DIGITS), 0.0, None, None]
+    values = np.array([1.23456789, -1e-9, np.nan, np.inf])
+    assert json_ready(values) == [round(1.23456789, ROUND_DIGITS), 0.0, None, None]
     assert json.dumps(json_ready(-1e-12)) == "0.0"  # never "-0.0"
 
 
 # ----------------------------------------------------------------------------------------------- with a model
 
 
-def test_predict_returns_consistent_boxes_in_input_order(detector, image: np.ndarray) -> None:  # noqa: ANN001
+def test_predict_returns_consistent_boxes_in_input_order(detector: Detector3D, image: np.ndarray) -> None:
     boxes = detector.predict(image, BOXES, DEPTHS, K, labels=["a", None, {"k": 1}])
     assert len(boxes) == 3
     for box, xyxy, z, label in zip(boxes, BOXES, DEPTHS, ["a", None, {"k": 1}]):
@@ -120,13 +128,13 @@ def test_predict_returns_consistent_boxes_in_input_order(detector, image: np.nda
     assert np.array(doc["bbox3D_cam"]).shape == (8, 3) and np.array(doc["R_cam"]).shape == (3, 3)
 
 
-def test_same_seed_same_result_other_seed_other_result(detector, image: np.ndarray) -> None:  # noqa: ANN001
+def test_same_seed_same_result_other_seed_other_result(detector: Detector3D, image: np.ndarray) -> None:
     a = _dicts(detector.predict(image, BOXES, DEPTHS, K, seed=7))
     assert _dicts(detector.predict(image, BOXES, DEPTHS, K, seed=7)) == a
     assert _dicts(detector.predict(image, BOXES, DEPTHS, K, seed=8)) != a
 
 
-def test_path_array_scalar_depth_and_default_K(detector, image: np.ndarray, tmp_path: Path) -> None:  # noqa: ANN001
+def test_path_array_scalar_depth_and_default_K(detector: Detector3D, image: np.ndarray, tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "im.png"), image[:, :, ::-1])
     from_path = detector.predict(tmp_path / "im.png", BOXES.tolist(), 4.0)
     from_array = detector.predict(image, BOXES, np.full(3, 4.0), default_intrinsics((320, 240)))
@@ -134,7 +142,7 @@ def test_path_array_scalar_depth_and_default_K(detector, image: np.ndarray, tmp_
     assert detector.predict(image, np.zeros((0, 4)), 1.0, K) == []
 
 
-def test_proposals(detector, image: np.ndarray) -> None:  # noqa: ANN001
+def test_proposals(detector: Detector3D, image: np.ndarray) -> None:
     boxes = detector.predict(image, BOXES, DEPTHS, K, samples=6, return_proposals=True)
     for box in boxes:
         assert box.proposals is not None and len(box.proposals) == 6
@@ -147,7 +155,7 @@ def test_proposals(detector, image: np.ndarray) -> None:  # noqa: ANN001
         assert len(box.to_dict()["proposals"]) == 6
 
 
-def test_threads_give_the_sequential_results(detector, image: np.ndarray) -> None:  # noqa: ANN001
+def test_threads_give_the_sequential_results(detector: Detector3D, image: np.ndarray) -> None:
     jobs = [(BOXES[i % 3 : i % 3 + 1 + i % 2], DEPTHS[i % 3 : i % 3 + 1 + i % 2] * (1 + i / 10), i) for i in range(8)]
     sequential = [_dicts(detector.predict(image, b, z, K, seed=s)) for b, z, s in jobs]
     results: list[str | None] = [None] * len(jobs)
@@ -175,7 +183,7 @@ def test_threads_give_the_sequential_results(detector, image: np.ndarray) -> Non
         (dict(seed=-1), r"seed: must be an integer >= 0"),
     ],
 )
-def test_bad_input(detector, image: np.ndarray, kwargs: dict, message: str) -> None:  # noqa: ANN001
+def test_bad_input(detector: Detector3D, image: np.ndarray, kwargs: dict, message: str) -> None:
     args = dict(boxes=BOXES, depth=DEPTHS, K=K)
     args.update({k: v for k, v in kwargs.items() if k in args})
     extra = {k: v for k, v in kwargs.items() if k not in args}
@@ -183,9 +191,7 @@ def test_bad_input(detector, image: np.ndarray, kwargs: dict, message: str) -> N
         detector.predict(image, args["boxes"], args["depth"], args["K"], **extra)
 
 
-def test_bad_bundle_and_provider(tiny_bundle: Path, tmp_path: Path) -> None:  # noqa: F811
-    from catfree3d import Detector3D
-
+def test_bad_bundle_and_provider(tiny_bundle: Path, tmp_path: Path) -> None:
     with pytest.raises(BundleError, match="not found"):
         Detector3D(tmp_path / "none")
     with pytest.raises(InputError, match="'NoSuchExecutionProvider' is not available"):

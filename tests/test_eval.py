@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from catfree3d.data import load_omni3d
+from catfree3d.errors import InputError
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
 from catfree3d.evaluation.methods import GroundTruthMethod, UnprojectionMethod
 from catfree3d.evaluation.noise import MIN_BOX_PX, BoxNoise, perturb_boxes
@@ -203,3 +204,115 @@ def test_cli_gt_run_prints_a_json_summary(tiny_set: Path, tmp_path: Path) -> Non
     summary = json.loads(res.stdout)
     assert summary["n_images"] == 2 and summary["n_objects"] == 3
     assert 0.0 < summary["average"]["all"]["iou3d"] < 1.0
+
+
+@pytest.fixture
+def synth_set(tmp_path: Path) -> Path:
+    """A tiny rendered test split (seen and novel categories) from catfree3d.synth."""
+    from catfree3d.synth.writer import generate
+
+    path, _ = generate(tmp_path / "synth", 6, seed=1, size=160, split="test")
+    return Path(path)
+
+
+def test_gt_method_on_a_generated_set_scores_iou_1_nhd_0(synth_set: Path, tmp_path: Path) -> None:
+    result = run_eval(EvalConfig(data=synth_set, out=tmp_path / "o", method="gt", seeds=1))
+    assert result["n_objects"] > 0
+    for c in result["per_category"].values():
+        assert c["iou3d"] == pytest.approx(1.0, abs=1e-9) and c["nhd"] == pytest.approx(0.0, abs=1e-9)
+
+
+def _count_backbone_calls(pipeline) -> list[int]:
+    calls = [0]
+    encode = pipeline.encode_image
+
+    def counted(image):
+        calls[0] += 1
+        return encode(image)
+
+    pipeline.encode_image = counted
+    return calls
+
+
+def _model_checks(bundle: Path, data: Path) -> None:
+    from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
+
+    pipeline, _ = load_pipeline(bundle, threads=None)
+    calls = _count_backbone_calls(pipeline)
+    dataset = load_omni3d(data)
+    settings = [Setting("a", ModelMethod(pipeline, samples=3, steps=1), (0, 1)),
+                Setting("b", ModelMethod(pipeline, samples=3, steps=2), (0,)),
+                Setting("c", ModelMethod(pipeline, samples=3, steps=1), (0,), BoxNoise(0.05, 0.05))]
+    preds = run_settings(dataset, settings)
+    n_images = sum(1 for im in dataset.images if any(not o.ignore for o in im.objects))
+    assert calls[0] == n_images  # one backbone pass per image for every setting and seed
+    a = preds["a"]
+    assert a.corners.shape == (2, len(a.categories), 8, 3) and np.all(np.isfinite(a.corners))
+    assert np.all((a.confidence > 0) & (a.confidence <= 1))
+    assert not np.allclose(a.corners[0], a.corners[1])  # seeds change the samples
+    again = run_settings(dataset, settings[:1])["a"]
+    assert np.array_equal(again.corners, a.corners)  # and are reproducible
+    s = score(a)
+    assert np.all((s.iou3d >= 0) & (s.iou3d <= 1)) and np.all(s.nhd >= 0)
+
+
+def test_model_method_with_the_shipped_bundle(synth_set: Path) -> None:
+    from catfree3d.runtime.bundle import default_bundle_path
+
+    if not (default_bundle_path() / "manifest.json").is_file():
+        pytest.skip("no bundle shipped in sdk/models/default yet")
+    _model_checks(default_bundle_path(), synth_set)
+
+
+@pytest.mark.slow
+def test_model_method_and_paper_suite_with_a_random_weight_bundle(synth_set: Path, tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
+    from catfree3d.export.model import CatFree3D, ModelConfig
+    from catfree3d.export.onnx_export import export_bundle
+
+    torch.manual_seed(0)
+    model = CatFree3D(ModelConfig(d_model=32, stages=1, attn_dim=16, attn_heads=2, roi_channels=8, fourier_bands=2))
+    bundle = tmp_path / "bundle"
+    export_bundle(model, bundle, {"sha256": "0" * 64, "file": "random.pt"})
+    _model_checks(bundle, synth_set)
+    out = tmp_path / "suite"
+    result = run_paper_suite(SuiteConfig(data=synth_set, out=out, bundle=bundle, seeds=2, ablation_seeds=1))
+    assert set(result["claims"]) >= {"the diffusion model beats Unprojection on novel categories",
+                                     "translation noise hurts more than scale noise"}
+    report = (out / "README.md").read_text()
+    for table in ("Table 2", "Table 4a", "Table 4b", "Table 4c", "Table 5", "Table 6", "Tables 7 and 8"):
+        assert f"## {table}" in report
+    results = json.loads((out / "metrics.json").read_text())["results"]
+    assert {"model", "unprojection", "steps=3", "samples=100", "noise=0.10,0.10"} <= set(results)
+
+
+def test_noisy_depth_is_a_relative_log_normal_error() -> None:
+    from catfree3d.evaluation.noise import perturb_depths
+
+    z = np.full(40000, 4.0)
+    noisy = perturb_depths(z, 0.1, np.random.default_rng(2))
+    assert np.all(noisy > 0)
+    assert np.log(noisy / z).std() == pytest.approx(0.1, rel=0.02) and abs(np.log(noisy / z).mean()) < 0.002
+
+
+def test_suite_refuses_options_it_would_ignore(tiny_set: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from catfree3d.cli import app
+
+    res = CliRunner().invoke(app, ["eval", "--suite", "paper", "--data", str(tiny_set), "--steps", "3"])
+    assert isinstance(res.exception, InputError) and "--steps" in str(res.exception)
+
+
+def test_metric_study_pairs_show_the_papers_points() -> None:
+    from catfree3d.evaluation.metric_study import MIRROR_SHIFT, pairs, sweeps
+
+    p = pairs()
+    mirror = p[f"mirror shifted {100 * MIRROR_SHIFT:.0f} cm"]
+    assert mirror["IoU"] == 0.0 and mirror["GIoU"] < 0 and 0 < mirror["NHD"] < 0.05  # Figure 4
+    assert p["aligned"] == pytest.approx({"IoU": 1.0, "GIoU": 1.0, "NHD": 0.0}, abs=1e-9)
+    assert p["pair scaled x10"] == pytest.approx(p["pair"], rel=1e-9)  # scale invariance
+    _, shift, m = sweeps(n=9)["translation"]
+    apart = shift > 2.0  # the 2 m long boxes no longer overlap: IoU flat at 0, NHD still grows
+    assert np.all(m["IoU"][apart] == 0) and np.all(np.diff(m["NHD"]) > 0)

@@ -62,19 +62,28 @@ def test_corrupt_image_bytes(tmp_path: Path, data: bytes) -> None:
         load_image(tmp_path / "bad.jpg")
 
 
-@pytest.mark.parametrize("array", [np.zeros((4, 4), np.uint8), np.zeros((4, 4, 3), np.float32), np.zeros((4, 4, 4), np.uint8)])
+@pytest.mark.parametrize(
+    "array", [np.zeros((4, 4), np.uint8), np.zeros((4, 4, 3), np.float32), np.zeros((4, 4, 4), np.uint8)]
+)
 def test_image_array_must_be_rgb_uint8(array: np.ndarray) -> None:
     with pytest.raises(InputError, match=r"\(H, W, 3\) uint8"):
         load_image(array)
 
 
-def test_list_images_folder_and_glob(tmp_path: Path) -> None:
-    for name in ("b.jpg", "a.png", "notes.txt"):
+def test_list_images_files_folders_and_globs(tmp_path: Path) -> None:
+    for name in ("b.jpg", "a.png", "notes.txt", "sub/c.jpg"):
+        (tmp_path / name).parent.mkdir(exist_ok=True)
         (tmp_path / name).write_bytes(b"x")
-    assert [p.name for p in list_images(tmp_path)] == ["a.png", "b.jpg"]
-    assert [p.name for p in list_images(str(tmp_path / "*.jpg"))] == ["b.jpg"]
-    with pytest.raises(InputError, match="no image files"):
-        list_images(str(tmp_path / "*.bmp"))
+    assert [p.name for p in list_images([tmp_path])] == ["a.png", "b.jpg"]
+    assert [p.name for p in list_images([str(tmp_path / "**" / "*.jpg")])] == ["b.jpg", "c.jpg"]
+    assert [p.name for p in list_images([tmp_path / "b.jpg", tmp_path, tmp_path / "b.jpg"])] == ["b.jpg", "a.png"]
+    with pytest.raises(InputError, match=r"\*\.bmp: no files match"):
+        list_images([str(tmp_path / "*.bmp")])
+    with pytest.raises(InputError, match=r"none\.jpg: no such image file"):
+        list_images([tmp_path / "none.jpg"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="empty: no image files in this folder"):
+        list_images([tmp_path / "empty"])
 
 
 # ----------------------------------------------------------------------------------------------------- boxes
@@ -91,7 +100,8 @@ def test_check_boxes_accepts_valid_and_partly_outside() -> None:
     [
         ([[1, 2, 3]], r"boxes\.json: boxes must be shaped \(N, 4\)"),
         ([1, 2, 3, 4], r"shaped \(N, 4\)"),
-        ([[0, 0, 5, 5], [0, 0, 5, 5], [0, 0, 5, 5], [12, 0, 10, 5]], r"boxes\.json: box 3: x2 \(10\.0\) <= x1 \(12\.0\)"),
+        ([[0, 0, 5, 5], [0, 0, 5, 5], [0, 0, 5, 5], [12, 0, 10, 5]],
+         r"boxes\.json: box 3: x2 \(10\.0\) <= x1 \(12\.0\)"),
         ([[0, 9, 5, 9]], r"box 0: y2 \(9\.0\) <= y1 \(9\.0\)"),
         ([[0, 0, 5, float("nan")]], r"box 0: coordinates must be finite"),
         ([[0, 0, 5, 5], [70, 0, 80, 10]], r"box 1: .* entirely outside the 64x48 image"),
@@ -211,6 +221,9 @@ def test_box_file_omni3d_real_mini(real_mini: Path) -> None:
         assert prompts.depths.tolist() == [a["depth"] for a in anns]
         assert prompts.labels == tuple(a["category_name"] for a in anns)
         assert prompts.K.tolist() == img["K"]
+        prompts.check_image_size((img["width"], img["height"]))
+        with pytest.raises(InputError, match=rf"image {img['id']}: width x height .* differs from the image's 10x20"):
+            prompts.check_image_size((10, 20))
 
 
 def test_box_file_omni3d_fallbacks(tmp_path: Path) -> None:
@@ -226,6 +239,7 @@ def test_box_file_omni3d_fallbacks(tmp_path: Path) -> None:
     source = BoxSource(_write_json(tmp_path / "o.json", data))
     s = source.for_image("s.jpg")
     assert s.boxes.tolist() == [[1, 2, 3, 4]] and s.depths.tolist() == [2.5] and s.labels == ("lamp",)
+    s.check_image_size((640, 480))  # no size recorded: nothing to check
     t = source.for_image("elsewhere/t.jpg")
     assert t.boxes.tolist() == [[5, 6, 7, 8]] and t.K is None
     with pytest.raises(InputError, match=r"o\.json: no entry for image 'u\.jpg'"):

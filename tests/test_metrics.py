@@ -155,7 +155,8 @@ def test_nearly_coincident_boxes_are_continuous() -> None:
     for angle in 10.0 ** np.arange(-14, -5, 0.5):
         for _ in range(5):
             turn = Rotation.from_rotvec(rng.normal(size=3) * angle).as_matrix()
-            other = box_corners(np.array([1.0, 2.0, 5.0]) + rng.normal(size=3) * angle, np.array([1.0, 2.0, 3.0]), turn @ R)
+            centre = np.array([1.0, 2.0, 5.0]) + rng.normal(size=3) * angle
+            other = box_corners(centre, np.array([1.0, 2.0, 3.0]), turn @ R)
             assert iou_3d(box, other) == pytest.approx(1.0, abs=1e3 * angle + 1e-12)
             assert iou_3d(other, box) == pytest.approx(1.0, abs=1e3 * angle + 1e-12)
 

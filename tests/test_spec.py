@@ -117,3 +117,12 @@ def test_unreadable_file_is_named(tmp_path):
     path.write_text(json.dumps([1, 2]))
     with pytest.raises(SpecError, match=r"^broken.json: \(top level\): expected a JSON object"):
         load_spec(path)
+
+
+def test_loader_needs_only_the_standard_library():
+    import subprocess
+    import sys
+
+    code = ("import sys, catfree3d.models_spec as m; m.load_spec(); "
+            "heavy = {'numpy', 'onnxruntime', 'torch', 'cv2'} & set(sys.modules); assert not heavy, heavy")
+    subprocess.run([sys.executable, "-c", code], check=True)

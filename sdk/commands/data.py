@@ -11,13 +11,24 @@ import typer
 data_app = typer.Typer(help="Omni3D-format annotation files: validate, draw.", no_args_is_help=True)
 
 
+def _quantiles(values: list[float]) -> dict | None:
+    """5 / 25 / 50 / 75 / 95th percentiles, rounded (None for no values)."""
+    import numpy as np
+
+    if not values:
+        return None
+    q = np.percentile(np.asarray(values, dtype=np.float64), [5, 25, 50, 75, 95])
+    return {f"p{p}": round(float(v), 3) for p, v in zip((5, 25, 50, 75, 95), q)}
+
+
 def _summary(ds) -> dict:  # noqa: ANN001 - an Omni3DDataset (imported lazily)
+    """Counts per category / group and distributions (depth, box size, visibility, truncation) of a dataset."""
     import numpy as np
 
     objs = ds.objects()
     kept = [o for o in objs if not o.ignore]
     per_cat = Counter(o.category for o in objs)
-    depth = np.array([o.depth for o in kept]) if kept else np.zeros(0)
+    known = lambda xs: [x for x in xs if x >= 0]  # noqa: E731 - -1 marks unknown
     return {
         "file": str(ds.path),
         "images": len(ds.images),
@@ -26,8 +37,16 @@ def _summary(ds) -> dict:  # noqa: ANN001 - an Omni3DDataset (imported lazily)
         "objects_per_image": round(len(objs) / max(len(ds.images), 1), 3),
         "categories": {name: per_cat[name] for name in sorted(per_cat)},
         "groups": dict(Counter(o.group or "none" for o in objs)),
-        "depth_m": {"min": round(float(depth.min()), 3), "median": round(float(np.median(depth)), 3),
-                    "max": round(float(depth.max()), 3)} if depth.size else None,
+        "not_ignored": {
+            "depth_m": _quantiles([o.depth for o in kept]),
+            "max_dimension_m": _quantiles([float(o.dimensions.max()) for o in kept]),
+            "min_dimension_m": _quantiles([float(o.dimensions.min()) for o in kept]),
+            "height_2d_frac": _quantiles([float((o.bbox2D_trunc[3] - o.bbox2D_trunc[1]) / rec.height)
+                                          for rec in ds.images for o in rec.objects
+                                          if not o.ignore and np.isfinite(o.bbox2D_trunc).all()]),
+            "visibility": _quantiles(known([o.visibility for o in kept])),
+            "truncation": _quantiles(known([o.truncation for o in kept])),
+        },
     }
 
 

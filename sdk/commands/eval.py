@@ -48,6 +48,9 @@ def eval_command(
     regress_bundle: Optional[Path] = typer.Option(
         None, "--regress-bundle", help="--suite: a direct-regression bundle to compare as an extra row."
     ),
+    scale_bundle: Optional[list[Path]] = typer.Option(
+        None, "--scale-bundle", help="--suite: a bundle trained with another signal scale (Table 4a; repeatable)."
+    ),
     ablation_seeds: int = typer.Option(3, "--ablation-seeds", help="--suite: seeds of the ablation tables."),
 ) -> None:
     """Evaluate 3D boxes against ground truth (IoU3D, NHD, GIoU3D, AP3D), or run the paper's table suite."""
@@ -62,10 +65,15 @@ def eval_command(
     if suite is not None:
         if suite not in SUITES:
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
+        own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
+               "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt"}
+        if any(own.values()):
+            raise InputError(f"--suite {suite} runs its own settings; drop {', '.join(k for k, v in own.items() if v)}")
         from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
 
         result = run_paper_suite(
-            SuiteConfig(data=data, out=out, bundle=bundle, regress_bundle=regress_bundle, seeds=seeds,
+            SuiteConfig(data=data, out=out, bundle=bundle, regress_bundle=regress_bundle,
+                        scale_bundles=tuple(scale_bundle or ()), seeds=seeds,
                         ablation_seeds=ablation_seeds, limit=limit, image_root=image_root, threads=threads)
         )
     else:

@@ -25,6 +25,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Export the checkpoint's three graphs (backbone, prompt_encoder, denoise_step) with its spec and manifest,
         then check onnxruntime against torch at new shapes; prints a JSON report on stdout."""
+        if not ckpt.is_file():
+            raise InputError(f"{ckpt}: checkpoint not found")
         if int8 and calib is None:
             raise InputError("--int8 needs --calib DATA.json (in-domain images to calibrate on)")
         if calib is not None and not int8:

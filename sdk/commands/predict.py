@@ -1,10 +1,14 @@
-"""`catfree3d predict`: 3D boxes for one image, or for a folder / glob of images, as JSON.
+"""`catfree3d predict`: 3D boxes for one image, or for many (files, folders, globs), as JSON.
 
 Output (one JSON document per image): ``image`` (the path as given), ``image_size`` [W, H] pixels, ``K`` (3x3),
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
 ``samples`` / ``steps`` / ``seed``, and ``boxes``: one record per input box in input order
 (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the same inputs and
 seed give byte-identical output across runs and thread counts.
+
+Every input is validated before the model loads (for many images: every image's boxes and depth map before the
+first image runs); files are written atomically. With many images the model is loaded once; an image that fails
+stops the run, and the outputs already written for earlier images stay (each one complete).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, Optional
 
 import typer
@@ -31,9 +36,10 @@ VIZ_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_MAP_SUFFIXES = (".png", ".npy")
 
 
-def _is_batch(image: str) -> bool:
-    path = Path(image)
-    return path.is_dir() or (not path.exists() and any(c in image for c in "*?["))
+def _is_batch(images: list[str]) -> bool:
+    """Many images: several arguments, a folder, or a glob pattern (one existing file is a single image)."""
+    path = Path(images[0])
+    return len(images) > 1 or path.is_dir() or (not path.exists() and any(c in images[0] for c in "*?["))
 
 
 def _resolve_K(
@@ -109,6 +115,7 @@ def _prepare(
     rgb = load_image(image_path)
     size = (rgb.shape[1], rgb.shape[0])
     prompts = source.for_image(image_path)
+    prompts.check_image_size(size)
     boxes = check_boxes(prompts.boxes, size, prompts.source)
     z = _resolve_depths(prompts.depths, boxes, prompts.source, depth, depth_map, size)
     K, K_source = _resolve_K(rgb, prompts.K, intrinsics, K_file, fov)
@@ -155,7 +162,6 @@ def _check_options(
     intrinsics: str | None,
     K_file: Path | None,
     fov: float | None,
-    viz: Path | None,
 ) -> None:
     from catfree3d.inputs import check_depths
 
@@ -166,18 +172,30 @@ def _check_options(
     given = [name for name, v in (("--intrinsics", intrinsics), ("--K", K_file), ("--fov", fov)) if v is not None]
     if len(given) > 1:
         raise InputError(f"give only one of --intrinsics, --K, --fov (got {', '.join(given)})")
-    if viz is not None and viz.suffix.lower() not in VIZ_SUFFIXES and not viz.is_dir():
-        raise InputError(f"--viz: {viz}: use a .png or .jpg file name")
+
+
+def _pretty(value: Any, indent: str = "") -> str:
+    """JSON with one key per line and every innermost list of numbers on one line (2-space indents)."""
+    inner = indent + "  "
+    if isinstance(value, dict) and value:
+        items = [f"{inner}{json.dumps(k)}: {_pretty(v, inner)}" for k, v in value.items()]
+        return "{\n" + ",\n".join(items) + f"\n{indent}}}"
+    if isinstance(value, list) and any(isinstance(v, (list, dict)) for v in value):
+        return "[\n" + ",\n".join(inner + _pretty(v, inner) for v in value) + f"\n{indent}]"
+    return json.dumps(value)
 
 
 def _dumps(doc: dict[str, Any], compact: bool) -> str:
+    """The output text of one image: one JSON line when ``compact``, else indented JSON."""
     if compact:
         return json.dumps(doc, separators=(",", ":")) + "\n"
-    return json.dumps(doc, indent=2) + "\n"
+    return _pretty(doc) + "\n"
 
 
 def predict(
-    image: str = typer.Argument(..., help="An image file, or a folder / glob of images (quote the glob)."),
+    image: list[str] = typer.Argument(
+        ..., help="An image file; or several, folders, or glob patterns (quoted, ** recursive) for many images."
+    ),
     boxes: Path = typer.Option(
         ..., "--boxes", help="boxes.json (list of x1,y1,x2,y2 boxes, list of {bbox, depth, label}, or Omni3D); "
         "for many images a folder of <stem>.json, a JSON mapping image names to box lists, or an Omni3D file."
@@ -210,10 +228,11 @@ def predict(
     jsonl: bool = typer.Option(False, "--jsonl", help="Many images: one JSON line per image (to --out or stdout)."),
 ) -> None:
     """Predict 3D boxes from an image, its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
+    from catfree3d.atomic import write_image_atomic
     from catfree3d.detector import Detector3D
     from catfree3d.inputs import BoxSource, list_images
 
-    _check_options(depth, depth_map, intrinsics, K_file, fov, viz)
+    _check_options(depth, depth_map, intrinsics, K_file, fov)
     inputs = dict(depth=depth, depth_map=depth_map, intrinsics=intrinsics, K_file=K_file, fov=fov)
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
@@ -221,18 +240,24 @@ def predict(
     if not _is_batch(image):
         if out is not None and out.is_dir():
             raise InputError(f"--out: {out} is a folder; give a file name for one image")
-        job = _prepare(Path(image), BoxSource(boxes), **inputs)
+        if viz is not None and viz.suffix.lower() not in VIZ_SUFFIXES:
+            raise InputError(f"--viz: {viz}: give a {' / '.join(VIZ_SUFFIXES)} file name for one image")
+        job = _prepare(Path(image[0]), BoxSource(boxes), **inputs)
         detector = Detector3D(bundle, providers=provider_list, threads=threads)
         doc, result = _run(detector, job, **run)
-        _note_assumed(doc)
-        _write_outputs(_dumps(doc, jsonl), out, _viz(job.rgb, result, job.K) if viz is not None else None, viz)
+        _note_assumed(doc["K_assumed"])
+        if viz is not None:
+            write_image_atomic(viz, _viz(job.rgb, result, job.K))
+        _emit(_dumps(doc, jsonl), out)
         return
 
     images = list_images(image)
     stems = [p.stem for p in images]
     duplicates = sorted({s for s in stems if stems.count(s) > 1})
     if duplicates:
-        raise InputError(f"{image}: several images share the stem '{duplicates[0]}' (outputs are named by stem)")
+        raise InputError(f"several images share the stem '{duplicates[0]}' (outputs are named by stem)")
+    if jsonl and out is not None and out.is_dir():
+        raise InputError(f"--out: {out} is a folder; give the JSON-lines file name with --jsonl")
     if not jsonl and (out is None or out.suffix):
         raise InputError("--out: give an output folder for many images (one <stem>.json each), or use --jsonl")
     if viz is not None and viz.suffix:
@@ -245,23 +270,24 @@ def predict(
         if depth_map is not None:
             _depth_map_of(depth_map, path)
     detector = Detector3D(bundle, providers=provider_list, threads=threads)
-    lines: list[str] = []
+    docs: list[dict[str, Any]] = []
+    assumed = False
     for path in _progress(images):
         per_image = dict(inputs, depth_map=_depth_map_of(depth_map, path) if depth_map is not None else None)
         job = _prepare(path, source, **per_image)
         doc, result = _run(detector, job, **run)
-        if jsonl and out is None:
-            sys.stdout.write(_dumps(doc, True))
-            sys.stdout.flush()
-        elif jsonl:
-            lines.append(_dumps(doc, True))
-        else:
-            assert out is not None
-            _write_outputs(_dumps(doc, False), out / f"{path.stem}.json", None, None)
+        assumed = assumed or doc["K_assumed"]
         if viz is not None:
-            _write_outputs(None, None, _viz(job.rgb, result, job.K), viz / f"{path.stem}.png")
+            write_image_atomic(viz / f"{path.stem}.png", _viz(job.rgb, result, job.K))
+        if not jsonl:
+            _emit(_dumps(doc, False), out / f"{path.stem}.json")
+        elif out is None:
+            _emit(_dumps(doc, True), None)
+        else:
+            docs.append(doc)  # the JSON-lines file is written whole at the end
     if jsonl and out is not None:
-        _write_outputs("".join(lines), out, None, None)
+        _emit("".join(_dumps(d, True) for d in docs), out)
+    _note_assumed(assumed)
 
 
 def _depth_map_of(folder: Path, image: Path) -> Path:
@@ -272,8 +298,9 @@ def _depth_map_of(folder: Path, image: Path) -> Path:
     raise InputError(f"{folder}: no depth map for image '{image.name}' ({image.stem}.png or {image.stem}.npy)")
 
 
-def _note_assumed(doc: dict[str, Any]) -> None:
-    if doc["K_assumed"]:
+def _note_assumed(assumed: bool) -> None:
+    """Say on stderr (once per run) that the intrinsics were assumed."""
+    if assumed:
         from catfree3d.inputs import DEFAULT_FOV_DEG
 
         print(
@@ -283,7 +310,7 @@ def _note_assumed(doc: dict[str, Any]) -> None:
         )
 
 
-def _progress(images: list[Path]):  # noqa: ANN202 - an iterable of paths
+def _progress(images: list[Path]) -> Iterable[Path]:
     """The images, with a progress bar on stderr when stderr is a terminal."""
     from rich.console import Console
     from rich.progress import track
@@ -291,18 +318,15 @@ def _progress(images: list[Path]):  # noqa: ANN202 - an iterable of paths
     return track(images, description="predict", console=Console(stderr=True), disable=not sys.stderr.isatty())
 
 
-def _write_outputs(text: str | None, out: Path | None, picture: np.ndarray | None, viz: Path | None) -> None:
-    """Write the JSON (to ``out``, or stdout when None) and the picture, each atomically."""
-    from catfree3d.atomic import write_image_atomic, write_text_atomic
+def _emit(text: str, out: Path | None) -> None:
+    """Write output text to the file ``out`` atomically, or to stdout when None."""
+    from catfree3d.atomic import write_text_atomic
 
-    if picture is not None and viz is not None:
-        write_image_atomic(viz, picture)
-    if text is not None:
-        if out is None:
-            sys.stdout.write(text)
-            sys.stdout.flush()
-        else:
-            write_text_atomic(out, text)
+    if out is None:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    else:
+        write_text_atomic(out, text)
 
 
 def register(app: typer.Typer) -> None:

@@ -89,11 +89,12 @@ def run_eval(config: EvalConfig) -> dict:
     setting = Setting(config.method, method, tuple(range(config.seeds)), config.box_noise, depth_noise)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, description=f"eval {config.method}")[setting.name]
-    seconds = time.perf_counter() - start
+    inference = time.perf_counter() - start
     if not pred.categories:
         raise InputError(f"{config.data}: no evaluated objects (all images empty or every object ignored)")
     scores = score(pred)
     summary = summarize(pred, scores)
+    seconds = time.perf_counter() - start
     images = dataset.images if config.limit is None else dataset.images[: config.limit]
     n_images = len(images)
     meta = {
@@ -102,6 +103,7 @@ def run_eval(config: EvalConfig) -> dict:
         "depth_source": config.depth_source,
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
+        "seconds_inference": inference,
         "seconds": seconds,
         "seconds_per_100_images": 100.0 * seconds / max(n_images, 1),
     }

@@ -72,6 +72,7 @@ class SuiteConfig:
     out: Path
     bundle: Path | None = None
     regress_bundle: Path | None = None
+    scale_bundles: tuple[Path, ...] = ()
     seeds: int = 10
     ablation_seeds: int = 3
     limit: int | None = None
@@ -86,8 +87,9 @@ class SuiteConfig:
             raise InputError(f"--limit: must be >= 1, got {self.limit}")
 
 
-def suite_settings(config: SuiteConfig, pipeline, regress_pipeline=None) -> list[Setting]:
-    """The settings the suite runs (names are the keys of its ``metrics.json``)."""
+def suite_settings(config: SuiteConfig, pipeline, regress_pipeline=None, scale_pipelines=()) -> list[Setting]:
+    """The settings the suite runs (names are the keys of its ``metrics.json``); ``scale_pipelines`` are the
+    bundles trained with other signal scales (Table 4a), named ``scale=<s>`` by their spec's scale."""
     from catfree3d.evaluation.model_method import ModelMethod
 
     main = ModelMethod(pipeline)
@@ -100,6 +102,11 @@ def suite_settings(config: SuiteConfig, pipeline, regress_pipeline=None) -> list
                  for p in PROPOSALS if p != main.samples]
     settings += [Setting(f"noise={s:.2f},{t:.2f}", main, ablation, BoxNoise(s, t))
                  for s, t in NOISE_LEVELS if (s, t) != (0.0, 0.0)]
+    settings += [Setting(f"scale={p.spec.box_params.scale:g}", ModelMethod(p, name="model"), ablation)
+                 for p in scale_pipelines]
+    names = [st.name for st in settings]
+    if len(set(names)) != len(names):
+        raise InputError(f"--scale-bundle: two bundles share a signal scale ({', '.join(names)})")
     return settings
 
 
@@ -116,7 +123,8 @@ def run_paper_suite(config: SuiteConfig) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     pipeline, bundle_name = load_pipeline(config.bundle, config.threads)
     regress = load_pipeline(config.regress_bundle, config.threads)[0] if config.regress_bundle else None
-    settings = suite_settings(config, pipeline, regress)
+    scaled = [load_pipeline(b, config.threads)[0] for b in config.scale_bundles]
+    settings = suite_settings(config, pipeline, regress, scaled)
     start = time.perf_counter()
     preds = run_settings(dataset, settings, config.limit, description="paper suite")
     run_seconds = time.perf_counter() - start
@@ -139,6 +147,7 @@ def run_paper_suite(config: SuiteConfig) -> dict:
         "data": display_path(config.data),
         "bundle": bundle_name,
         "regress_bundle": config.regress_bundle.name if config.regress_bundle else None,
+        "scale_bundles": [b.name for b in config.scale_bundles],
         "n_images": len(images),
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seeds": config.seeds,
@@ -155,40 +164,49 @@ def run_paper_suite(config: SuiteConfig) -> dict:
     plots.per_category_bars(summaries["model"], out / "per_category.png")
     plots.histograms(model_pred, model_scores, out / "histograms.png")
     plots.gallery(model_pred, model_scores, {im.id: im for im in images}, out / "gallery.png")
-    suite_figure(summaries, main.steps, main.samples, out / "ablations.png")
+    suite_figure(summaries, out / "ablations.png")
     write_json(out / "metrics.json", {"meta": meta, "results": summaries})
     write_text_atomic(out / "README.md", suite_report(summaries, meta, config))
     return {"seconds": seconds, "seconds_per_100_images": meta["seconds_per_100_images"],
-            "claims": claims(summaries, main.steps, main.samples)}
+            "claims": claims(summaries, main.samples)}
 
 
 def _avg(summary: dict, group: str, metric: str) -> float | None:
     return summary["average"].get(group, {}).get(metric)
 
 
-def claims(summaries: dict, steps: int, samples: int) -> dict[str, dict]:
-    """The paper's claims tested on our numbers: {claim: {held: bool | None, evidence: str}} (None: not measured)."""
+def claims(summaries: dict, samples: int) -> dict[str, dict]:
+    """The paper's claims tested on our numbers: {claim: {held: bool | None, evidence: str}} (None: not measured).
+
+    Each compares two category-averaged IoU3D values; the evidence gives both, their difference and, for scale,
+    the main run's std over seeds. ``samples`` is the bundle's default N_eval.
+    """
+    seed_std = 100.0 * summaries["model"]["randomness"]["iou3d"]["std"]
+
     def iou(name: str, group: str = "all") -> float | None:
         return _avg(summaries[name], group, "iou3d")
 
-    out: dict[str, dict] = {}
-    m, u = iou("model", "novel"), iou("unprojection", "novel")
-    group = "novel"
-    if m is None:
-        m, u, group = iou("model"), iou("unprojection"), "all"
-    out["the diffusion model beats Unprojection on novel categories"] = {
-        "held": m > u, "evidence": f"IoU3D {group}: model {fmt('iou3d', m)} vs Unprojection {fmt('iou3d', u)}"}
-    a, b = iou("samples=1"), iou(f"samples={samples}")
-    out["more proposals with confidence selection beat one"] = {
-        "held": b > a, "evidence": f"IoU3D N_eval=1: {fmt('iou3d', a)}, N_eval={samples}: {fmt('iou3d', b)}"}
-    a, b = iou(f"steps={min(STEPS)}"), iou(f"steps={max(STEPS)}")
-    out["more DDIM steps help a little"] = {
-        "held": b > a, "evidence": f"IoU3D {min(STEPS)} step: {fmt('iou3d', a)}, {max(STEPS)} steps: {fmt('iou3d', b)}"}
-    out["s = 2 beats s = 1"] = {
-        "held": None, "evidence": "needs retraining per signal scale (see docs/EVAL.md, Table 4a); not run here"}
-    a, b = iou("noise=0.05,0.00"), iou("noise=0.00,0.05")
-    out["translation noise hurts more than scale noise"] = {
-        "held": b < a, "evidence": f"IoU3D sigma_scale 0.05: {fmt('iou3d', a)}, sigma_trans 0.05: {fmt('iou3d', b)}"}
+    def verdict(label_a: str, a: float, label_b: str, b: float) -> dict:
+        """Claim: b beats a (higher IoU3D)."""
+        return {"held": b > a, "evidence": f"IoU3D {label_a} {fmt('iou3d', a)} vs {label_b} {fmt('iou3d', b)}: "
+                                           f"{100.0 * (b - a):+.2f} points; std over seeds {seed_std:.2f} points"}
+
+    group = "novel" if iou("model", "novel") is not None else "all"
+    out = {
+        "the diffusion model beats Unprojection on novel categories":
+            verdict(f"({group}) Unprojection", iou("unprojection", group), "model", iou("model", group)),
+        "more proposals with confidence selection beat one":
+            verdict("N_eval=1", iou("samples=1"), f"N_eval={samples}", iou(f"samples={samples}")),
+        "more DDIM steps help a little":
+            verdict(f"{min(STEPS)} step", iou(f"steps={min(STEPS)}"), f"{max(STEPS)} steps", iou(f"steps={max(STEPS)}")),
+    }
+    if "scale=1" in summaries and "scale=2" in summaries:
+        out["s = 2 beats s = 1"] = verdict("s=1", iou("scale=1"), "s=2", iou("scale=2"))
+    else:
+        out["s = 2 beats s = 1"] = {
+            "held": None, "evidence": "needs a bundle trained per signal scale (--scale-bundle, docs/EVAL.md)"}
+    out["translation noise hurts more than scale noise"] = verdict(
+        "sigma_trans 0.05", iou("noise=0.00,0.05"), "sigma_scale 0.05", iou("noise=0.05,0.00"))
     return out
 
 
@@ -221,6 +239,7 @@ def suite_report(summaries: dict, meta: dict, config: SuiteConfig) -> str:
     ab = meta["ablation_seeds"]
     cmd = (f"catfree3d eval --suite paper --data {meta['data']} --bundle {meta['bundle']}"
            + (f" --regress-bundle {meta['regress_bundle']}" if meta["regress_bundle"] else "")
+           + "".join(f" --scale-bundle {b}" for b in meta["scale_bundles"])
            + f" --seeds {meta['seeds']} --ablation-seeds {ab}"
            + (f" --limit {config.limit}" if config.limit else "") + f" --out {display_path(config.out)}")
     model = summaries["model"]
@@ -242,12 +261,20 @@ def suite_report(summaries: dict, meta: dict, config: SuiteConfig) -> str:
     ]
     lines += _table2(summaries)
 
-    lines += ["## Table 4a: signal scale s (needs retraining)", "",
-              "Not run by the suite: each s is a separately trained model. Train and export one bundle per s "
-              "(`catfree3d train --scale S`, then `catfree3d export`) and run `catfree3d eval` on each; "
-              "docs/EVAL.md gives the commands.", "",
-              md_table(["s", "paper IoU3D (%)", "paper NHD"], [[f"{s:g}", f"{v[0]:.1f}", f"{v[1]:.3f}"]
-                                                               for s, v in PAPER_SNR.items()]), ""]
+    scales = sorted((float(n.split("=")[1]), n) for n in summaries if n.startswith("scale="))
+    lines += ["## Table 4a: signal scale s (one trained bundle per s)", ""]
+    if scales:
+        rows = [[f"{sc:g}"] + _ablation_rows(summaries, [n])[0]
+                + ([f"{PAPER_SNR[sc][0]:.1f}", f"{PAPER_SNR[sc][1]:.3f}"] if sc in PAPER_SNR else ["-", "-"])
+                for sc, n in scales]
+        lines += [md_table(["s", "IoU3D (%)", "NHD", "paper IoU3D (%)", "paper NHD"], rows), "",
+                  f"Bundles {', '.join(meta['scale_bundles'])}, {ab} seeds each.", ""]
+    else:
+        lines += ["Each s is a separately trained model: train and export one bundle per s "
+                  "(`catfree3d train --scale S`, `catfree3d export`) and pass them with `--scale-bundle` "
+                  "(docs/EVAL.md gives the commands). The paper's numbers:", "",
+                  md_table(["s", "paper IoU3D (%)", "paper NHD"],
+                           [[f"{sc:g}", f"{v[0]:.1f}", f"{v[1]:.3f}"] for sc, v in PAPER_SNR.items()]), ""]
 
     names = [f"steps={s}" for s in STEPS]
     rows = [[s] + r + [f"{PAPER_STEPS[s][0]:.2f}", f"{PAPER_STEPS[s][1]:.4f}"]
@@ -280,7 +307,8 @@ def suite_report(summaries: dict, meta: dict, config: SuiteConfig) -> str:
               md_table(["sigma_scale", "sigma_trans", "IoU3D (%)", "NHD", "paper IoU3D (%)", "paper NHD"], rows), "",
               "The supplementary's equations, read in image-normalised units: w' = w + N(0, sigma_scale^2), "
               "x' = x + N(0, sigma_trans^2 w) with x, w divided by the image width (y, h by the height); "
-              "see catfree3d.evaluation.noise.", ""]
+              "see catfree3d.evaluation.noise. In these units a scale sigma is a larger perturbation than the "
+              "same translation sigma for any box narrower than the image (0.05 W vs 0.05 sqrt(w/W) W).", ""]
 
     methods = [n for n in ("unprojection", "model", "regress") if n in summaries]
     cats = model["per_category"]
@@ -302,7 +330,7 @@ def suite_report(summaries: dict, meta: dict, config: SuiteConfig) -> str:
                                                         extra), ""]
 
     lines += ["## Which of the paper's claims held here", ""]
-    for claim, v in claims(summaries, meta["defaults"]["steps"], meta["defaults"]["samples"]).items():
+    for claim, v in claims(summaries, meta["defaults"]["samples"]).items():
         verdict = "not measured" if v["held"] is None else ("held" if v["held"] else "did not hold")
         lines.append(f"- {claim}: **{verdict}** ({v['evidence']}).")
     per = meta["seconds_per_setting"]
@@ -316,7 +344,7 @@ def suite_report(summaries: dict, meta: dict, config: SuiteConfig) -> str:
     return "\n".join(lines)
 
 
-def suite_figure(summaries: dict, steps: int, samples: int, path: Path) -> None:
+def suite_figure(summaries: dict, path: Path) -> None:
     """IoU3D and NHD against DDIM steps, N_eval and box noise, one panel each (category averages)."""
     fig = plots.new_figure(12.0, 5.4)
     fig.set_layout_engine("constrained")

@@ -23,6 +23,8 @@ GROUP_COLORS = {"seen": "#3b75af", "novel": "#ef8636", None: "#7f7f7f"}
 GT_RGB, PRED_RGB = (40, 220, 60), (235, 40, 40)
 #: Context kept around an object in a gallery thumbnail, as a fraction of its 2D box size.
 CROP_MARGIN = 0.6
+#: Long side (pixels) of a gallery thumbnail; boxes are drawn at this resolution.
+THUMB_PX = 320
 DPI = 110
 
 
@@ -37,10 +39,15 @@ def new_figure(width_in: float, height_in: float):
 
 
 def save_figure(fig, path: Path) -> None:
-    """Render ``fig`` as PNG and write it atomically to ``path``."""
+    """Render ``fig`` as a 256-colour palette PNG (a third of the size; plots use few colours) written atomically."""
+    from PIL import Image  # matplotlib's own dependency
+
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
-    write_bytes_atomic(path, buf.getvalue())
+    buf.seek(0)
+    small = io.BytesIO()
+    Image.open(buf).convert("RGB").quantize(colors=256).save(small, format="PNG", optimize=True)
+    write_bytes_atomic(path, small.getvalue())
 
 
 def per_category_bars(summary: dict, path: Path) -> None:
@@ -91,14 +98,22 @@ def histograms(pred: Predictions, scores: Scores, path: Path) -> None:
 
 
 def _thumbnail(record: ImageRecord, gt: np.ndarray, box: np.ndarray, pred_corners: np.ndarray) -> np.ndarray:
+    """The image cropped around ``box`` (xyxy px, CROP_MARGIN context), resized to THUMB_PX on its long side, with
+    the GT and predicted boxes drawn at that resolution (the crop's intrinsics: shift, then scale)."""
+    import cv2
+
     from catfree3d.viz import draw_boxes
 
-    image = draw_boxes(read_image_rgb(record), np.stack([gt, pred_corners]), record.K, colors=[GT_RGB, PRED_RGB])
     w, h = box[2] - box[0], box[3] - box[1]
     m = CROP_MARGIN * max(w, h, 16.0)
     x0, y0 = int(max(0, np.floor(box[0] - m))), int(max(0, np.floor(box[1] - m)))
     x1, y1 = int(min(record.width, np.ceil(box[2] + m))), int(min(record.height, np.ceil(box[3] + m)))
-    return image[y0:y1, x0:x1]
+    f = THUMB_PX / max(x1 - x0, y1 - y0)
+    size = (max(1, round((x1 - x0) * f)), max(1, round((y1 - y0) * f)))
+    crop = cv2.resize(read_image_rgb(record)[y0:y1, x0:x1], size, interpolation=cv2.INTER_LINEAR)
+    # Pixel centres at integers: x' = (x - x0 + 0.5) f - 0.5.
+    A = np.array([[f, 0.0, (0.5 - x0) * f - 0.5], [0.0, f, (0.5 - y0) * f - 0.5], [0.0, 0.0, 1.0]])
+    return draw_boxes(crop, np.stack([gt, pred_corners]), A @ record.K, colors=[GT_RGB, PRED_RGB])
 
 
 def gallery(

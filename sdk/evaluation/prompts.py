@@ -5,6 +5,11 @@ with its ground-truth 2D box and depth. The 2D box is ``bbox2D_tight`` where the
 ``bbox2D_proj`` clipped to the image (Omni3D's ``bbox2D_trunc`` definition), else the same computed from the 3D
 corners; :attr:`ImageContext.box_source` records which, per object. The depth is the GT ``depth``
 (camera z of the 3D box centre, metres).
+
+GT boxes are rebuilt from ``center_cam``, ``dimensions`` and ``R_cam`` (R projected onto the nearest rotation)
+rather than read from ``bbox3D_cam``: files round their numbers (``catfree3d synth`` writes 6 decimals), and the
+metrics reject corners that are not a box to 1e-6 of its diagonal, which would score a small object's own GT box
+as invalid. The loader has already checked ``bbox3D_cam`` against the rebuilt corners (1e-3 of the diagonal).
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import numpy as np
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.errors import InputError
 from catfree3d.evaluation.noise import BoxNoise, perturb_boxes, perturb_depths
-from catfree3d.runtime.geometry import box_to_2d
+from catfree3d.runtime.geometry import box_corners, box_to_2d
 
 #: Names of the 2D box sources, in order of preference.
 BOX_SOURCES = ("tight", "proj_clipped", "computed")
@@ -33,6 +38,12 @@ def _gt_box(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> tuple[np.nda
         return np.clip(obj.bbox2D_proj, -0.5, hi), "proj_clipped"
     _, trunc = box_to_2d(obj.bbox3D_cam, K, np.array(size, dtype=np.float64))
     return trunc, "computed"
+
+
+def gt_corners(obj: Object3D) -> np.ndarray:
+    """The GT corners (8, 3) m rebuilt from the object's centre, dims and R (made exactly orthonormal)."""
+    U, _, Vt = np.linalg.svd(obj.R_cam)
+    return box_corners(obj.center_cam, obj.dimensions, U @ Vt)
 
 
 @dataclass
@@ -51,7 +62,7 @@ class ImageContext:
     depths: np.ndarray
     gt_corners: np.ndarray
     cache: dict = field(default_factory=dict)
-    _image: np.ndarray | None = None
+    _image: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @classmethod
     def from_record(cls, record: ImageRecord) -> "ImageContext":
@@ -65,7 +76,7 @@ class ImageContext:
             boxes=np.array([b for b, _ in pairs], dtype=np.float64).reshape(-1, 4),
             box_source=[s for _, s in pairs],
             depths=np.array([obj.depth for obj in objects], dtype=np.float64),
-            gt_corners=np.array([obj.bbox3D_cam for obj in objects], dtype=np.float64).reshape(-1, 8, 3),
+            gt_corners=np.array([gt_corners(obj) for obj in objects], dtype=np.float64).reshape(-1, 8, 3),
         )
 
     @property

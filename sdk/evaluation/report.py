@@ -45,14 +45,16 @@ def averages_table(summary: dict) -> str:
 
 
 def randomness_table(summary: dict) -> str:
-    """Paper Table 5: mean / max / min / std over seeds of the category-averaged IoU3D and NHD."""
+    """Paper Table 5: mean / max / min / std over seeds of the category-averaged IoU3D and NHD.
+
+    As in the paper, mean / max / min of IoU are in % and its std is a fraction."""
     rows = []
     for metric in ("iou3d", "nhd"):
         st = summary["randomness"][metric]
         scale, digits = (100.0, 2) if metric == "iou3d" else (1.0, 4)
-        vals = [f"{scale * st[k]:.{digits}f}" for k in ("mean", "max", "min")] + [f"{scale * st['std']:.2g}"]
+        vals = [f"{scale * st[k]:.{digits}f}" for k in ("mean", "max", "min")] + [f"{st['std']:.2g}"]
         rows.append([_ARROWS[metric]] + vals)
-    return md_table(["", "mean", "max", "min", "std"], rows)
+    return md_table(["", "mean", "max", "min", "std (fraction)"], rows)
 
 
 def per_category_table(summary: dict) -> str:
@@ -100,7 +102,8 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         "",
         prompts_line(summary, meta["depth_source"]),
         "",
-        f"Time: {meta['seconds']:.1f} s ({meta['seconds_per_100_images']:.1f} s per 100 images).",
+        f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
+        f"{meta['seconds_per_100_images']:.1f} s per 100 images.",
         "",
         "IoU3D and GIoU3D in %, NHD as a fraction of the GT box diagonal; a metric is averaged over the objects of",
         "each category, then over categories (the paper's average), then over seeds.",

@@ -53,17 +53,19 @@ def score(pred: Predictions, with_giou: bool = True) -> Scores:
 
 
 def category_groups(pred: Predictions) -> dict[str, str | None]:
-    """Each evaluated category's group (``seen`` / ``novel`` / None), in order of first appearance."""
+    """Each evaluated category's group (``seen`` / ``novel`` / None): seen first, then novel, then the rest,
+    alphabetical within a group (the order of every per-category table and plot)."""
     out: dict[str, str | None] = {}
     for cat, group in zip(pred.categories, pred.groups):
         out.setdefault(cat, group)
-    return out
+    rank = {"seen": 0, "novel": 1}
+    return dict(sorted(out.items(), key=lambda kv: (rank.get(kv[1], 2), kv[0])))
 
 
 def _per_category(values: np.ndarray, categories: list[str]) -> dict[str, np.ndarray]:
     """Per-category means over objects, per seed: values (S, M) -> {category: (S,)}."""
     cats = np.array(categories)
-    return {c: values[:, cats == c].mean(axis=1) for c in dict.fromkeys(categories)}
+    return {c: values[:, cats == c].mean(axis=1) for c in sorted(set(categories))}
 
 
 def _group_average(per_cat: dict[str, np.ndarray], groups: dict[str, str | None], group: str) -> np.ndarray | None:

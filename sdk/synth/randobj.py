@@ -3,7 +3,7 @@
 A base primitive of random kind and proportions gets further primitives attached to the faces of earlier ones
 (on top, below, beside, in front, behind), with random relative sizes and overlaps; the assembly is then optionally
 mirrored (across the x-y plane, or across both vertical planes, which makes it symmetric under a 180 degree yaw).
-Overall sizes run from about 0.1 m to 3 m (log-uniform). Same frame as the named categories.
+The largest extent is log-uniform in 0.12-2.6 m. Same frame as the named categories.
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from catfree3d.synth.shapes import BOX, FRUSTUM, SPHERE, WEDGE, Parts, rot_y
 _KINDS = np.array([BOX, BOX, BOX, FRUSTUM, FRUSTUM, SPHERE, WEDGE])
 _DIRS = np.array([[0, -1, 0], [0, -1, 0], [1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1], [0, 1, 0]], dtype=float)
 _FAMILY_NAMES = tuple(FAMILIES)
+#: Smallest part extent relative to the object's size (thinner parts vanish between pixel centres).
+MIN_THICKNESS = 0.04
 
 
 def random_object(rng: np.random.Generator) -> tuple[Parts, bool]:
@@ -47,6 +49,7 @@ def random_object(rng: np.random.Generator) -> tuple[Parts, bool]:
             size = sizes[j] * rng.uniform(0.15, 1.1, 3)
             if rng.random() < 0.3:  # legs / posts: thin along the horizontal axes
                 size[[0, 2]] *= rng.uniform(0.1, 0.4)
+            size = np.maximum(size, MIN_THICKNESS * scale)
             overlap = rng.uniform(0.0, 0.4)
             center = centers[j] + d * (sizes[j] / 2 + size / 2 * (1 - 2 * overlap))
             slide = (1 - np.abs(d)) * rng.uniform(-0.5, 0.5, 3) * np.maximum(sizes[j] - size, 0.0)
@@ -72,4 +75,15 @@ def random_object(rng: np.random.Generator) -> tuple[Parts, bool]:
                     R = R @ np.diag([-1.0, 1.0, -1.0])
                 out.add(base.kind[k], base.center[k] * f, base.size[k], base.color[k], rot=R,
                         pattern=base.pattern[k], ratio=base.ratio[k])
+    _rescale(out, scale)
     return out, bool(mode == "mirror_xz")
+
+
+def _rescale(parts: Parts, target: float) -> None:
+    """Scale an assembly about the origin so that the largest extent of its parts' boxes is ``target`` m."""
+    c, s = np.asarray(parts.center), np.asarray(parts.size)
+    half = np.einsum("nij,nj->ni", np.abs(np.asarray(parts.rot)), s / 2.0)
+    extent = float(((c + half).max(axis=0) - (c - half).min(axis=0)).max())
+    k = target / extent
+    parts.center = [x * k for x in parts.center]
+    parts.size = [x * k for x in parts.size]

@@ -62,12 +62,30 @@ def _raster(tris, K, width, height, near, mode, zbuf, tri_id, bary, owner, stamp
             y1 = min(height - 1, int(np.floor(max(sy[a], sy[b], sy[c]))))
             inv = 1.0 / area
             iza, izb, izc = 1.0 / poly[a, 2], 1.0 / poly[b, 2], 1.0 / poly[c, 2]
+            # normalised edge functions w = A * px + B * py + C (w_a, w_b; w_c = 1 - w_a - w_b)
+            aa, ba = -(sy[c] - sy[b]) * inv, (sx[c] - sx[b]) * inv
+            ca = -(aa * sx[b] + ba * sy[b])
+            ab, bb = -(sy[a] - sy[c]) * inv, (sx[a] - sx[c]) * inv
+            cb = -(ab * sx[c] + bb * sy[c])
             for py in range(y0, y1 + 1):
-                for px in range(x0, x1 + 1):
-                    wa = _edge(sx[b], sy[b], sx[c], sy[c], px, py) * inv
-                    wb = _edge(sx[c], sy[c], sx[a], sy[a], px, py) * inv
+                # the span of px where w_a, w_b, w_c >= 0 on this row, solved per edge
+                lo, hi = float(x0), float(x1)
+                ra, rb = ba * py + ca, bb * py + cb
+                empty = False
+                for slope, off in ((aa, ra), (ab, rb), (-aa - ab, 1.0 - ra - rb)):
+                    if slope > 1e-15:
+                        lo = max(lo, -off / slope)
+                    elif slope < -1e-15:
+                        hi = min(hi, -off / slope)
+                    elif off < 0.0:
+                        empty = True
+                if empty or lo > hi:
+                    continue
+                for px in range(int(np.ceil(lo)), int(np.floor(hi)) + 1):
+                    wa = aa * px + ra
+                    wb = ab * px + rb
                     wc = 1.0 - wa - wb
-                    if wa < 0.0 or wb < 0.0 or wc < 0.0:
+                    if wa < -1e-9 or wb < -1e-9 or wc < -1e-9:
                         continue
                     if mode == _MODE_COVER:
                         o = owner[t]

@@ -67,6 +67,12 @@ def _lighting(tris_world: np.ndarray, scene: Scene) -> np.ndarray:
     return light
 
 
+def _front_facing(tris_cam: np.ndarray) -> np.ndarray:
+    """(T,) bool: triangles whose outward normal faces the camera (at the origin); closed meshes need no others."""
+    n = np.cross(tris_cam[:, 1] - tris_cam[:, 0], tris_cam[:, 2] - tris_cam[:, 0])
+    return np.sum(n * tris_cam[:, 0], axis=1) < 0
+
+
 def render_scene(scene: Scene) -> Rendered:
     """Rasterise the scene and compute every kept object's ground truth."""
     cam = scene.camera
@@ -81,14 +87,19 @@ def render_scene(scene: Scene) -> Rendered:
     tri_obj = np.concatenate([np.repeat(np.arange(n_obj, dtype=np.int32), counts),
                               np.full(len(scene.scenery.tris), -1, dtype=np.int32)])
     tris_c = tris_w @ cam.R_cw.T + cam.t_cw
-    zbuf, tri_id, bary = raster.render_depth(tris_c, cam.K, W, H, NEAR)
+    front = _front_facing(tris_c)
+    zbuf, tri_id, bary = raster.render_depth(tris_c[front], cam.K, W, H, NEAR)
+    keep = np.flatnonzero(front)
+    tri_id = np.where(tri_id >= 0, keep[np.maximum(tri_id, 0)], -1).astype(np.int32)
     pscale = np.array([_PERIOD.get(int(p), 1.0) for p in range(5)])[pat]
     contrast = np.array([_CONTRAST.get(int(p), 0.0) for p in range(5)])[pat]
     image = raster.shade(tri_id, bary, uv, col, pat, pscale, contrast, _lighting(tris_w, scene),
                          np.zeros(3, dtype=np.uint8))
     n_obj_tris = int(counts.sum())
     vis_px, tight = raster.visible_stats(tri_id, tri_obj, n_obj)
-    full_px = raster.coverage(tris_c[:n_obj_tris], tri_obj[:n_obj_tris], n_obj, cam.K, W, H, NEAR)
+    obj_front = front[:n_obj_tris]
+    full_px = raster.coverage(tris_c[:n_obj_tris][obj_front], tri_obj[:n_obj_tris][obj_front], n_obj, cam.K, W, H,
+                              NEAR)
     starts = np.concatenate([[0], np.cumsum(counts)])
     objects = []
     for i, o in enumerate(scene.objects):

@@ -18,7 +18,7 @@ from catfree3d.synth.categories import (
 from catfree3d.synth.materials import color
 from catfree3d.synth.randobj import random_object
 from catfree3d.synth.shapes import (
-    BOX, CHECKER, GRAIN, PLAIN, STRIPES, TILES, Mesh, Parts, build_mesh, rot_x, rot_y, rot_z,
+    BOX, CHECKER, PLAIN, STRIPES, TILES, Mesh, Parts, build_mesh, rot_x, rot_y, rot_z,
 )
 
 #: Horizontal field of view range (degrees), like indoor datasets.
@@ -27,7 +27,7 @@ FOV_DEG = (45.0, 90.0)
 PP_JITTER = 0.03
 #: Annotated objects sampled per image (before hidden / tiny ones are dropped) and unannotated clutter items.
 N_OBJECTS = (2, 8)
-N_CLUTTER = (1, 6)
+N_CLUTTER = (2, 8)
 #: Share of random objects among annotated objects in train / val scenes, and of novel ones in test scenes.
 RANDOM_SHARE = 0.5
 NOVEL_SHARE = 0.5
@@ -103,7 +103,7 @@ def _room_mesh(rng: np.random.Generator, room: np.ndarray) -> tuple[Mesh, np.nda
     """The room's floor, ceiling, walls, baseboards and wall panels; also the floor's colour and pattern."""
     rw, rh, rd = room
     p = Parts()
-    floor_pat = int(rng.choice([TILES, CHECKER, GRAIN, STRIPES, PLAIN]))
+    floor_pat = int(rng.choice([TILES, CHECKER, STRIPES, PLAIN]))
     wall_pat = int(rng.choice([PLAIN, PLAIN, STRIPES, TILES]))
     wall_c = color(rng, str(rng.choice(["white", "fabric", "white"])))
     t = 0.05

@@ -65,8 +65,19 @@ def _wedge_template() -> np.ndarray:
     return v[np.array(tris)]
 
 
-#: Triangle soups (F, 3, 3) per primitive kind, in the unit cube.
-TEMPLATES = {BOX: _box_template(), FRUSTUM: _frustum_template(), SPHERE: _sphere_template(), WEDGE: _wedge_template()}
+def _outward(tris: np.ndarray) -> np.ndarray:
+    """Reorder each triangle of a convex template so that its normal (b - a) x (c - a) points outwards."""
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    inside = np.sum(n * (tris.mean(axis=1) - tris.reshape(-1, 3).mean(axis=0)), axis=1) < 0
+    out = tris.copy()
+    out[inside] = tris[inside][:, [0, 2, 1]]
+    return out
+
+
+#: Triangle soups (F, 3, 3) per primitive kind, in the unit cube, wound counter-clockwise seen from outside
+#: (normal (b - a) x (c - a) outwards; kept by positive scaling and proper rotations, so back faces can be culled).
+TEMPLATES = {k: _outward(t) for k, t in ((BOX, _box_template()), (FRUSTUM, _frustum_template()),
+                                         (SPHERE, _sphere_template()), (WEDGE, _wedge_template()))}
 
 
 def _uv_axes(tris: np.ndarray) -> np.ndarray:

@@ -1,0 +1,334 @@
+"""`catfree3d predict`: outputs, batch mode, determinism, and one-line exit-2 errors that leave no output file."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import catfree3d.detector
+from catfree3d.atomic import write_text_atomic
+from catfree3d.cli import main
+from catfree3d.inputs import default_intrinsics, depth_region
+
+from test_detector import tiny_bundle  # the session fixture, built once for both files
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLES = REPO / "examples"
+W, H = 320, 240
+K = [[400.0, 0.0, 160.0], [0.0, 400.0, 120.0], [0.0, 0.0, 1.0]]
+OBJECTS = [
+    {"bbox": [40, 50, 120, 170], "depth": 3.0, "label": "chair"},
+    {"bbox": [150, 80, 300, 200], "depth": 5.5, "label": "table"},
+    {"bbox": [10, 10, 30, 40], "label": "cup"},
+]
+
+
+@pytest.fixture
+def scene(tmp_path: Path) -> Path:
+    """A folder with im.png (random pixels), boxes.json (objects, one without depth) and K.json."""
+    rng = np.random.default_rng(5)
+    cv2.imwrite(str(tmp_path / "im.png"), rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
+    (tmp_path / "boxes.json").write_text(json.dumps(OBJECTS))
+    (tmp_path / "K.json").write_text(json.dumps(K))
+    return tmp_path
+
+
+def run_cli(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], *args: object
+) -> tuple[int, str, str]:
+    """Run the console entry point in-process: (exit code, stdout, stderr)."""
+    monkeypatch.setattr(sys, "argv", ["catfree3d", *map(str, args)])
+    monkeypatch.delenv("CATFREE3D_DEBUG", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        main()
+    captured = capsys.readouterr()
+    return int(exc.value.code or 0), captured.out, captured.err
+
+
+@pytest.fixture
+def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str]]:
+    """``cli(*args)`` runs ``catfree3d *args`` in-process and gives (exit code, stdout, stderr)."""
+    return lambda *args: run_cli(monkeypatch, capsys, *args)
+
+
+# ------------------------------------------------------------------------------------------------- outputs
+
+
+def test_predict_one_image(scene: Path, tiny_bundle: Path, cli) -> None:
+    out, viz = scene / "out.json", scene / "viz.png"
+    code, stdout, stderr = cli(
+        "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
+        "--K", scene / "K.json", "--bundle", tiny_bundle, "--out", out, "--viz", viz,
+    )
+    assert (code, stdout, stderr) == (0, "", "")
+    doc = json.loads(out.read_text())
+    assert doc["image_size"] == [W, H] and doc["K"] == K and doc["K_source"] == "--K" and doc["K_assumed"] is False
+    assert (doc["samples"], doc["steps"], doc["seed"]) == (10, 1, 0)
+    assert [b["label"] for b in doc["boxes"]] == ["chair", "table", "cup"]
+    assert [b["bbox2D"] for b in doc["boxes"]] == [o["bbox"] for o in OBJECTS]
+    assert [b["depth"] for b in doc["boxes"]] == [3.0, 5.5, 2.0]  # per-box depth overrides --depth
+    assert [b["center_cam"][2] for b in doc["boxes"]] == pytest.approx([3.0, 5.5, 2.0])
+    picture = cv2.imread(str(viz))
+    assert picture.shape == (H, W, 3)
+    assert not np.array_equal(picture, cv2.imread(str(scene / "im.png")))  # something was drawn
+
+
+def test_stdout_and_assumed_intrinsics(scene: Path, tiny_bundle: Path, cli) -> None:
+    code, stdout, stderr = cli(
+        "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
+        "--bundle", tiny_bundle,
+    )
+    assert code == 0 and "assumed" in stderr
+    doc = json.loads(stdout)
+    assert doc["K_assumed"] is True and doc["K_source"] == "assumed"
+    assert doc["K"] == catfree3d.detector.json_ready(default_intrinsics((W, H)))
+
+
+@pytest.mark.parametrize(
+    ("option", "K_source", "fx"),
+    [(("--intrinsics", "500,500,160,120"), "--intrinsics", 500.0), (("--fov", "90"), "--fov", 160.0)],
+)
+def test_other_intrinsics(scene: Path, tiny_bundle: Path, cli, option, K_source, fx) -> None:
+    code, stdout, _ = cli(
+        "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
+        "--bundle", tiny_bundle, *option,
+    )
+    doc = json.loads(stdout)
+    assert code == 0 and doc["K_source"] == K_source and doc["K"][0][0] == pytest.approx(fx)
+
+
+def test_depth_map_gives_the_median_of_the_central_region(scene: Path, tiny_bundle: Path, cli) -> None:
+    (scene / "boxes.json").write_text(json.dumps([o["bbox"] for o in OBJECTS]))
+    mm = np.full((H, W), 9000, np.uint16)
+    for i, box in enumerate(OBJECTS):
+        c0, c1, r0, r1 = depth_region(np.array(box["bbox"], float), (W, H))
+        mm[r0:r1, c0:c1] = 1000 * (i + 1)
+    cv2.imwrite(str(scene / "depth.png"), mm)
+    code, stdout, _ = cli(
+        "predict", scene / "im.png", "--boxes", scene / "boxes.json",
+        "--depth-map", scene / "depth.png", "--K", scene / "K.json", "--bundle", tiny_bundle,
+    )
+    assert code == 0
+    assert [b["depth"] for b in json.loads(stdout)["boxes"]] == [1.0, 2.0, 3.0]
+
+
+def test_all_proposals(scene: Path, tiny_bundle: Path, cli) -> None:
+    code, stdout, _ = cli(
+        "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
+        "--bundle", tiny_bundle, "--samples", 4, "--all-proposals",
+    )
+    boxes = json.loads(stdout)["boxes"]
+    assert code == 0 and all(len(b["proposals"]) == 4 for b in boxes)
+    assert all(max(p["confidence"] for p in b["proposals"]) == b["confidence"] for b in boxes)
+
+
+def test_many_images_load_the_model_once(scene: Path, tiny_bundle: Path, cli, monkeypatch: pytest.MonkeyPatch) -> None:
+    images, boxes = scene / "images", scene / "boxes"
+    images.mkdir()
+    boxes.mkdir()
+    for i, name in enumerate(("a", "b")):
+        shutil.copy(scene / "im.png", images / f"{name}.png")
+        (boxes / f"{name}.json").write_text(json.dumps(OBJECTS[i : i + 2]))
+    made = []
+    original = catfree3d.detector.Detector3D.__init__
+
+    def counting_init(self: object, *args: object, **kwargs: object) -> None:
+        made.append(1)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(catfree3d.detector.Detector3D, "__init__", counting_init)
+    common = ("--boxes", boxes, "--depth", 2.0, "--K", scene / "K.json", "--bundle", tiny_bundle)
+    code, _, err = cli("predict", images, *common, "--out", scene / "res", "--viz", scene / "viz")
+    assert code == 0 and len(made) == 1, err
+    assert sorted(p.name for p in (scene / "res").iterdir()) == ["a.json", "b.json"]
+    assert sorted(p.name for p in (scene / "viz").iterdir()) == ["a.png", "b.png"]
+    code, stdout, _ = cli("predict", str(images / "*.png"), *common, "--jsonl")
+    lines = [json.loads(line) for line in stdout.splitlines()]
+    assert code == 0 and [Path(d["image"]).name for d in lines] == ["a.png", "b.png"]
+    assert lines[1] == json.loads((scene / "res" / "b.json").read_text())
+    # one JSON mapping image names to boxes gives the same as the folder of per-image files
+    (scene / "map.json").write_text(json.dumps({"a.png": OBJECTS[0:2], "b": OBJECTS[1:3]}))
+    code, stdout2, _ = cli(
+        "predict", images, *common[2:], "--boxes", scene / "map.json", "--jsonl"
+    )
+    assert code == 0 and stdout2 == stdout
+    code, stdout3, _ = cli("predict", images / "a.png", images / "b.png", *common, "--jsonl")
+    assert code == 0 and stdout3 == stdout  # several file arguments are many images too
+
+
+def test_same_seed_same_bytes_across_runs_and_threads(scene: Path, tiny_bundle: Path) -> None:
+    """The console script, in fresh processes (onnxruntime sizes its thread pool once per process)."""
+    exe = Path(sys.executable).with_name("catfree3d")
+    base = [str(exe), "predict", str(scene / "im.png"), "--boxes", str(scene / "boxes.json"), "--depth", "2",
+            "--K", str(scene / "K.json"), "--bundle", str(tiny_bundle), "--seed", "3", "--all-proposals"]
+    env = {k: v for k, v in os.environ.items() if k != "CATFREE3D_DEBUG"}
+    runs = [subprocess.run(base + ["--threads", t], capture_output=True, env=env, timeout=120) for t in ("1", "2", "1")]
+    assert [r.returncode for r in runs] == [0, 0, 0], runs[0].stderr
+    assert runs[0].stdout == runs[1].stdout == runs[2].stdout
+    bad = subprocess.run(base + ["--depth", "-1"], capture_output=True, text=True, env=env, timeout=120)
+    assert bad.returncode == 2 and bad.stdout == ""
+    assert bad.stderr == "error: --depth: depth must be finite and > 0 metres, got -1.0\n"
+
+
+# -------------------------------------------------------------------------------------------------- errors
+
+
+def _bad_inputs(scene: Path, tiny_bundle: Path) -> dict[str, tuple[list[object], str]]:
+    """name -> (extra arguments replacing the defaults, expected message after 'error: ')."""
+    def write(name: str, text: str | bytes) -> Path:
+        path = scene / name
+        path.parent.mkdir(exist_ok=True)
+        path.write_bytes(text) if isinstance(text, bytes) else path.write_text(text)
+        return path
+
+    np.save(scene / "small.npy", np.ones((H // 2, W // 2)))
+    holes = np.full((H, W), 2.0)
+    holes[:, :140] = np.nan  # no depth at all inside box 0 or box 2
+    np.save(scene / "holes.npy", holes)
+    tampered = scene / "tampered"
+    shutil.copytree(tiny_bundle, tampered)
+    data = bytearray((tampered / "denoise_step.onnx").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (tampered / "denoise_step.onnx").write_bytes(bytes(data))
+    return {
+        "missing image": (["--image", scene / "none.png"], f"{scene / 'none.png'}: no such image file"),
+        "corrupt image": (["--image", write("bad.png", b"\x89PNG\r\n\x1a\n garbage")],
+                          "bad.png: not a decodable image"),
+        "malformed json": (["--boxes", write("m.json", '[{"bbox": [1, 2, 3, 4]')], "m.json: malformed JSON"),
+        "box shape": (["--boxes", write("s.json", "[[1, 2, 3]]")], "s.json: box 0: expected [x1, y1, x2, y2]"),
+        "x2 <= x1": (["--boxes", write("x/boxes.json", "[[0,0,5,5],[0,0,5,5],[0,0,5,5],[12,0,10,5]]")],
+                     f"{scene / 'x' / 'boxes.json'}: box 3: x2 (10.0) <= x1 (12.0)"),
+        "outside": (["--boxes", write("o.json", "[[0,0,5,5],[400,10,420,30]]")],
+                    "o.json: box 1: [400.0, 10.0, 420.0, 30.0] lies entirely outside the 320x240 image"),
+        "depth <= 0": (["--depth", "0"], "--depth: depth must be finite and > 0 metres, got 0.0"),
+        "depth nan": (["--depth", "nan"], "--depth: depth must be finite and > 0 metres, got nan"),
+        "depth inf": (["--boxes", write("z.json", '[{"bbox": [1, 2, 30, 40], "depth": Infinity}]')],
+                      "z.json: box 0: depth must be finite and > 0 metres, got inf"),
+        "no depth": (["--depth", None], "boxes.json: box 2: no depth"),
+        "depth map size": (["--depth", None, "--depth-map", scene / "small.npy"],
+                           "small.npy: depth map is 160x120, the image is 320x240"),
+        "depth map holes": (["--depth", None, "--depth-map", scene / "holes.npy"],
+                            "holes.npy: box 2: no valid depth (finite, > 0) in its central region"),
+        "singular K": (["--K", write("k0.json", json.dumps({"fx": 0, "fy": 400, "cx": 160, "cy": 120}))],
+                       "k0.json: singular intrinsics matrix"),
+        "two K options": (["--fov", "50"], "give only one of --intrinsics, --K, --fov (got --K, --fov)"),
+        "provider": (["--providers", "NoSuchExecutionProvider"],
+                     "execution provider 'NoSuchExecutionProvider' is not available"),
+        "missing bundle": (["--bundle", scene / "nobundle"], "nobundle: bundle folder not found"),
+        "tampered bundle": (["--bundle", tampered], "denoise_step.onnx: sha256 differs from the manifest"),
+    }
+
+
+CASES = ["missing image", "corrupt image", "malformed json", "box shape", "x2 <= x1", "outside", "depth <= 0",
+         "depth nan", "depth inf", "no depth", "depth map size", "depth map holes", "singular K", "two K options",
+         "provider", "missing bundle", "tampered bundle"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bad_input_exits_2_with_one_line_and_no_output(case: str, scene: Path, tiny_bundle: Path, cli) -> None:
+    extra, message = _bad_inputs(scene, tiny_bundle)[case]
+    args = {"--image": scene / "im.png", "--boxes": scene / "boxes.json", "--depth": "2", "--K": scene / "K.json",
+            "--bundle": tiny_bundle}
+    rest: list[object] = []
+    for key, value in zip(extra[::2], extra[1::2]):
+        if key in args:
+            args[key] = value
+        else:
+            rest += [key, value]
+    argv = ["predict", args.pop("--image")]
+    for key, value in args.items():
+        if value is not None:
+            argv += [key, value]
+    out, viz = scene / "result.json", scene / "result.png"
+    code, stdout, stderr = cli(*argv, *rest, "--out", out, "--viz", viz)
+    assert code == 2 and stdout == ""
+    assert stderr.count("\n") == 1 and stderr.startswith("error: ") and "Traceback" not in stderr
+    assert message in stderr
+    assert not out.exists() and not viz.exists()
+    assert not [p for p in scene.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_unreadable_image(scene: Path, tiny_bundle: Path, cli, monkeypatch: pytest.MonkeyPatch) -> None:
+    real = Path.read_bytes
+
+    def deny(self: Path) -> bytes:
+        if self.name == "im.png":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self)
+
+    monkeypatch.setattr(Path, "read_bytes", deny)
+    code, _, stderr = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json",
+                              "--depth", 2, "--bundle", tiny_bundle)
+    assert code == 2 and stderr == f"error: {scene / 'im.png'}: cannot read the image (Permission denied)\n"
+
+
+def test_internal_error_exits_1_with_one_line(
+    scene: Path, tiny_bundle: Path, cli, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(catfree3d.detector.Detector3D, "predict", broken)
+    out = scene / "result.json"
+    code, stdout, stderr = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json",
+                                   "--depth", 2, "--bundle", tiny_bundle, "--out", out)
+    assert (code, stdout, stderr) == (1, "", "internal error: RuntimeError: boom\n")
+    assert not out.exists()
+
+
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    target = tmp_path / "sub" / "out.json"
+    write_text_atomic(target, "old\n")
+    assert target.read_text() == "old\n" and (target.stat().st_mode & 0o777) != 0o600
+
+    def fail(src: object, dst: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="No space"):
+        write_text_atomic(target, "new\n")
+    assert target.read_text() == "old\n"
+    assert [p.name for p in target.parent.iterdir()] == ["out.json"]
+
+
+# ------------------------------------------------------------------------------------------ the shipped example
+
+
+def test_shipped_example_matches_its_ground_truth() -> None:
+    gt = json.loads((EXAMPLES / "scene_gt.json").read_text())
+    boxes = json.loads((EXAMPLES / "boxes.json").read_text())
+    (image,) = gt["images"]
+    assert cv2.imread(str(EXAMPLES / image["file_path"])).shape == (image["height"], image["width"], 3) == (512, 512, 3)
+    assert json.loads((EXAMPLES / "K.json").read_text()) == image["K"]
+    assert [b["label"] for b in boxes] == [a["category_name"] for a in gt["annotations"]]
+    for b, a in zip(boxes, gt["annotations"]):
+        assert b["bbox"] == pytest.approx(a["bbox2D_tight"], abs=0.05)
+        assert b["depth"] == pytest.approx(a["depth"], abs=0.005)
+    shipped = [EXAMPLES / n for n in ("scene.jpg", "boxes.json", "K.json", "scene_gt.json")]
+    assert sum(p.stat().st_size for p in shipped) < 200_000
+
+
+def test_readme_first_command_on_the_default_bundle(tmp_path: Path, cli, monkeypatch: pytest.MonkeyPatch) -> None:
+    from catfree3d.runtime.bundle import default_bundle_path
+
+    if not (default_bundle_path() / "manifest.json").is_file():
+        pytest.skip("the default bundle is not installed")
+    monkeypatch.chdir(REPO)
+    code, stdout, stderr = cli(
+        "predict", "examples/scene.jpg", "--boxes", "examples/boxes.json", "--K",
+        "examples/K.json", "--viz", tmp_path / "scene_viz.png",
+    )
+    assert (code, stderr) == (0, "")
+    doc = json.loads(stdout)
+    assert [b["label"] for b in doc["boxes"]] == [b["label"] for b in json.loads((EXAMPLES / "boxes.json").read_text())]
+    assert all(0.02 < min(b["dimensions"]) and max(b["dimensions"]) < 10.0 for b in doc["boxes"])
+    assert cv2.imread(str(tmp_path / "scene_viz.png")).shape == (512, 512, 3)

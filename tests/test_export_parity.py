@@ -1,0 +1,204 @@
+"""Export of a tiny random-weight CatFree3D and parity of the numpy + onnxruntime runtime with the torch sampler.
+
+The bundle is exported once per test session (into pytest's session temp folder, shared with test_runtime.py
+through :func:`tiny_bundle`); no trained model is needed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+onnx = pytest.importorskip("onnx")
+
+#: A small network: the real backbone (frozen ImageNet Lite0), a narrow head.
+TINY = {"d_model": 32, "attn_dim": 16, "attn_heads": 2, "stages": 2, "roi_channels": 8, "fourier_bands": 2}
+
+
+def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(bundle folder, checkpoint file) of a tiny random-weight model, exported with ``catfree3d export``'s
+    function once per test session."""
+    from catfree3d.export.model import CatFree3D, ModelConfig
+    from catfree3d.export.onnx_export import export_checkpoint
+
+    root = tmp_path_factory.getbasetemp() / "tiny_catfree3d"
+    bundle, ckpt = root / "bundle", root / "last.pt"
+    if not (bundle / "manifest.json").is_file():
+        root.mkdir(exist_ok=True)
+        torch.manual_seed(0)
+        model = CatFree3D(ModelConfig(**TINY))
+        with torch.no_grad():  # random confidences spread over a useful range
+            model.denoiser.mu_head[-1].bias.fill_(1.0)
+        torch.save({"model": model.state_dict(), "config": model.config.to_dict(),
+                    "alphas_cumprod": model.alphas_cumprod.tolist(), "step": 7,
+                    "train_config": {"data": str(root / "train.json"), "steps": 7},
+                    "metrics": {"val_iou3d": 0.25}}, ckpt)
+        export_checkpoint(ckpt, bundle)
+    return bundle, ckpt
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from catfree3d.export.onnx_export import load_checkpoint
+    from catfree3d.runtime.pipeline import Pipeline
+
+    bundle, ckpt = tiny_bundle(tmp_path_factory)
+    model, _ = load_checkpoint(ckpt)
+    return bundle, ckpt, model, Pipeline(bundle)
+
+
+def test_manifest_records_checkpoint_versions_and_training(exported):
+    from catfree3d.runtime.bundle import sha256_file
+
+    bundle, ckpt, _, _ = exported
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    assert manifest["checkpoint"]["sha256"] == sha256_file(ckpt)
+    assert manifest["checkpoint"]["step"] == 7
+    assert set(manifest["files"]) == {"backbone.onnx", "prompt_encoder.onnx", "denoise_step.onnx", "spec.json"}
+    for name, entry in manifest["files"].items():
+        assert entry == {"sha256": sha256_file(bundle / name), "size": (bundle / name).stat().st_size}
+    assert manifest["versions"]["opset"] == 18 and manifest["versions"]["torch"] == torch.__version__
+    assert manifest["training"]["metrics"] == {"val_iou3d": 0.25}
+    # the bundle is shipped: no path of the exporting machine in it
+    assert manifest["training"]["train_config"]["data"] == "train.json"
+    assert str(bundle.parent) not in (bundle / "manifest.json").read_text()
+    assert manifest["export_check"]["pipeline"]["corners_m"] < 1e-3
+
+
+def test_every_graph_is_stamped_and_dynamic(exported):
+    bundle, ckpt, _, pipe = exported
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    for name, graph in pipe.spec.graphs.items():
+        model = onnx.load(str(bundle / graph.file))
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert meta["catfree3d.checkpoint_sha256"] == manifest["checkpoint"]["sha256"]
+        assert meta["catfree3d.graph"] == name
+        assert not any(n.op_type == "Pad" for n in model.graph.node)  # TF-SAME pads folded into Conv
+    x_t = onnx.load(str(bundle / "denoise_step.onnx")).graph.input[0]
+    assert [d.dim_param or d.dim_value for d in x_t.type.tensor_type.shape.dim][2] == 11
+    assert all(d.dim_param for d in x_t.type.tensor_type.shape.dim[:2])
+
+
+def test_spec_carries_the_trained_values(exported):
+    _, _, model, pipe = exported
+    spec = pipe.spec
+    assert np.array_equal(np.asarray(spec.diffusion.alphas_cumprod), model.alphas_cumprod)
+    assert spec.dims["D"] == TINY["d_model"]
+    assert spec.box_params.scale == model.config.scale and spec.box_params.max_dims == model.config.max_dims
+
+
+def _scene(size, n, seed):
+    rng = np.random.default_rng(seed)
+    W, H = size
+    image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+    xy = rng.uniform(0, 0.6, (n, 2)) * (W, H)
+    boxes = np.concatenate([xy, xy + rng.uniform(0.1, 0.4, (n, 2)) * (W, H)], axis=1)
+    K = np.array([[1.3 * W, 0, W / 2 + 4], [0, 1.3 * W, H / 2 - 5], [0, 0, 1.0]])
+    return image, boxes, rng.uniform(1.0, 12.0, n), K
+
+
+def _torch_reference(model, spec, image, boxes, depths, K, samples, steps, eta, seed):
+    """The torch modules + torch DDIM sampler on the runtime's preprocessing and the runtime's noise order."""
+    from catfree3d.export.diffusion import sample
+    from catfree3d.runtime.preprocess import preprocess
+    from catfree3d.runtime.prompts import make_prompt
+
+    tensor, tf = preprocess(image, spec.image)
+    rng = np.random.default_rng(seed)
+    x_T = torch.from_numpy(rng.standard_normal((len(boxes), samples, 11)).astype(np.float32))
+    noise = [torch.from_numpy(rng.standard_normal((len(boxes), samples, 11)).astype(np.float32))
+             for _ in range(steps)] if eta > 0 else None
+    with torch.no_grad():
+        feats = model.backbone(torch.from_numpy(tensor))
+        prompt = torch.from_numpy(make_prompt(boxes, depths, K, tf.original_size))
+        cond = model.prompt_encoder(*feats, torch.from_numpy(tf.boxes_to_input(boxes).astype(np.float32)), prompt)
+        return sample(model, cond, prompt, x_T, steps=steps, eta=eta, step_noise=noise)
+
+
+@pytest.mark.parametrize(("size", "n", "samples", "steps", "eta"), [
+    ((160, 120), 1, 10, 1, 0.0),    # one object
+    ((120, 200), 4, 1, 1, 0.0),     # one proposal, portrait image
+    ((200, 90), 3, 37, 1, 0.0),     # 37 proposals
+    ((160, 120), 2, 10, 3, 0.0),    # three DDIM steps
+    ((160, 120), 2, 10, 3, 0.8),    # stochastic DDIM
+])
+def test_runtime_matches_torch_sampler_on_the_same_noise(exported, size, n, samples, steps, eta):
+    from catfree3d.runtime.geometry import box_corners, decode_box
+
+    _, _, model, pipe = exported
+    spec = pipe.spec
+    image, boxes, depths, K = _scene(size, n, seed=n * 10 + steps)
+    got = pipe.predict(image, boxes, depths, K, samples=samples, steps=steps, seed=5, eta=eta, return_proposals=True)
+    ref = _torch_reference(model, spec, image, boxes, depths, K, samples, steps, eta, seed=5)
+
+    bp = spec.box_params
+    ref_params = ref["params"].numpy().astype(np.float64)
+    ref_corners = box_corners(*decode_box(ref_params, depths, K, size, bp.max_dims, bp.scale, bp.min_dim))
+    assert np.max(np.abs(got.corners - ref_corners)) <= 1e-3
+    assert np.max(np.abs(got.confidence - np.exp(-ref["mu"].numpy()))) <= spec.parity.confidence_abs
+    ref_all = ref["proposal_params"].numpy().astype(np.float64)
+    ref_all_corners = box_corners(*decode_box(ref_all, depths[:, None], K, size, bp.max_dims, bp.scale, bp.min_dim))
+    assert got.proposals["corners"].shape == (n, samples, 8, 3)
+    assert np.max(np.abs(got.proposals["corners"] - ref_all_corners)) <= 1e-3
+    assert np.max(np.abs(got.proposals["confidence"] - np.exp(-ref["proposal_mu"].numpy()))) <= \
+        spec.parity.confidence_abs
+
+
+def test_runtime_time_pairs_equal_the_torch_sampler(exported):
+    from catfree3d.export.diffusion import time_pairs as torch_pairs
+    from catfree3d.runtime.ddim import time_pairs
+
+    for steps in (1, 2, 3, 7, 1000):
+        assert time_pairs(1000, steps) == torch_pairs(1000, steps)
+
+
+def test_check_fails_loudly_on_a_model_that_differs_from_its_graphs(exported):
+    from catfree3d.export.onnx_export import ParityError, check_graphs, load_checkpoint
+
+    bundle, ckpt, _, pipe = exported
+    changed, _ = load_checkpoint(ckpt)
+    with torch.no_grad():
+        changed.denoiser.stages[-1].out.bias.add_(0.01)
+    with pytest.raises(ParityError, match=r"denoise_step\.x0 at .*differs from torch by up to"):
+        check_graphs(changed, bundle, pipe.spec)
+
+
+def test_export_refuses_to_replace_a_folder_that_is_not_a_bundle(exported, tmp_path):
+    from catfree3d.errors import InputError
+    from catfree3d.export.onnx_export import export_bundle
+
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="is not a bundle folder"):
+        export_bundle(exported[2], tmp_path, {"sha256": "0" * 64})
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, "-c", "from catfree3d.cli import main; main()", *args],
+                          capture_output=True, text=True, env=env, timeout=120)
+
+
+def test_cli_reports_bad_input_in_one_line(tmp_path):
+    result = _cli("export", "--ckpt", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "b"))
+    assert result.returncode == 2 and result.stderr.strip() == f"error: {tmp_path / 'missing.pt'}: checkpoint not found"
+    (tmp_path / "last.pt").write_bytes(b"not read: the options are checked first")
+    result = _cli("export", "--ckpt", str(tmp_path / "last.pt"), "--out", str(tmp_path / "b"), "--int8")
+    assert result.returncode == 2 and "--int8 needs --calib" in result.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_file_that_is_not_a_checkpoint_is_an_input_error(tmp_path):
+    from catfree3d.errors import InputError
+    from catfree3d.export.onnx_export import load_checkpoint
+
+    (tmp_path / "last.pt").write_bytes(b"garbage")
+    with pytest.raises(InputError, match=r"last.pt: not a catfree3d checkpoint"):
+        load_checkpoint(tmp_path / "last.pt")

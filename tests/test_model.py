@@ -1,0 +1,185 @@
+"""The torch model, its geometry twins and the sampler agree with the numpy runtime; the graphs export."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from catfree3d.export.diffusion import make_alphas_cumprod, sample
+from catfree3d.export.model import CatFree3D, ModelConfig
+from catfree3d.export.torch_geometry import chamfer_l1, decode_corners, make_prompt as make_prompt_torch
+from catfree3d.export.train import flip_labels
+from catfree3d.metrics import chamfer_l1 as chamfer_np
+from catfree3d.runtime.ddim import ddim_step
+from catfree3d.runtime.geometry import box_corners, decode_box, encode_box, project_points
+from catfree3d.runtime.prompts import make_prompt
+
+K = np.array([[420.0, 0.0, 300.0], [0.0, 410.0, 190.0], [0.0, 0.0, 1.0]])
+SIZE = (640, 400)
+
+
+def _boxes(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    center = np.stack([rng.uniform(-1.5, 1.5, n), rng.uniform(-1, 1, n), rng.uniform(2, 8, n)], axis=-1)
+    dims = rng.uniform(0.2, 2.5, (n, 3))
+    R = Rotation.random(n, random_state=seed).as_matrix()
+    return center, dims, R
+
+
+@pytest.fixture(scope="module")
+def tiny_model() -> CatFree3D:
+    torch.manual_seed(0)
+    return CatFree3D(ModelConfig(d_model=32, stages=2, roi_channels=8, attn_dim=16)).eval()
+
+
+def test_prompt_torch_twin_equals_numpy() -> None:
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 500, (6, 2))
+    boxes = np.concatenate([xy, xy + rng.uniform(5, 120, (6, 2))], axis=1)
+    z = rng.uniform(0.5, 9, 6)
+    ref = make_prompt(boxes, z, K, SIZE)
+    got = make_prompt_torch(torch.from_numpy(boxes), torch.from_numpy(z), torch.from_numpy(K).expand(6, 3, 3),
+                            torch.tensor(SIZE, dtype=torch.float64).expand(6, 2))
+    np.testing.assert_allclose(got.numpy(), ref, rtol=1e-6, atol=1e-6)
+    assert ref.shape == (6, 9) and ref.dtype == np.float32
+    np.testing.assert_allclose(ref[:, 4], (boxes[:, 2] - boxes[:, 0]) * z / K[0, 0], rtol=1e-6)  # w3d
+
+
+def test_decoded_corners_equal_runtime_geometry() -> None:
+    center, dims, R = _boxes(5, 1)
+    x0 = encode_box(center, dims, R, K, np.array(SIZE, float), 4.0, 2.0)
+    x0 = x0[:, None, :] + np.random.default_rng(2).normal(0, 0.3, (5, 3, 11))  # 3 perturbed proposals each
+    ref_c, ref_d, ref_R = decode_box(x0, center[:, 2:3], K, np.array(SIZE, float), 4.0, 2.0)
+    ref = box_corners(ref_c, ref_d, ref_R)
+    got = decode_corners(torch.from_numpy(x0), torch.from_numpy(center[:, 2]), torch.from_numpy(K).expand(5, 3, 3),
+                         torch.tensor(SIZE, dtype=torch.float64).expand(5, 2), torch.tensor(4.0, dtype=torch.float64),
+                         2.0, 1e-3)
+    np.testing.assert_allclose(got.numpy(), ref, atol=1e-9)
+
+
+def test_chamfer_twin_equals_metrics() -> None:
+    center, dims, R = _boxes(4, 3)
+    a, b = box_corners(center, dims, R), box_corners(center + 0.1, dims * 1.2, R)
+    np.testing.assert_allclose(chamfer_l1(torch.from_numpy(a), torch.from_numpy(b)).numpy(), chamfer_np(a, b),
+                               rtol=1e-9)
+
+
+def test_flipped_labels_give_the_mirrored_box() -> None:
+    center, dims, R = _boxes(8, 4)
+    W = SIZE[0]
+    boxes = np.tile([10.0, 20.0, 200.0, 150.0], (8, 1))
+    fb, fc, fR, fK = flip_labels(boxes, center, R, K, W)
+    np.testing.assert_allclose(np.linalg.det(fR), 1.0, atol=1e-12)
+    mirrored = box_corners(center, dims, R) * np.array([-1.0, 1.0, 1.0])
+    flipped = box_corners(fc, dims, fR)
+    for m, f in zip(mirrored, flipped):  # equal as sets of 8 points
+        dist = np.linalg.norm(m[:, None] - f[None], axis=-1)
+        assert np.all(dist.min(axis=1) < 1e-9) and len(set(dist.argmin(axis=1))) == 8
+    # In the mirrored image every corner projects to u' = W - 1 - u, and the 2D box mirrors the same way.
+    uv, fuv = project_points(box_corners(center, dims, R), K), project_points(flipped, fK)
+    np.testing.assert_allclose(np.sort(fuv[..., 0], axis=1), np.sort(W - 1 - uv[..., 0], axis=1), atol=1e-9)
+    np.testing.assert_allclose(np.sort(fuv[..., 1], axis=1), np.sort(uv[..., 1], axis=1), atol=1e-9)
+    np.testing.assert_allclose(fb[:, [0, 2]], W - 1 - boxes[:, [2, 0]])
+
+
+def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
+    g = torch.Generator().manual_seed(0)
+    feats = [torch.randn(1, c, 12, 10, generator=g) for c in (40, 112, 320)]
+    feats[1], feats[2] = feats[1][:, :, :6, :5], feats[2][:, :, :3, :3]
+    boxes = torch.tensor([[5.0, 8, 40, 60], [20, 30, 70, 90], [0, 0, 79, 95]])
+    prompt = torch.rand(3, 9, generator=g) + 0.2
+    with torch.no_grad():
+        cond = tiny_model.prompt_encoder(*feats, boxes, prompt)
+        alone = tiny_model.prompt_encoder(*feats, boxes[1:2], prompt[1:2])
+        torch.testing.assert_close(alone[0], cond[1], atol=1e-5, rtol=1e-5)
+        x = torch.randn(3, 5, 11, generator=g)
+        t = torch.tensor([999.0, 500.0, 3.0])
+        x0, mu = tiny_model.denoiser(x, t, cond, prompt)
+        x2 = x.clone()
+        x2[:, 0] += 1.0  # change proposal 0 only
+        y0, nu = tiny_model.denoiser(x2, t, cond, prompt)
+        one, one_mu = tiny_model.denoiser(x[:, 3:4], t, cond, prompt)  # a proposal alone
+    torch.testing.assert_close(x0[:, 1:], y0[:, 1:])
+    torch.testing.assert_close(mu[:, 1:], nu[:, 1:])
+    assert not torch.allclose(x0[:, 0], y0[:, 0])
+    torch.testing.assert_close(one[:, 0], x0[:, 3], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(one_mu[:, 0], mu[:, 3], atol=1e-5, rtol=1e-5)
+    assert torch.all(mu > 0)
+
+
+def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
+    g = torch.Generator().manual_seed(1)
+    feats = [torch.randn(3, c, 96 // s, 64 // s, generator=g) for c, s in ((40, 8), (112, 16), (320, 32))]
+    image_index = torch.tensor([0, 0, 1, 2, 2, 2])
+    boxes = torch.rand(6, 4, generator=g) * 40
+    boxes[:, 2:] += boxes[:, :2] + 4
+    prompt = torch.rand(6, 9, generator=g) + 0.2
+    with torch.no_grad():
+        batched = tiny_model.prompt_encoder(*feats, boxes, prompt, image_index)
+        single = torch.cat([tiny_model.prompt_encoder(*[f[i:i + 1] for f in feats], boxes[image_index == i],
+                                                      prompt[image_index == i]) for i in range(3)])
+    torch.testing.assert_close(batched, single, atol=1e-5, rtol=1e-5)
+
+
+def test_torch_sampler_matches_runtime_ddim(tiny_model: CatFree3D) -> None:
+    n, p, steps, eta = 2, 4, 3, 0.5
+    rng = np.random.default_rng(0)
+    x_T, noise = rng.standard_normal((n, p, 11)), [rng.standard_normal((n, p, 11)) for _ in range(steps)]
+    cond, prompt = torch.randn(n, 32), torch.rand(n, 9) + 0.2
+    out = sample(tiny_model, cond, prompt, torch.from_numpy(x_T).float(), steps=steps, eta=eta,
+                 step_noise=[torch.from_numpy(a).float() for a in noise])
+    from catfree3d.runtime.ddim import time_pairs
+
+    x = x_T
+    with torch.no_grad():
+        for i, (t_now, t_next) in enumerate(time_pairs(1000, steps)):
+            x0, mu = tiny_model.denoiser(torch.from_numpy(x).float(), torch.full((n,), float(t_now)), cond, prompt)
+            x = ddim_step(x, x0.double().numpy(), t_now, t_next, tiny_model.alphas_cumprod, eta, noise[i])
+    np.testing.assert_allclose(out["proposal_params"].numpy(), x, atol=1e-4)
+    best = mu.argmin(dim=1)
+    np.testing.assert_allclose(out["params"].numpy(), x[np.arange(n), best.numpy()], atol=1e-4)
+
+
+def test_cosine_schedule_is_decreasing_from_one_to_zero() -> None:
+    a = make_alphas_cumprod(1000, "cosine")
+    assert a.shape == (1000,) and np.all(np.diff(a) < 0) and 0.99 < a[0] < 1.0 and a[-1] < 1e-4
+
+
+def test_config_defaults_come_from_the_spec() -> None:
+    from catfree3d.export.config import spec
+
+    cfg = ModelConfig()
+    assert (cfg.scale, cfg.T, cfg.schedule) == (spec().box_params.scale, spec().diffusion.T, spec().diffusion.schedule)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_graph_modules_export_to_onnx_and_run_at_other_shapes(tiny_model: CatFree3D, tmp_path) -> None:
+    ort = pytest.importorskip("onnxruntime")
+    D = torch.export.Dim
+    feats = [torch.randn(1, c, 384 // s, 288 // s) for c, s in ((40, 8), (112, 16), (320, 32))]
+    boxes, prompt = torch.tensor([[10.0, 20, 100, 200], [50, 60, 70, 90]]), torch.rand(2, 9) + 0.2
+    n = D("N")
+    fdims = {2: D("h8"), 3: D("w8")}, {2: D("h16"), 3: D("w16")}, {2: D("h32"), 3: D("w32")}
+    torch.onnx.export(tiny_model.prompt_encoder, (*feats, boxes, prompt), tmp_path / "pe.onnx", dynamo=True,
+                      opset_version=18, input_names=["feat8", "feat16", "feat32", "boxes", "prompt"],
+                      output_names=["cond"], dynamic_shapes=(*fdims, {0: n}, {0: n}))
+    cond = tiny_model.prompt_encoder(*feats, boxes, prompt)
+    x, t = torch.randn(2, 10, 11), torch.full((2,), 999.0)
+    torch.onnx.export(tiny_model.denoiser, (x, t, cond, prompt), tmp_path / "dn.onnx", dynamo=True, opset_version=18,
+                      input_names=["x_t", "t", "cond", "prompt"], output_names=["x0", "mu"],
+                      dynamic_shapes=({0: n, 1: D("P")}, {0: n}, {0: n}, {0: n}))
+    pe, dn = (ort.InferenceSession(str(tmp_path / f)) for f in ("pe.onnx", "dn.onnx"))
+    for nobj, props, (H, W) in ((1, 1, (256, 320)), (5, 37, (384, 384))):
+        f = [torch.randn(1, c, H // s, W // s) for c, s in ((40, 8), (112, 16), (320, 32))]
+        b = torch.rand(nobj, 4) * 100
+        b[:, 2:] += b[:, :2] + 5
+        pr = torch.rand(nobj, 9) + 0.2
+        with torch.no_grad():
+            c = tiny_model.prompt_encoder(*f, b, pr)
+            xt, tt = torch.randn(nobj, props, 11), torch.full((nobj,), 400.0)
+            x0, mu = tiny_model.denoiser(xt, tt, c, pr)
+        got = pe.run(None, dict(zip(["feat8", "feat16", "feat32", "boxes", "prompt"], [a.numpy() for a in (*f, b, pr)])))
+        np.testing.assert_allclose(got[0], c.numpy(), atol=1e-4, rtol=1e-3)
+        got = dn.run(None, {"x_t": xt.numpy(), "t": tt.numpy(), "cond": c.numpy(), "prompt": pr.numpy()})
+        np.testing.assert_allclose(got[0], x0.numpy(), atol=1e-4, rtol=1e-3)
+        np.testing.assert_allclose(got[1], mu.numpy(), atol=1e-4, rtol=1e-3)

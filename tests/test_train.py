@@ -1,0 +1,133 @@
+"""Training: the loss falls on a tiny set, kill -9 + --resume equals an uninterrupted run, DDP runs."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from catfree3d.cli import app
+from catfree3d.data import load_omni3d
+from catfree3d.export.config import TrainConfig
+from catfree3d.export.features import build_cache
+from catfree3d.export.train import train
+
+TINY_MODEL = {"d_model": 32, "stages": 2, "roi_channels": 8, "attn_dim": 16}
+CLI = [str(Path(sys.executable).with_name("catfree3d")), "train"]
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """12 train + 4 val synthetic images (96 px) with their feature cache already built."""
+    root = tmp_path_factory.mktemp("synth")
+    runner = CliRunner()
+    for split, n, seed in (("train", 12, 1), ("val", 4, 2)):
+        res = runner.invoke(app, ["synth", "--out", str(root), "--images", str(n), "--size", "96", "--seed",
+                                  str(seed), "--split", split])
+        assert res.exit_code == 0, res.output
+    cache = root / "cache"
+    build_cache(load_omni3d(root / "train.json"), cache, flip=True, engine="torch")
+    build_cache(load_omni3d(root / "val.json"), cache, flip=False, engine="torch")
+    return {"train": root / "train.json", "val": root / "val.json", "cache": cache}
+
+
+def _config(tiny_data: dict[str, Path], out: Path, **overrides: object) -> TrainConfig:
+    values = dict(data=str(tiny_data["train"]), val=str(tiny_data["val"]), out=str(out), cache=str(tiny_data["cache"]),
+                  steps=40, images_per_step=4, n_train=4, lr=3e-3, warmup_steps=5, log_every=1, val_every=20,
+                  model=dict(TINY_MODEL))
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+def _log(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+
+
+def test_smoke_loss_falls_and_run_files_are_written(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    result = train(_config(tiny_data, out, steps=60))
+    rows = [r for r in _log(out) if "loss" in r]
+    chamfer = np.array([r["chamfer"] for r in rows])
+    assert chamfer[-10:].mean() < 0.85 * chamfer[:5].mean()
+    assert result["step"] == 60 and 0 <= result["val_iou"] <= 100 and result["val_nhd"] > 0
+    assert (out / "curves.png").stat().st_size > 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["model"]["d_model"] == 32 and saved["model"]["scale"] == 2.0
+    ckpt = torch.load(out / "last.pt", weights_only=False)
+    assert ckpt["step"] == 60 and len(ckpt["alphas_cumprod"]) == ckpt["config"]["T"]
+
+
+def test_regress_objective_trains(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    result = train(_config(tiny_data, tmp_path / "reg", steps=10, objective="regress", val_every=10))
+    assert result["step"] == 10 and np.isfinite(result["val_nhd"])
+
+
+def test_existing_run_needs_resume(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    from catfree3d.errors import InputError
+
+    train(_config(tiny_data, tmp_path / "r", steps=2, val=None))
+    with pytest.raises(InputError, match="--resume"):
+        train(_config(tiny_data, tmp_path / "r", steps=2, val=None))
+
+
+def _cli_args(tiny_data: dict[str, Path], out: Path, config: Path, steps: int) -> list[str]:
+    return ["--data", str(tiny_data["train"]), "--out", str(out), "--config", str(config), "--steps", str(steps),
+            "--threads", "1"]
+
+
+def test_kill_9_then_resume_equals_uninterrupted(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    options = {"images_per_step": 4, "n_train": 4, "lr": 3e-3, "warmup_steps": 5, "log_every": 1,
+               "checkpoint_minutes": 0.004, "cache": str(tiny_data["cache"]), "model": TINY_MODEL}
+    config = tmp_path / "cfg.json"
+    config.write_text(json.dumps(options))
+    steps = 80
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(CLI + _cli_args(tiny_data, cut, config, steps), env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (cut / "last.pt").exists():
+        time.sleep(0.02)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = torch.load(cut / "last.pt", weights_only=False)["step"]
+    assert 0 < killed_at < steps, "the run must be killed mid-way"
+
+    base = dict(data=str(tiny_data["train"]), steps=steps, threads=1, **options)
+    train(TrainConfig(**base, out=str(cut)), resume=True)
+    full = tmp_path / "full"
+    train(TrainConfig(**base, out=str(full)))
+    a = torch.load(full / "last.pt", weights_only=False)
+    b = torch.load(cut / "last.pt", weights_only=False)
+    assert a["step"] == b["step"] == steps
+    for key, value in a["model"].items():
+        torch.testing.assert_close(b["model"][key], value, atol=1e-6, rtol=1e-5)
+    assert [r["step"] for r in _log(cut)] == [r["step"] for r in _log(full)]  # no duplicated or lost log lines
+
+
+def test_two_process_ddp_run(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    config = tmp_path / "cfg.json"
+    config.write_text(json.dumps({"images_per_step": 2, "n_train": 2, "log_every": 1, "val_every": 6,
+                                  "cache": str(tiny_data["cache"]), "model": TINY_MODEL}))
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(port), "--no-python"] + CLI + _cli_args(tiny_data, out, config, 6) + [
+               "--val", str(tiny_data["val"])]
+    res = subprocess.run(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ckpt = torch.load(out / "last.pt", weights_only=False)
+    assert ckpt["step"] == 6
+    assert [r["step"] for r in _log(out) if "loss" in r] == [1, 2, 3, 4, 5, 6]
+    assert "val_iou" in ckpt["metrics"]
