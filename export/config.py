@@ -20,7 +20,8 @@ def spec() -> Spec:
 class TrainConfig:
     """Everything a training run depends on; written in full to ``<out>/config.json`` and into checkpoints.
 
-    Sizes: a step takes ``images_per_step`` images of one letterbox bucket and up to ``objects_per_image`` of
+    ``max_train_images`` keeps only the first N images of ``data`` (the feature cache costs one backbone pass per
+    image and mirrored copy). Sizes: a step takes ``images_per_step`` images of one letterbox bucket and up to ``objects_per_image`` of
     each image's usable objects (the GT objects the data reader's ignore rules keep), each copied ``n_train``
     times with independent diffusion noise. Learning rate: linear warm-up over ``warmup_steps``, then x
     ``lr_gamma`` at each fraction of ``steps`` in ``lr_drops`` (the paper: x0.1 at 55% and 75%).
@@ -37,6 +38,7 @@ class TrainConfig:
     out: str = ""
     cache: str | None = None
     objective: str = "diffusion"
+    max_train_images: int | None = None
     steps: int = 20000
     max_minutes: float | None = None
     seed: int = 0

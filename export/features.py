@@ -43,9 +43,10 @@ _FORMAT = 1
 
 
 def cache_key(dataset: Omni3DDataset, flip: bool) -> str:
-    """Name of the cache folder of ``dataset``: annotation-file stem + hash of its bytes, the image spec and flip."""
+    """Name of the cache folder of ``dataset``: annotation-file stem + hash of its bytes, the image spec, flip and
+    the number of images used (a run may keep only the first N)."""
     h = hashlib.sha256(dataset.path.read_bytes())
-    h.update(json.dumps([_FORMAT, spec().data["image"], flip], sort_keys=True).encode())
+    h.update(json.dumps([_FORMAT, spec().data["image"], flip, len(dataset.images)], sort_keys=True).encode())
     return f"{dataset.path.stem}-{h.hexdigest()[:12]}{'-flip' if flip else ''}"
 
 
@@ -72,6 +73,7 @@ def _backbone_runner(threads: int) -> Callable[[np.ndarray], list[np.ndarray]]:
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # shared cores: do not spin
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     shutil.rmtree(workdir)
     return lambda image: session.run(None, {"image": image})

@@ -18,7 +18,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -355,8 +355,10 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
 
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
-               rank: int) -> tuple[ObjectTable, FeatureCache]:
+               rank: int, max_images: int | None = None) -> tuple[ObjectTable, FeatureCache]:
     dataset = load_omni3d(path, rules=IgnoreRules())
+    if max_images is not None:
+        dataset = replace(dataset, images=dataset.images[:max_images])
     table = ObjectTable.from_dataset(dataset)
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects; feature cache ...")
     if rank == 0:
@@ -390,7 +392,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
         write_text_atomic(out / "config.json", json.dumps(tcfg.to_dict(), indent=2) + "\n")
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"
     cache_threads = tcfg.cache_threads or tcfg.threads
-    table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank)
+    table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, tcfg.max_train_images)
     val = _load_data(tcfg.val, cache_root, False, cache_threads, say, rank) if tcfg.val else None
 
     torch.manual_seed(tcfg.seed)

@@ -7,7 +7,7 @@ each object's 3D centre; K is the 3x3 pinhole matrix of the original image.
 Every problem raises :class:`catfree3d.errors.InputError` with one line naming the file (or argument), the item
 (``box 3``: 0-based, in input order) and the field, e.g. ``boxes.json: box 3: x2 (10.0) <= x1 (12.0)``.
 
-Box files (``load_boxes``), one of:
+Box files (:class:`BoxSource`), one of:
 - a list of boxes ``[[x1, y1, x2, y2], ...]``;
 - a list of objects ``[{"bbox": [x1, y1, x2, y2], "depth": z, "label": ...}, ...]`` (``depth`` and ``label``
   optional; labels are passed through untouched, the model never reads them);

@@ -4,8 +4,8 @@ Every function takes box corners in the Omni3D vertex order (see :mod:`catfree3d
 any common frame, shape (..., 8, 3), and works elementwise over the broadcast leading shape of its two arguments.
 
 IoU and GIoU are exact for arbitrarily rotated boxes. The corners are first fitted by a true box (centre, an
-orthonormal frame, half extents); corners that are not within ``1e-6`` of the box diagonal (plus the input dtype's
-rounding) of a box in Omni3D order, flat boxes and non-finite input are *invalid*: IoU 0 and GIoU -1, never an
+orthonormal frame, half extents); corners that are not within ``1e-4`` of the box diagonal plus 1e-6 m (the rounding
+of files written with 6 decimals) plus the input dtype's rounding of a box in Omni3D order, flat boxes and non-finite input are *invalid*: IoU 0 and GIoU -1, never an
 error (a degenerate prediction counts as a miss, as in Omni3D's evaluation). Each pair is computed relative to the
 first box's centre and in units of the pair's size, so boxes far from the origin lose no precision.
 
@@ -25,7 +25,9 @@ from catfree3d.errors import InputError
 from catfree3d.runtime.geometry import BOX_EDGES, CORNER_SIGNS
 
 #: Relative corner tolerance (of the box diagonal) within which corners count as a box.
-BOX_TOLERANCE = 1e-6
+BOX_TOLERANCE = 1e-4
+#: Absolute corner tolerance in metres: annotation files round coordinates to 6 decimals.
+BOX_TOLERANCE_ABS = 1e-6
 #: Geometric tolerance of the intersection kernel, in units of the pair's largest half diagonal.
 _TOL = 1e-12
 #: Face planes of the two boxes closer than this (same units) are one plane (shared faces counted once).
@@ -75,7 +77,7 @@ def _fit_boxes(corners: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray,
     half = np.einsum("pij,pij->pj", U, M)
     refit = np.einsum("pij,pkj->pki", U, CORNER_SIGNS * half[:, None, :])
     diag = 2.0 * np.linalg.norm(half, axis=-1)
-    tol = BOX_TOLERANCE * diag + 16.0 * eps * np.abs(pts).max(axis=(-1, -2))
+    tol = BOX_TOLERANCE * diag + BOX_TOLERANCE_ABS + 16.0 * eps * np.abs(pts).max(axis=(-1, -2))
     residual = np.abs(refit - local).max(axis=(-1, -2))
     flat = half.min(axis=-1) <= 1e-9 * np.abs(half).max(axis=-1)
     valid = finite & (residual <= tol) & ~flat
@@ -174,23 +176,23 @@ def _eps(x: np.ndarray) -> float:
     return float(np.finfo(x.dtype).eps) if np.issubdtype(x.dtype, np.floating) else float(np.finfo(np.float64).eps)
 
 
-def _pair_iou(fit_a: tuple, fit_b: tuple) -> np.ndarray:
-    """IoU (P,) of fitted box pairs (centre, U, half, valid), chunked; invalid pairs give 0."""
+def _pair_iou(fit_a: tuple, fit_b: tuple, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+    """IoU (P,) of the box pairs (fit_a[ia], fit_b[ib]) of fitted boxes (centre, U, half, valid); invalid gives 0."""
     ca, Ua, ha, va = fit_a
     cb, Ub, hb, vb = fit_b
-    vol_a, vol_b = 8.0 * ha.prod(axis=-1), 8.0 * hb.prod(axis=-1)
-    iou = np.zeros(len(ca))
+    iou = np.zeros(len(ia))
     # Only pairs whose bounding spheres overlap can intersect.
-    reach = np.linalg.norm(ha, axis=-1) + np.linalg.norm(hb, axis=-1)
-    todo = np.flatnonzero(va & vb & (np.linalg.norm(cb - ca, axis=-1) < reach))
+    reach = np.linalg.norm(ha[ia], axis=-1) + np.linalg.norm(hb[ib], axis=-1)
+    todo = np.flatnonzero(va[ia] & vb[ib] & (np.linalg.norm(cb[ib] - ca[ia], axis=-1) < reach))
     for start in range(0, len(todo), _CHUNK):
-        idx = todo[start : start + _CHUNK]
-        scale = np.maximum(np.linalg.norm(ha[idx], axis=-1), np.linalg.norm(hb[idx], axis=-1))[:, None]
+        k = todo[start : start + _CHUNK]
+        i, j = ia[k], ib[k]
+        scale = np.maximum(np.linalg.norm(ha[i], axis=-1), np.linalg.norm(hb[j], axis=-1))[:, None]
         inter = _intersection_volume(
-            np.zeros((len(idx), 3)), Ua[idx], ha[idx] / scale, (cb[idx] - ca[idx]) / scale, Ub[idx], hb[idx] / scale
+            np.zeros((len(k), 3)), Ua[i], ha[i] / scale, (cb[j] - ca[i]) / scale, Ub[j], hb[j] / scale
         ) * scale[:, 0] ** 3
-        union = vol_a[idx] + vol_b[idx] - inter
-        iou[idx] = np.clip(inter / union, 0.0, 1.0)
+        union = 8.0 * ha[i].prod(axis=-1) + 8.0 * hb[j].prod(axis=-1) - inter
+        iou[k] = np.clip(inter / union, 0.0, 1.0)
     return iou
 
 
@@ -208,7 +210,8 @@ def _as_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, tup
 def iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Exact 3D IoU (...) of boxes with corners a, b (..., 8, 3) in metres; 0 where either box is invalid."""
     a, b, lead, eps = _as_pairs(a, b)
-    return _pair_iou(_fit_boxes(a, eps), _fit_boxes(b, eps)).reshape(lead)
+    every = np.arange(len(a))
+    return _pair_iou(_fit_boxes(a, eps), _fit_boxes(b, eps), every, every).reshape(lead)
 
 
 def pairwise_iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -219,9 +222,12 @@ def pairwise_iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     eps = max(_eps(a), _eps(b))
     fa = _fit_boxes(a.astype(np.float64), eps)
     fb = _fit_boxes(b.astype(np.float64), eps)
-    ia, ib = np.repeat(np.arange(len(a)), len(b)), np.tile(np.arange(len(b)), len(a))
-    iou = _pair_iou(tuple(x[ia] for x in fa), tuple(x[ib] for x in fb))
-    return iou.reshape(len(a), len(b))
+    iou = np.zeros((len(a), len(b)))
+    reach = np.linalg.norm(fa[2], axis=-1)[:, None] + np.linalg.norm(fb[2], axis=-1)[None, :]
+    near = np.linalg.norm(fa[0][:, None, :] - fb[0][None, :, :], axis=-1) < reach  # bounding spheres meet
+    ia, ib = np.nonzero(near & fa[3][:, None] & fb[3][None, :])
+    iou[ia, ib] = _pair_iou(fa, fb, ia, ib)
+    return iou
 
 
 def giou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -233,7 +239,7 @@ def giou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     a, b, lead, eps = _as_pairs(a, b)
     fa, fb = _fit_boxes(a, eps), _fit_boxes(b, eps)
-    iou = _pair_iou(fa, fb)
+    iou = _pair_iou(fa, fb, np.arange(len(a)), np.arange(len(b)))
     (ca, Ua, ha, va), (cb, Ub, hb, vb) = fa, fb
     giou = np.full(len(a), -1.0)
     for i in np.flatnonzero(va & vb):

@@ -73,6 +73,7 @@ def test_predict_one_image(scene: Path, tiny_bundle: Path, cli) -> None:
     doc = json.loads(out.read_text())
     assert doc["image_size"] == [W, H] and doc["K"] == K and doc["K_source"] == "--K" and doc["K_assumed"] is False
     assert (doc["samples"], doc["steps"], doc["seed"]) == (10, 1, 0)
+    assert doc["checkpoint_sha256"] == json.loads((tiny_bundle / "manifest.json").read_text())["checkpoint"]["sha256"]
     assert [b["label"] for b in doc["boxes"]] == ["chair", "table", "cup"]
     assert [b["bbox2D"] for b in doc["boxes"]] == [o["bbox"] for o in OBJECTS]
     assert [b["depth"] for b in doc["boxes"]] == [3.0, 5.5, 2.0]  # per-box depth overrides --depth

@@ -30,8 +30,8 @@ def tiny_bundle(request: pytest.FixtureRequest) -> Path:
     """A bundle of a tiny random-weight model (pretrained backbone, 1-stage d=32 head) made by the exporter.
 
     Exporting takes ~45 s on one loaded core, so the bundle is kept in pytest's cache folder under the sha256 of
-    the exporter, runtime and spec sources, rebuilt (and older ones removed) when any of them changes. Skips
-    without torch.
+    the exporter, runtime and spec sources, rebuilt when any of them changes (other versions made over an hour
+    ago are removed). Skips without torch.
     """
     pytest.importorskip("torch")
     import hashlib
@@ -41,6 +41,7 @@ def tiny_bundle(request: pytest.FixtureRequest) -> Path:
     out = folder / "bundle"
     if not (out / "manifest.json").is_file():
         import shutil
+        import time
 
         import torch
 
@@ -50,8 +51,8 @@ def tiny_bundle(request: pytest.FixtureRequest) -> Path:
         torch.manual_seed(0)
         model = CatFree3D(ModelConfig(d_model=32, attn_dim=16, attn_heads=2, stages=1, roi_channels=8))
         export_bundle(model, out, {"sha256": digest * 4, "file": "tiny-random.pt"})
-        for stale in folder.parent.glob("catfree3d_tiny_bundle_*"):
-            if stale != folder:
+        for stale in folder.parent.glob("catfree3d_tiny_bundle_*"):  # old versions; a recent one may be in use
+            if stale != folder and time.time() - stale.stat().st_mtime > 3600:
                 shutil.rmtree(stale, ignore_errors=True)
     return out
 

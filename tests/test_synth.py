@@ -58,6 +58,16 @@ def test_each_category_box_is_the_tight_box_of_its_mesh(name: str) -> None:
         assert 0.03 <= dims.max() <= 3.0
 
 
+@pytest.mark.parametrize("split", ["train", "test"])
+def test_every_category_of_a_split_gets_placed_and_kept(split: str) -> None:
+    """Placement works for every kind (floor, on top, on walls, against walls): each category shows up."""
+    drawn = set(allowed_categories(split))
+    seen = set()
+    for i in range(80):
+        seen |= {o.category for o in make_scene(21, split, i, 192)[1].objects}
+    assert seen == drawn, sorted(drawn - seen)
+
+
 def test_random_objects_vary_and_span_sizes() -> None:
     rng = np.random.default_rng(1)
     diag, n_parts, sym = [], [], []

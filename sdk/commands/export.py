@@ -25,14 +25,14 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Export the checkpoint's three graphs (backbone, prompt_encoder, denoise_step) with its spec and manifest,
         then check onnxruntime against torch at new shapes; prints a JSON report on stdout."""
-        if not ckpt.is_file():
-            raise InputError(f"{ckpt}: checkpoint not found")
         if int8 and calib is None:
             raise InputError("--int8 needs --calib DATA.json (in-domain images to calibrate on)")
         if calib is not None and not int8:
             raise InputError("--calib is only used with --int8")
         if calib is not None and not calib.is_file():
             raise InputError(f"{calib}: calibration data not found")
+        if not ckpt.is_file():
+            raise InputError(f"{ckpt}: checkpoint not found")
 
         from catfree3d.export.onnx_export import export_checkpoint
 

@@ -2,7 +2,7 @@
 
 Output (one JSON document per image): ``image`` (the path as given), ``image_size`` [W, H] pixels, ``K`` (3x3),
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
-``samples`` / ``steps`` / ``seed``, and ``boxes``: one record per input box in input order
+``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), and ``boxes``: one record per input box in input order
 (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the same inputs and
 seed give byte-identical output across runs and thread counts.
 
@@ -140,6 +140,7 @@ def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, a
         "samples": samples,
         "steps": steps,
         "seed": seed,
+        "checkpoint_sha256": detector.bundle.checkpoint_sha256,
         "boxes": [b.to_dict() for b in result],
     }
     return doc, result

@@ -13,8 +13,8 @@ import typer
 
 from catfree3d.errors import InputError
 
-_OVERRIDES = ("steps", "max_minutes", "objective", "seed", "threads", "cache_threads", "n_train", "images_per_step",
-              "lr", "val_every", "cache")
+_OVERRIDES = ("max_train_images", "flip", "steps", "max_minutes", "objective", "seed", "threads", "cache_threads",
+              "n_train", "images_per_step", "lr", "val_every", "cache")
 
 
 def register(app: typer.Typer) -> None:
@@ -41,6 +41,8 @@ def register(app: typer.Typer) -> None:
         cache_threads: Optional[int] = typer.Option(None, "--cache-threads", help="Threads for feature caching."),
         cache: Optional[Path] = typer.Option(None, "--cache", help="Feature-cache folder (default <out>/cache)."),
         val_every: Optional[int] = typer.Option(None, "--val-every", help="Validate every N steps."),
+        max_train_images: Optional[int] = typer.Option(None, "--max-train-images", help="Use the first N images."),
+        flip: Optional[bool] = typer.Option(None, "--flip/--no-flip", help="Mirror augmentation (caches mirrored maps)."),
     ) -> None:
         """Train on cached backbone features; prints the final metrics as JSON."""
         from catfree3d.export.config import TrainConfig
@@ -57,7 +59,8 @@ def register(app: typer.Typer) -> None:
                 raise InputError(f"{config}: the config must be a JSON object")
         given = dict(steps=steps, max_minutes=max_minutes, objective=objective, seed=seed, threads=threads,
                      cache_threads=cache_threads, n_train=n_train, images_per_step=images_per_step, lr=lr,
-                     val_every=val_every, cache=str(cache) if cache else None)
+                     val_every=val_every, cache=str(cache) if cache else None, max_train_images=max_train_images,
+                     flip=flip)
         values.update({k: v for k, v in given.items() if v is not None and k in _OVERRIDES})
         model = dict(values.get("model", {}))
         for key, value in (("scale", scale), ("d_model", d_model), ("stages", stages)):

@@ -160,9 +160,11 @@ class _Layout:
         self.circles: list[tuple[float, float, float]] = []
         self.tops: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []  # R_wo, t_wo, dims, top Y
 
-    def free(self, x: float, z: float, r: float) -> bool:
+    def free(self, x: float, z: float, r: float, inside: bool = True) -> bool:
+        """Whether a footprint of radius r at (x, z) keeps clear of the camera and of earlier footprints (and,
+        with ``inside``, of the walls)."""
         rw, _, rd = self.room
-        if not (r <= x <= rw - r and r <= z <= rd - r):
+        if inside and not (r <= x <= rw - r and r <= z <= rd - r):
             return False
         cam = self.camera.position
         if np.hypot(x - cam[0], z - cam[2]) < r + 0.3:
@@ -211,7 +213,7 @@ def _place(rng: np.random.Generator, obj_mesh: Mesh, dims: np.ndarray, placement
             pos[1] = -_lift(obj_mesh, R)
             if placement == WALL:
                 pos[1] -= rng.uniform(0.7, max(0.8, rh - h - 0.2))
-            if layout.in_view(pos, 0.1) and (placement == WALL or layout.free(pos[0], pos[2], r * 0.5)):
+            if layout.in_view(pos, 0.1) and (placement == WALL or layout.free(pos[0], pos[2], r * 0.5, inside=False)):
                 if placement == AGAINST_WALL:
                     layout.circles.append((pos[0], pos[2], r * 0.5))
                 return R, pos
