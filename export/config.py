@@ -46,7 +46,7 @@ class TrainConfig:
     cache_threads: int | None = None
     images_per_step: int = 16
     objects_per_image: int = 8
-    n_train: int = 16
+    n_train: int = 8
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 200
@@ -59,7 +59,7 @@ class TrainConfig:
     box_noise_prob: float = 0.5
     box_noise_max: float = 0.05
     depth_noise: float = 0.02
-    val_every: int = 500
+    val_every: int = 1000
     val_images: int = 500
     val_samples: int = 10
     log_every: int = 20

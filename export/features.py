@@ -25,7 +25,6 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -58,28 +57,26 @@ def read_rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-@lru_cache(maxsize=2)
-def _backbone_runner(threads: int) -> Callable[[np.ndarray], list[np.ndarray]]:
-    """A function image (1,3,H,W) float32 -> [feat8, feat16, feat32]: the backbone exported to ONNX, run by ORT
-    (exported once per process)."""
-    import onnxruntime as ort
-
-    workdir = Path(tempfile.mkdtemp(prefix="catfree3d-backbone-"))
-    path = workdir / "backbone.onnx"
+def export_backbone(path: Path) -> None:
+    """Write the frozen backbone as ONNX (dynamo exporter, opset 18, dynamic H and W) to ``path``."""
     example = torch.zeros(1, 3, 384, 384)
     dims = {2: torch.export.Dim("H", min=32, max=4096), 3: torch.export.Dim("W", min=32, max=4096)}
     torch.onnx.export(Backbone(), (example,), str(path), dynamo=True, opset_version=18, input_names=["image"],
                       output_names=["feat8", "feat16", "feat32"], dynamic_shapes={"image": dims}, verbose=False)
+
+
+def _ort_runner(path: Path) -> Callable[[np.ndarray], list[np.ndarray]]:
+    """image (1,3,H,W) float32 -> [feat8, feat16, feat32] by onnxruntime on one thread (no spinning)."""
+    import onnxruntime as ort
+
     options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
+    options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # shared cores: do not spin
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    shutil.rmtree(workdir)
     return lambda image: session.run(None, {"image": image})
 
 
-@lru_cache(maxsize=1)
 def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
     """The same function with the eager torch backbone (no export cost: for tiny sets)."""
     backbone = Backbone()
@@ -89,6 +86,37 @@ def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
             return [f.numpy() for f in backbone(torch.from_numpy(image))]
 
     return run
+
+
+def _fill(folder: str, buckets: dict, jobs: list[tuple[str, int, int, list]], onnx: str | None,
+          shard: int, shards: int) -> int:
+    """Compute and store the maps of ``jobs[shard::shards]`` (file, W, H, [(bucket, row) per flip]) into the
+    memmaps of ``folder``; returns the number of images done. Runs in a worker process or in-process."""
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    image_spec = spec().image
+    run = _ort_runner(Path(onnx)) if onnx else _torch_runner()
+    maps = {
+        name: [np.memmap(Path(folder) / f"bucket_{name}" / f"feat{s}.f16", dtype=np.float16, mode="r+",
+                         shape=(info["rows"], c, info["H"] // s, info["W"] // s))
+               for s, c in zip(STRIDES, TAP_CHANNELS)]
+        for name, info in buckets.items()
+    }
+    done = 0
+    for file, width, height, entries in jobs[shard::shards]:
+        rgb = read_rgb(Path(file))
+        if rgb.shape[:2] != (height, width):
+            raise InputError(f"{file}: image is {rgb.shape[1]}x{rgb.shape[0]}, annotation says {width}x{height}")
+        for flipped, (name, row) in enumerate(entries):
+            image = np.ascontiguousarray(rgb[:, ::-1]) if flipped else rgb
+            x, _ = preprocess(image, image_spec)
+            for m, f in zip(maps[name], run(x)):
+                m[row] = f[0].astype(np.float16)
+        done += 1
+    for bucket_maps in maps.values():
+        for m in bucket_maps:
+            m.flush()
+    return done
 
 
 @dataclass
@@ -141,7 +169,9 @@ def build_cache(
 ) -> FeatureCache:
     """The feature cache of ``dataset`` under ``cache_dir`` (built now unless a complete one exists).
 
-    ``engine``: "onnx" (onnxruntime, fast) or "torch" (eager, no export; same features to ~1e-4).
+    ``engine``: "onnx" (onnxruntime, ~4x faster on one core) or "torch" (eager, no export cost; same features to
+    ~1e-4). ``threads``: worker processes (one thread each; processes share busy cores better than threads),
+    started with "spawn": a calling script needs the usual ``if __name__ == "__main__":`` guard.
     ``progress(done, total)`` is called after each image. Concurrent callers wait on a lock file.
     """
     root = cache_dir / cache_key(dataset, flip)
@@ -149,12 +179,11 @@ def build_cache(
     with open(cache_dir / f".{root.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not (root / "done").exists():
-            run = _backbone_runner(threads) if engine == "onnx" else _torch_runner()
-            _build(dataset, root, flip, run, progress)
+            _build(dataset, root, flip, engine, max(1, threads), progress)
     return open_cache(root)
 
 
-def _build(dataset: Omni3DDataset, root: Path, flip: bool, run: Callable[[np.ndarray], list[np.ndarray]],
+def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers: int,
            progress: Callable[[int, int], None] | None) -> None:
     image_spec = spec().image
     if root.exists():
@@ -163,6 +192,7 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, run: Callable[[np.nda
     try:
         rows: dict[str, list[tuple[str, int]]] = {}
         buckets: dict[str, dict] = {}
+        jobs = []
         for i, rec in enumerate(dataset.images):
             tf = LetterboxTransform.fit(rec.width, rec.height, image_spec.input_long_side, image_spec.stride)
             name = f"{tf.input_size[1]}x{tf.input_size[0]}"
@@ -172,30 +202,35 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, run: Callable[[np.nda
                 entries.append((name, info["rows"]))
                 info["rows"] += 1
             rows[str(i)] = entries
-        maps = {}
+            jobs.append((str(rec.file_path), rec.width, rec.height, entries))
         for name, info in buckets.items():
             (tmp / f"bucket_{name}").mkdir()
-            maps[name] = [
+            for s, c in zip(STRIDES, TAP_CHANNELS):
                 np.memmap(tmp / f"bucket_{name}" / f"feat{s}.f16", dtype=np.float16, mode="w+",
-                          shape=(info["rows"], c, info["H"] // s, info["W"] // s))
-                for s, c in zip(STRIDES, TAP_CHANNELS)
-            ]
-        total = len(dataset.images)
-        for i, rec in enumerate(dataset.images):
-            rgb = read_rgb(rec.file_path)
-            if rgb.shape[:2] != (rec.height, rec.width):
-                raise InputError(f"{rec.file_path}: image is {rgb.shape[1]}x{rgb.shape[0]}, annotation says "
-                                 f"{rec.width}x{rec.height}")
-            for flipped, (name, row) in enumerate(rows[str(i)]):
-                image = np.ascontiguousarray(rgb[:, ::-1]) if flipped else rgb
-                x, _ = preprocess(image, image_spec)
-                for m, f in zip(maps[name], run(x)):
-                    m[row] = f[0].astype(np.float16)
-            if progress is not None:
-                progress(i + 1, total)
-        for bucket_maps in maps.values():
-            for m in bucket_maps:
-                m.flush()
+                          shape=(info["rows"], c, info["H"] // s, info["W"] // s)).flush()
+        onnx = None
+        if engine == "onnx":
+            onnx = str(tmp / "backbone.onnx")
+            export_backbone(Path(onnx))
+        total = len(jobs)
+        if workers == 1:
+            _fill(str(tmp), buckets, jobs, onnx, 0, 1)
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            chunks = [(k, workers * 8) for k in range(workers * 8)]  # small shards: progress and balance
+            done = 0
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = [pool.submit(_fill, str(tmp), buckets, jobs, onnx, k, n) for k, n in chunks]
+                for future in as_completed(futures):
+                    done += future.result()
+                    if progress is not None:
+                        progress(done, total)
+        if onnx:
+            Path(onnx).unlink()
+        if progress is not None:
+            progress(total, total)
         meta = {"format": _FORMAT, "key": root.name, "images": total, "flip": flip, "buckets": buckets, "rows": rows}
         (tmp / "meta.json").write_text(json.dumps(meta), encoding="utf-8")
         (tmp / "done").write_text("", encoding="utf-8")

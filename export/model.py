@@ -94,6 +94,7 @@ class Backbone(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.net = pretrained_lite0(include_head=False)
+        self.train(False)
 
     def train(self, mode: bool = True) -> Backbone:
         """Ignore train(): the backbone stays in eval mode."""

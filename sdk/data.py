@@ -264,7 +264,7 @@ def _resolve(where: str, key: str, value: object, root: Path, check: bool) -> Pa
     p = p if p.is_absolute() else (root / p)
     if check and not p.is_file():
         raise InputError(f"{where}: field '{key}': file not found: {p}")
-    return p.resolve() if check else p.absolute()
+    return p.absolute()
 
 
 def _box2d(where: str, rec: dict, key: str) -> np.ndarray:

@@ -80,14 +80,12 @@ def draw_boxes(
     out = np.ascontiguousarray(image).copy()
     h, w = out.shape[:2]
     overlay = out.copy()
-    fronts: list[tuple[np.ndarray, tuple[int, int, int]]] = []
     for i, box in enumerate(corners):
         color = tuple(int(c) for c in (colors[i] if colors is not None else PALETTE[i % len(PALETTE)]))
         front = _clip_polygon(box[FRONT_FACE], NEAR)
         if len(front) >= 3:
             poly = _fixed(_project(front, K))
             cv2.fillPoly(overlay, [poly], color, lineType=cv2.LINE_AA, shift=_SHIFT)
-            fronts.append((box, color))
     out = cv2.addWeighted(overlay, FRONT_ALPHA, out, 1.0 - FRONT_ALPHA, 0.0)
     for i, box in enumerate(corners):
         color = tuple(int(c) for c in (colors[i] if colors is not None else PALETTE[i % len(PALETTE)]))

@@ -75,6 +75,7 @@ class Engine(Protocol):
     name: str
 
     def native(self, array: np.ndarray) -> Any: ...
+    def state(self, array: np.ndarray) -> Any: ...
     def backbone(self, image: np.ndarray) -> Any: ...
     def prompt_encoder(self, feats: Any, boxes: Any, prompt: Any) -> Any: ...
     def denoise(self, x: Any, t: int, cond: Any, prompt: Any) -> tuple[Any, Any]: ...
@@ -98,6 +99,9 @@ class OrtEngine:
 
     def native(self, array: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(array, dtype=np.float32)
+
+    def state(self, array: np.ndarray) -> np.ndarray:
+        return array  # the runtime keeps x_t in float64 between steps (cast to float32 for each graph run)
 
     def backbone(self, image: np.ndarray) -> dict[str, np.ndarray]:
         graph = self.spec.graphs["backbone"]
@@ -135,6 +139,9 @@ class TorchEngine:
 
     def native(self, array: np.ndarray) -> Any:
         return self._torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
+
+    def state(self, array: np.ndarray) -> Any:
+        return self.native(array)
 
     def backbone(self, image: np.ndarray) -> Any:
         with self._torch.inference_mode():
@@ -185,11 +192,11 @@ def staged_predict(engine: Engine, spec: Spec, scene: Scene, samples: int, steps
         n, width = len(scene.boxes), len(bp.names)
         if df.objective == "regress":
             pairs, step_noise = [(df.regress_t, -1)], None
-            x = engine.native(np.zeros((n, samples, width)))
+            x = engine.state(np.zeros((n, samples, width)))
         else:
             pairs = time_pairs(df.T, steps)
             x_T, step_noise = draw_noise(np.random.default_rng(seed), n, samples, steps, eta, width)
-            x = engine.native(x_T)
+            x = engine.state(x_T)
     for i, (t_now, t_next) in enumerate(pairs):
         with clock(f"denoise_{i + 1}"):
             x0, mu = engine.denoise(x, t_now, cond, prompt)

@@ -1,7 +1,83 @@
-"""`catfree3d bench`: (being written)."""
+"""`catfree3d bench`: per-stage latency of the runtime (and torch eager), cold start, compute efficiency, scaling."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
 
 import typer
+
+from catfree3d.errors import InputError
+
+
+def _ints(option: str, text: str) -> tuple[int, ...]:
+    """``"1,5,20"`` -> (1, 5, 20); InputError naming ``option`` for anything but positive integers."""
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise InputError(f"{option}: expected comma-separated positive integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise InputError(f"{option}: expected comma-separated positive integers, got {text!r}")
+    return values
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's command(s) to the app."""
+
+    @app.command("bench")
+    def bench_command(
+        bundle: Path | None = typer.Option(None, "--bundle", help="Bundle folder (default: the shipped model)."),
+        image_size: int = typer.Option(512, "--image-size", min=32, help="Side of the square input image, px "
+                                                                         "(letterboxed as the bundle says)."),
+        objects: str = typer.Option("1,5,20", "--objects", help="Objects per image, comma-separated."),
+        samples: int = typer.Option(10, "--samples", min=1, help="Proposals per object (N_eval)."),
+        steps: str = typer.Option("1,5", "--steps", help="DDIM steps, comma-separated."),
+        threads: str = typer.Option("1,2", "--threads", help="Thread counts, comma-separated (one process each)."),
+        providers: str | None = typer.Option(None, "--providers", help="onnxruntime execution providers, "
+                                                                       "comma-separated (default CPU)."),
+        compare_torch: bool = typer.Option(False, "--compare-torch", help="Also run the torch modules in eager "
+                                                                          "mode, interleaved, and report ratios."),
+        ckpt: Path | None = typer.Option(None, "--ckpt", help="Checkpoint for --compare-torch (default: the one "
+                                                              "the bundle manifest names, found by its sha256)."),
+        repeats: int = typer.Option(50, "--repeats", min=1, help="Timed repeats per configuration (at most)."),
+        warmup: int = typer.Option(3, "--warmup", min=0, help="Untimed runs per engine before timing."),
+        time_budget: float = typer.Option(180.0, "--time-budget", min=0.0,
+                                          help="Seconds of timed grid rounds in all (repeats stop early; 0: none)."),
+        scaling: bool = typer.Option(True, "--scaling/--no-scaling", help="Sweep objects, proposals, steps, size."),
+        int8: bool = typer.Option(True, "--int8/--no-int8", help="Measure the bundle's int8 variant if it has one."),
+        as_json: bool = typer.Option(False, "--json", help="Print the JSON report (default: the Markdown table)."),
+        out: Path | None = typer.Option(None, "--out", help="Folder for report.json, report.md, bench_scaling.png."),
+    ) -> None:
+        """Per-stage latency (median, p90) of the numpy + onnxruntime pipeline on a synthetic scene, with the
+        machine, versions, peak memory, cold start and the backbone's GFLOP/s against a measured matmul peak."""
+        from catfree3d.bench.run import BenchOptions, run_bench
+        from catfree3d.runtime.bundle import default_bundle_path
+
+        options = BenchOptions(
+            bundle=bundle or default_bundle_path(), image_size=image_size, objects=_ints("--objects", objects),
+            samples=samples, steps=_ints("--steps", steps), threads=_ints("--threads", threads),
+            providers=tuple(p.strip() for p in providers.split(",") if p.strip()) if providers else None,
+            compare_torch=compare_torch, ckpt=ckpt, repeats=repeats, warmup=warmup,
+            time_budget_s=time_budget or None, scaling=scaling, int8=int8)
+        if sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            with Progress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
+                          console=Console(stderr=True), transient=True) as bar:
+                task = bar.add_task("bench", total=None)
+                report = run_bench(options, lambda what, done, total: bar.update(
+                    task, description=what, completed=done, total=total))
+        else:
+            report = run_bench(options)
+        if out is not None:
+            from catfree3d.bench.report import write_outputs
+
+            write_outputs(report, out)
+        if as_json:
+            typer.echo(json.dumps(report, indent=2))
+        else:
+            from catfree3d.bench.report import to_markdown
+
+            typer.echo(to_markdown(report))

@@ -16,16 +16,15 @@ import numpy as np
 from catfree3d.runtime.geometry import box_corners, box_to_2d
 from catfree3d.synth import raster
 from catfree3d.synth.scene import Scene
-from catfree3d.synth.shapes import CHECKER, GRAIN, STRIPES, TILES
 
 #: Near clipping plane (m) of the rasteriser and of the projected boxes.
 NEAR = 0.05
 #: Objects with fewer visible pixels, or a visible box side shorter than MIN_SIDE pixels, are dropped.
 MIN_PIXELS = 30
 MIN_SIDE = 4.0
-#: Pattern period (m) and contrast per pattern id.
-_PERIOD = {CHECKER: 0.5, STRIPES: 0.12, GRAIN: 0.08, TILES: 0.45}
-_CONTRAST = {CHECKER: 0.25, STRIPES: 0.12, GRAIN: 0.18, TILES: 0.35}
+#: Pattern period (m) and contrast, indexed by pattern id: PLAIN, CHECKER, STRIPES, GRAIN, TILES.
+_PERIOD = np.array([1.0, 0.5, 0.12, 0.08, 0.45])
+_CONTRAST = np.array([0.0, 0.25, 0.12, 0.18, 0.35])
 
 
 @dataclass
@@ -67,6 +66,10 @@ def _lighting(tris_world: np.ndarray, scene: Scene) -> np.ndarray:
     return light
 
 
+def _area(box: np.ndarray) -> float:
+    return max(box[2] - box[0], 0.0) * max(box[3] - box[1], 0.0)
+
+
 def _front_facing(tris_cam: np.ndarray) -> np.ndarray:
     """(T,) bool: triangles whose outward normal faces the camera (at the origin); closed meshes need no others."""
     n = np.cross(tris_cam[:, 1] - tris_cam[:, 0], tris_cam[:, 2] - tris_cam[:, 0])
@@ -91,9 +94,7 @@ def render_scene(scene: Scene) -> Rendered:
     zbuf, tri_id, bary = raster.render_depth(tris_c[front], cam.K, W, H, NEAR)
     keep = np.flatnonzero(front)
     tri_id = np.where(tri_id >= 0, keep[np.maximum(tri_id, 0)], -1).astype(np.int32)
-    pscale = np.array([_PERIOD.get(int(p), 1.0) for p in range(5)])[pat]
-    contrast = np.array([_CONTRAST.get(int(p), 0.0) for p in range(5)])[pat]
-    image = raster.shade(tri_id, bary, uv, col, pat, pscale, contrast, _lighting(tris_w, scene),
+    image = raster.shade(tri_id, bary, uv, col, pat, _PERIOD[pat], _CONTRAST[pat], _lighting(tris_w, scene),
                          np.zeros(3, dtype=np.uint8))
     n_obj_tris = int(counts.sum())
     vis_px, tight = raster.visible_stats(tri_id, tri_obj, n_obj)
@@ -112,8 +113,7 @@ def render_scene(scene: Scene) -> Rendered:
             continue
         if box[2] - box[0] < MIN_SIDE or box[3] - box[1] < MIN_SIDE:
             continue
-        area = lambda b: max(b[2] - b[0], 0.0) * max(b[3] - b[1], 0.0)  # noqa: E731
-        truncation = float(np.clip(1.0 - area(trunc) / max(area(proj), 1e-9), 0.0, 1.0))
+        truncation = float(np.clip(1.0 - _area(trunc) / max(_area(proj), 1e-9), 0.0, 1.0))
         objects.append(ObjectGT(
             category=o.category, symmetric=o.symmetric, center=center, dims=o.dims.copy(), R=R, corners=corners,
             bbox2D_tight=box.copy(), bbox2D_proj=proj, bbox2D_trunc=trunc,
