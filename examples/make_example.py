@@ -1,7 +1,8 @@
 """Rebuild the shipped example from our own synthetic engine: ``python examples/make_example.py``.
 
 Renders the test-split scene ``SCENE`` of ``catfree3d synth --seed SEED --size 512 --split test`` (rendering is
-deterministic per seed and image index) and writes, next to this file:
+deterministic per seed and image index for one version of the engine; a changed engine renders another scene)
+and writes, next to this file:
 
 - ``scene.jpg``: the 512 x 512 image;
 - ``boxes.json``: the prompts a user would bring: per object its tight 2D box (pixels, 0.1 px), the depth of its
@@ -23,7 +24,7 @@ from pathlib import Path
 from catfree3d.atomic import write_text_atomic
 from catfree3d.cli import app
 
-#: The scene: seed and image index of `catfree3d synth --split test --size 512` (6 objects, seen and novel).
+#: The scene: seed and image index of `catfree3d synth --split test --size 512`.
 SEED = 11
 SCENE = 6
 HERE = Path(__file__).resolve().parent

@@ -66,6 +66,12 @@ class TrainConfig:
     checkpoint_minutes: float = 3.0
     model: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        for name, allowed in (("objective", ("diffusion", "regress")), ("eta_weighting", ("normalized", "paper"))):
+            if getattr(self, name) not in allowed:
+                raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
+                                 f"got {getattr(self, name)!r}")
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable dict of every field."""
         out = asdict(self)

@@ -328,11 +328,15 @@ class _Stop:
 
     def __init__(self) -> None:
         self.requested = False
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, self._handle)
+        self._previous = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGTERM, signal.SIGINT)}
 
     def _handle(self, signum: int, frame: object) -> None:
         self.requested = True
+
+    def restore(self) -> None:
+        """Reinstall the handlers that were active before."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 def _dist_info() -> tuple[int, int]:
@@ -470,10 +474,14 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
             if time.monotonic() - last_ckpt > 60 * tcfg.checkpoint_minutes:
                 checkpoint_now()
                 last_ckpt = time.monotonic()
+        if val is not None and rank == 0 and step > 0 and metrics.get("step") != step:
+            metrics = {"step": step, **validate(net, *val, tcfg)}  # stopped early: validate the final weights
+            log(metrics)
         checkpoint_now()
         if rank == 0:
             plot_curves(log_path, out / "curves.png")
     finally:
+        stop.restore()
         progress(None, None, None)
         if world > 1 and dist.is_initialized():
             dist.destroy_process_group()

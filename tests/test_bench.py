@@ -160,6 +160,9 @@ def test_report_records_machine_compute_cold_start_and_budgets(report):
     scaling = result["scaling"]
     assert scaling["threads"] == 2 and set(scaling) == {"threads", "objects", "samples", "steps", "input_size"}
     assert [p["input_long_side"] for p in scaling["input_size"]] == [p["value"] for p in scaling["input_size"]]
+    by_size = compute["by_input_size"]
+    assert [c["input"] for c in by_size] == [[v, v] for v in (256, 384, 512, 640)]
+    assert by_size[2]["macs"] == 4 * by_size[0]["macs"]  # MACs grow with the area
 
 
 def test_outputs_are_written_without_machine_paths(report, tiny):
@@ -177,6 +180,17 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.run([sys.executable, "-c", "from catfree3d.cli import main; main()", *args],
                           capture_output=True, text=True, env=env, timeout=120)
+
+
+def test_cli_prints_the_json_report_with_its_command(tiny, tmp_path):
+    result = _cli("bench", "--bundle", str(tiny[0]), "--image-size", "64", "--objects", "2", "--steps", "1",
+                  "--threads", "1", "--repeats", "1", "--warmup", "0", "--no-scaling", "--no-int8", "--json",
+                  "--out", str(tmp_path / "out"))
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["command"].startswith("catfree3d bench --bundle bundle --image-size 64")
+    assert set(report["workers"][0]["runs"][0]["engines"]) == {"onnxruntime"}
+    assert (tmp_path / "out" / "report.md").read_text().startswith(f"`{report['command']}`")
 
 
 def test_cli_reports_bad_input_in_one_line(tiny, tmp_path):

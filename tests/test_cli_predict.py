@@ -83,6 +83,26 @@ def test_predict_one_image(scene: Path, tiny_bundle: Path, cli) -> None:
     assert not np.array_equal(picture, cv2.imread(str(scene / "im.png")))  # something was drawn
 
 
+def test_viz_labels_carry_the_confidence(
+    scene: Path, tiny_bundle: Path, cli, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import catfree3d.viz
+
+    drawn = {}
+
+    def spy(image_rgb: np.ndarray, corners: np.ndarray, K: np.ndarray, labels: list[str]) -> np.ndarray:
+        drawn.update(corners=corners, K=K, labels=labels)
+        return image_rgb
+
+    monkeypatch.setattr(catfree3d.viz, "draw_boxes", spy)
+    code, stdout, _ = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
+                          "--K", scene / "K.json", "--bundle", tiny_bundle, "--viz", scene / "v.png")
+    boxes = json.loads(stdout)["boxes"]
+    assert code == 0 and drawn["labels"] == [f"{b['label']} {b['confidence']:.2g}" for b in boxes]
+    np.testing.assert_allclose(drawn["corners"], [b["bbox3D_cam"] for b in boxes], atol=1e-6)
+    assert drawn["K"].tolist() == K
+
+
 def test_stdout_and_assumed_intrinsics(scene: Path, tiny_bundle: Path, cli) -> None:
     code, stdout, stderr = cli(
         "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,

@@ -131,3 +131,11 @@ def test_two_process_ddp_run(tiny_data: dict[str, Path], tmp_path: Path) -> None
     assert ckpt["step"] == 6
     assert [r["step"] for r in _log(out) if "loss" in r] == [1, 2, 3, 4, 5, 6]
     assert "val_iou" in ckpt["metrics"]
+
+
+def test_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
+    res = subprocess.run(CLI + ["--data", str(tmp_path / "none.json"), "--out", str(tmp_path / "o"), "--objective",
+                                "guess"], capture_output=True, text=True)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == ["error: training option objective must be one of diffusion, regress, "
+                                               "got 'guess'"]

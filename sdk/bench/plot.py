@@ -42,6 +42,6 @@ def plot_scaling(report: dict[str, Any], path: Path) -> None:
                  f"{base['samples']} proposals, 1 step, {report['bundle']['letterbox_long_side']} px input",
                  fontsize=9)
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=80)
+    fig.savefig(buffer, format="png", dpi=72)
     plt.close(fig)
     write_bytes_atomic(path, buffer.getvalue())

@@ -64,6 +64,13 @@ def _ms(summary: dict[str, float]) -> str:
     return f"{summary['median_ms']:.1f} ({summary['p90_ms']:.1f})"
 
 
+def _ratio_label(key: str) -> str:
+    """``torch_over_onnxruntime.backbone`` -> ``torch / onnxruntime (backbone)``."""
+    ratio, _, stage = key.partition(".")
+    label = ratio.replace("_over_", " / ")
+    return f"{label} ({stage})" if stage else f"{label} (end to end)"
+
+
 def _engines(run: dict[str, Any]) -> list[str]:
     return [e for e in ENGINE_ORDER if e in run["engines"]] + [e for e in run["engines"] if e not in ENGINE_ORDER]
 
@@ -72,16 +79,17 @@ def to_markdown(report: dict[str, Any]) -> str:
     """The report as Markdown: setup, latency table, stage detail, ratios, compute, cold start, acceptance."""
     s, b, m, lib = report["settings"], report["bundle"], report["machine"], report["libraries"]
     size = f"{b['backbone_input'][0]}x{b['backbone_input'][1]}"
-    lines = [f"Run {report['created_utc']}: bundle `{b['name']}` (checkpoint {b['checkpoint_sha256'][:12]}, "
-             f"{b['objective']}, variants: {', '.join(b['variants']) or 'none'}).", "",
-             f"- Machine: {m['model']}, {m['physical_cores']} physical cores / {m['logical_cpus']} logical CPUs "
-             f"({m['usable_cpus']} usable), ISA: {' '.join(m['isa_flags'])}; load average before / after: "
-             f"{report['load_average']['before']} / {report['load_average']['after']}.",
-             "- Libraries: " + ", ".join(f"{k} {v}" for k, v in lib.items()) + f"; providers: "
-             f"{', '.join(s['providers'])}.",
-             f"- Input: {s['image_size']}x{s['image_size']} image -> {size} backbone input (the bundle's "
-             f"letterbox), {s['samples']} proposals; median (p90) ms over the repeats after {s['warmup']} warm-up "
-             "runs, engines interleaved within each repeat.", ""]
+    lines = [f"`{report['command']}`", ""] if "command" in report else []
+    lines += [f"Run {report['created_utc']}: bundle `{b['name']}` (checkpoint {b['checkpoint_sha256'][:12]}, "
+              f"{b['objective']}, variants: {', '.join(b['variants']) or 'none'}).", "",
+              f"- Machine: {m['model']}, {m['physical_cores']} physical cores / {m['logical_cpus']} logical CPUs "
+              f"({m['usable_cpus']} usable), ISA: {' '.join(m['isa_flags'])}; load average before / after: "
+              f"{report['load_average']['before']} / {report['load_average']['after']}.",
+              "- Libraries: " + ", ".join(f"{k} {v}" for k, v in lib.items()) + "; providers: "
+              f"{', '.join(s['providers'])}.",
+              f"- Input: {s['image_size']}x{s['image_size']} image -> {size} backbone input (the bundle's "
+              f"letterbox), {s['samples']} proposals; median (p90) ms over the repeats after {s['warmup']} warm-up "
+              "runs, engines interleaved within each repeat.", ""]
     lines += ["| threads | objects | steps | repeats | engine | backbone | prompt encoder | denoise (all steps) "
               "| numpy glue | end to end | objects/s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for worker in report["workers"]:
@@ -111,8 +119,9 @@ def to_markdown(report: dict[str, Any]) -> str:
             lines += ["", f"`Pipeline.predict` measured beside the staged replay: {_ms(run['pipeline_predict'])} ms."]
     ratio_keys = sorted({k for w in report["workers"] for r in w["runs"] for k in r["ratios"]})
     if ratio_keys:
+        labels = [_ratio_label(k) for k in ratio_keys]
         lines += ["", "Ratios (median of per-repeat ratios, measured side by side):", "",
-                  "| threads | objects | steps | " + " | ".join(ratio_keys) + " |",
+                  "| threads | objects | steps | " + " | ".join(labels) + " |",
                   "|---|---|---|" + "---|" * len(ratio_keys)]
         for worker in report["workers"]:
             for run in worker["runs"]:
@@ -121,11 +130,19 @@ def to_markdown(report: dict[str, Any]) -> str:
     bc = report["backbone_compute"]
     lines += ["", f"Backbone compute: {bc['macs']['total'] / 1e9:.3f} GMAC at {size} ({bc['count']}).", "",
               "| threads | backbone ms (median of configurations) | achieved GFLOP/s | matmul peak numpy / "
-              "onnxruntime GFLOP/s | fraction of peak | peak RSS MiB |", "|---|---|---|---|---|---|"]
+              "onnxruntime GFLOP/s | fraction of peak | peak RSS MiB | load average start / end |",
+              "|---|---|---|---|---|---|---|"]
     for c, worker in zip(bc["by_threads"], report["workers"]):
         p = c["matmul_peak_gflops"]
         lines.append(f"| {c['threads']} | {c['backbone_ms']:.1f} | {c['achieved_gflops']:.0f} | {p['numpy']:.0f} / "
-                     f"{p['onnxruntime']:.0f} | {c['fraction_of_peak']:.0%} | {worker['peak_rss_mb']:.0f} |")
+                     f"{p['onnxruntime']:.0f} | {c['fraction_of_peak']:.0%} | {worker['peak_rss_mb']:.0f} | "
+                     f"{worker['load_average']['start']} / {worker['load_average']['end']} |")
+    if bc["by_input_size"]:
+        lines += ["", f"Backbone against its input size ({report['scaling']['threads']} threads, scaling sweep):",
+                  "", "| input | GMAC | backbone ms | achieved GFLOP/s | fraction of peak |", "|---|---|---|---|---|"]
+        for c in bc["by_input_size"]:
+            lines.append(f"| {c['input'][0]}x{c['input'][1]} | {c['macs'] / 1e9:.2f} | {c['backbone_ms']:.1f} | "
+                         f"{c['achieved_gflops']:.0f} | {c['fraction_of_peak']:.0%} |")
     cold = report["cold_start"]
     lines += ["", f"Cold start (fresh process, {cold['threads']} threads, median of {cold['runs']}): import "
               f"{cold['import_s']:.2f} s + bundle load {cold['load_s']:.2f} s + first prediction "

@@ -83,7 +83,7 @@ def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path:
     for candidate in candidates:
         if candidate.is_file() and sha256_file(candidate) == want:
             return candidate
-    raise InputError(f"{bundle.path.name}: its checkpoint {name} (sha256 {want[:12]}) is not in "
+    raise InputError(f"{bundle.path.name}: no {name} with the manifest's sha256 {want[:12]} in "
                      f"{', '.join(display_path(c.parent) for c in candidates)}; pass --ckpt")
 
 
@@ -168,8 +168,8 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
                       "time_budget_s": None if options.time_budget_s is None
                       else options.time_budget_s / len(options.threads),
                       "compare_torch": options.compare_torch, "headline": headline,
-                      "scaling": options.scaling and i == len(options.threads) - 1,
-                      "scaling_repeats": options.scaling_repeats, "peak": True}
+                      "scaling": options.scaling and i == options.threads.index(max(options.threads)),
+                      "scaling_repeats": options.scaling_repeats}
             cfg, res = Path(tmp) / f"config_{threads}.json", Path(tmp) / f"result_{threads}.json"
             cfg.write_text(json.dumps(config), encoding="utf-8")
 
@@ -196,6 +196,18 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
         compute.append({"threads": worker["threads"], "backbone_ms": backbone_ms, "achieved_gflops": achieved,
                         "matmul_peak_gflops": worker["matmul_peak_gflops"], "fraction_of_peak": achieved / peak})
 
+    by_size = []
+    scaling_worker = next((w for w in workers if w["scaling"]), None)
+    if scaling_worker is not None:
+        peak = max(scaling_worker["matmul_peak_gflops"]["numpy"], scaling_worker["matmul_peak_gflops"]["onnxruntime"])
+        for point in scaling_worker["scaling"]["input_size"]:
+            side = point["input_long_side"]
+            count = graph_macs(bundle.graph_files["backbone"], (1, 3, side, side))["total"]
+            backbone_ms = point["stages"]["backbone"]["median_ms"]
+            achieved = 2 * count / (backbone_ms / 1e3) / 1e9
+            by_size.append({"input": [side, side], "macs": count, "backbone_ms": backbone_ms,
+                            "achieved_gflops": achieved, "fraction_of_peak": achieved / peak})
+
     settings = asdict(options)
     settings.update(bundle=display_path(options.bundle), ckpt=None if ckpt is None else display_path(ckpt),
                     providers=providers, headline={"objects": headline[0], "steps": headline[1]})
@@ -213,7 +225,8 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
         "scaling": scaling,
         "cold_start": cold,
         "backbone_compute": {"macs": macs, "input": list(size), "count": "Conv/MatMul/Gemm MACs of the ONNX graph "
-                             "after shape inference at the backbone input", "by_threads": compute},
+                             "after shape inference at the backbone input", "by_threads": compute,
+                             "by_input_size": by_size},
     }
     from catfree3d.bench.report import acceptance
 

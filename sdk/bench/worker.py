@@ -89,24 +89,32 @@ def interleave(runners: dict[str, Callable[[], dict[str, float]]], repeats: int,
     return records
 
 
+def _seconds(record: dict[str, float], stage: str) -> float:
+    """A stage's seconds in one record; ``denoise`` is the sum of the per-step ``denoise_i``."""
+    if stage == "denoise":
+        return sum(v for k, v in record.items() if k.startswith("denoise_"))
+    return record[stage]
+
+
 def _paired_ratio(a: list[dict[str, float]], b: list[dict[str, float]], stage: str = "total") -> float:
     """Median over rounds of a[stage] / b[stage] (each round measured side by side)."""
     import numpy as np
 
-    return float(np.median([x[stage] / y[stage] for x, y in zip(a, b)]))
+    return float(np.median([_seconds(x, stage) / _seconds(y, stage) for x, y in zip(a, b)]))
 
 
 def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = lambda done, total: None
                ) -> dict[str, Any]:
     """Measure everything ``config`` asks for at one thread count (keys: bundle, ckpt, providers, threads,
     image_size, objects, samples, steps, repeats, warmup, time_budget_s (seconds for the whole grid, or None),
-    variants, compare_torch, headline, scaling, scaling_repeats, peak). Returns the worker's part of the report."""
+    variants, compare_torch, headline, scaling, scaling_repeats). Returns the worker's part of the report."""
     from catfree3d.bench.compute import matmul_peak
-    from catfree3d.bench.machine import peak_rss_mb
+    from catfree3d.bench.machine import load_average, peak_rss_mb
     from catfree3d.bench.stages import OrtEngine, TorchEngine, letterbox_spec, make_scene, staged_predict
     from catfree3d.runtime.bundle import Bundle
     from catfree3d.runtime.pipeline import Pipeline
 
+    load_start = load_average()
     threads, samples, repeats, warmup = config["threads"], config["samples"], config["repeats"], config["warmup"]
     bundle = Bundle.load(config["bundle"])
     spec = bundle.spec
@@ -154,7 +162,7 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
         ratios = {}
         if "torch" in records:
             ratios["torch_over_onnxruntime"] = _paired_ratio(records["torch"], records["onnxruntime"])
-            for stage in ("backbone", "prompt_encoder"):
+            for stage in ("backbone", "prompt_encoder", "denoise"):
                 ratios[f"torch_over_onnxruntime.{stage}"] = _paired_ratio(records["torch"], records["onnxruntime"],
                                                                           stage)
         for variant in config["variants"]:
@@ -168,29 +176,29 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
     scaling = {}
     if config["scaling"]:
         ort = engines["onnxruntime"]
-        base_steps = 1
-        for axis, values in SCALING_AXES.items():
-            points = []
+        for axis, values in SCALING_AXES.items():  # the points of an axis interleaved, like the engines
+            points, runners = [], {}
             for value in values:
-                objects = value if axis == "objects" else SCALING_BASE_OBJECTS
-                p = value if axis == "samples" else samples
-                steps = value if axis == "steps" else base_steps
-                size = value if axis == "input_size" else config["image_size"]
+                point = {"value": value, "objects": value if axis == "objects" else SCALING_BASE_OBJECTS,
+                         "samples": value if axis == "samples" else samples,
+                         "steps": value if axis == "steps" else 1}
                 image_spec = letterbox_spec(spec, value if axis == "input_size" else None)
-                scene = make_scene(size, objects, seed=objects)
-                runner = _timed(lambda clock, sc=scene, p=p, st=steps, im=image_spec:
-                                staged_predict(ort, spec, sc, p, st, clock, im))
-                records = interleave({"x": runner}, config["scaling_repeats"], 1)["x"]
-                summary = _stage_summary(records, objects)
-                points.append({"value": value, "objects": objects, "samples": p, "steps": steps,
-                               "input_long_side": image_spec.input_long_side, **summary})
+                point["input_long_side"] = image_spec.input_long_side
+                scene = make_scene(value if axis == "input_size" else config["image_size"], point["objects"],
+                                   seed=point["objects"])
+                runners[value] = _timed(lambda clock, sc=scene, pt=point, im=image_spec: staged_predict(
+                    ort, spec, sc, pt["samples"], pt["steps"], clock, im))
+                points.append(point)
+            records = interleave(runners, config["scaling_repeats"], 1)
+            for point in points:
+                point.update(_stage_summary(records[point["value"]], point["objects"]))
                 tick()
             scaling[axis] = points
 
     result: dict[str, Any] = {"threads": threads, "providers": list(engines["onnxruntime"].providers),
+                              "load_average": {"start": load_start, "end": load_average()},
                               "runs": runs, "scaling": scaling}
-    if config["peak"]:
-        result["matmul_peak_gflops"] = matmul_peak(config["providers"])
+    result["matmul_peak_gflops"] = matmul_peak(config["providers"])
     if "torch" in engines:
         import torch
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -45,13 +46,14 @@ def register(app: typer.Typer) -> None:
         time_budget: float = typer.Option(180.0, "--time-budget", min=0.0,
                                           help="Seconds of timed grid rounds in all (repeats stop early; 0: none)."),
         scaling: bool = typer.Option(True, "--scaling/--no-scaling", help="Sweep objects, proposals, steps, size."),
+        scaling_repeats: int = typer.Option(10, "--scaling-repeats", min=1, help="Timed repeats per sweep point."),
         int8: bool = typer.Option(True, "--int8/--no-int8", help="Measure the bundle's int8 variant if it has one."),
         as_json: bool = typer.Option(False, "--json", help="Print the JSON report (default: the Markdown table)."),
         out: Path | None = typer.Option(None, "--out", help="Folder for report.json, report.md, bench_scaling.png."),
     ) -> None:
         """Per-stage latency (median, p90) of the numpy + onnxruntime pipeline on a synthetic scene, with the
         machine, versions, peak memory, cold start and the backbone's GFLOP/s against a measured matmul peak."""
-        from catfree3d.bench.run import BenchOptions, run_bench
+        from catfree3d.bench.run import BenchOptions, display_path, run_bench
         from catfree3d.runtime.bundle import default_bundle_path
 
         options = BenchOptions(
@@ -59,7 +61,7 @@ def register(app: typer.Typer) -> None:
             samples=samples, steps=_ints("--steps", steps), threads=_ints("--threads", threads),
             providers=tuple(p.strip() for p in providers.split(",") if p.strip()) if providers else None,
             compare_torch=compare_torch, ckpt=ckpt, repeats=repeats, warmup=warmup,
-            time_budget_s=time_budget or None, scaling=scaling, int8=int8)
+            time_budget_s=time_budget or None, scaling=scaling, scaling_repeats=scaling_repeats, int8=int8)
         if sys.stderr.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -71,6 +73,8 @@ def register(app: typer.Typer) -> None:
                     task, description=what, completed=done, total=total))
         else:
             report = run_bench(options)
+        words = [display_path(Path(a)) if Path(a).is_absolute() else a for a in sys.argv[1:]]
+        report = {"command": " ".join(["catfree3d", *(shlex.quote(w) for w in words)]), **report}
         if out is not None:
             from catfree3d.bench.report import write_outputs
 

@@ -2,9 +2,9 @@
 
 Output (one JSON document per image): ``image`` (the path as given), ``image_size`` [W, H] pixels, ``K`` (3x3),
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
-``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), and ``boxes``: one record per input box in input order
-(:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the same inputs and
-seed give byte-identical output across runs and thread counts.
+``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), and ``boxes``: one record per input box
+in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
+same inputs and seed give byte-identical output across runs and thread counts.
 
 Every input is validated before the model loads (for many images: every image's boxes and depth map before the
 first image runs); files are written atomically. With many images the model is loaded once; an image that fails
@@ -153,7 +153,7 @@ def _viz(rgb: np.ndarray, boxes: list[Box3D], K: np.ndarray) -> np.ndarray:
     from catfree3d.viz import draw_boxes
 
     corners = np.array([b.bbox3D_cam for b in boxes]).reshape(-1, 8, 3)
-    labels = [f"{b.label} {b.confidence:.2f}" if b.label is not None else f"{b.confidence:.2f}" for b in boxes]
+    labels = [f"{b.label} {b.confidence:.2g}" if b.label is not None else f"{b.confidence:.2g}" for b in boxes]
     return draw_boxes(rgb, corners, K, labels=labels)
 
 

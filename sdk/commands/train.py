@@ -68,8 +68,6 @@ def register(app: typer.Typer) -> None:
                 model[key] = value
         values.update(data=str(data), out=str(out), val=str(val) if val else None, model=model)
         tcfg = TrainConfig.from_dict(values, str(config or "options"))
-        if tcfg.objective not in ("diffusion", "regress"):
-            raise InputError(f"--objective must be diffusion or regress, got {tcfg.objective!r}")
         unknown = sorted(set(model) - set(ModelConfig().to_dict()))
         if unknown:
             raise InputError(f"{config or 'options'}: unknown model option(s): {', '.join(unknown)}")
