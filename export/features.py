@@ -121,7 +121,7 @@ def _fill(folder: str, buckets: dict, jobs: list[tuple[str, int, int, list]], on
 
 @dataclass
 class FeatureCache:
-    """Read side of a built cache: ``load(entries)`` gives batched float32 maps of entries from one bucket."""
+    """Read side of a built cache: ``locate`` finds an image's (bucket, row), ``load`` batched float32 maps."""
 
     root: Path
     meta: dict

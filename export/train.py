@@ -366,12 +366,39 @@ def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Calla
     table = ObjectTable.from_dataset(dataset)
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects; feature cache ...")
     if rank == 0:
-        cache = build_cache(dataset, cache_root, flip, threads)
+        bar = _bar_callback("features", rank == 0)
+        try:
+            cache = build_cache(dataset, cache_root, flip, threads, progress=bar)
+        finally:
+            bar(None, None)
     if dist.is_initialized():
         dist.barrier()
     if rank != 0:
         cache = build_cache(dataset, cache_root, flip, threads)
     return table, cache
+
+
+def _bar_callback(label: str, enabled: bool) -> Callable[[int | None, int | None], None]:
+    """progress(done, total) drawing a rich bar on stderr when it is a TTY; progress(None, None) closes it."""
+    if not (enabled and sys.stderr.isatty()):
+        return lambda done, total: None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    task = None
+
+    def update(done: int | None, total: int | None) -> None:
+        nonlocal task
+        if done is None:
+            if task is not None:
+                bar.stop()
+            return
+        if task is None:
+            bar.start()
+            task = bar.add_task(label, total=total)
+        bar.update(task, completed=done)
+
+    return update
 
 
 def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | None = None) -> dict[str, Any]:

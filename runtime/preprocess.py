@@ -104,8 +104,13 @@ def letterbox(image_rgb: np.ndarray, image_spec: ImageSpec) -> tuple[np.ndarray,
 
 def normalize(image_u8: np.ndarray, image_spec: ImageSpec) -> np.ndarray:
     """(H, W, 3) uint8 RGB -> the backbone input (1, 3, H, W) float32 ``(x - mean) / std``."""
-    x = (image_u8.astype(np.float32) - np.float32(image_spec.normalize_mean)) / np.float32(image_spec.normalize_std)
-    return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
+    h, w = image_u8.shape[:2]
+    x = np.empty((1, 3, h, w), dtype=np.float32)
+    for c in range(3):  # plane by plane: ~5x faster than a strided transpose of the whole image
+        x[0, c] = image_u8[:, :, c]
+    x -= np.float32(image_spec.normalize_mean)
+    x /= np.float32(image_spec.normalize_std)
+    return x
 
 
 def preprocess(image_rgb: np.ndarray, image_spec: ImageSpec) -> tuple[np.ndarray, LetterboxTransform]:

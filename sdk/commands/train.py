@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Run folder: config.json, log.jsonl, curves.png, last.pt."),
         val: Optional[Path] = typer.Option(None, "--val", help="Validation annotations (Omni3D JSON)."),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON file of training options (and 'model')."),
-        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last.pt (its saved options; only --max-minutes, --threads apply)."),
         steps: Optional[int] = typer.Option(None, "--steps", help="Total optimiser steps (LR drops at 55%/75%)."),
         max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Stop (and checkpoint) after M minutes."),
         objective: Optional[str] = typer.Option(None, "--objective", help="diffusion (the paper) | regress."),
