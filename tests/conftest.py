@@ -16,3 +16,37 @@ def real_mini() -> Path:
     if not path.exists():
         pytest.skip("shared/data/real-mini is not available")
     return path
+
+
+#: A small network: the real backbone (frozen ImageNet Lite0), a narrow head.
+TINY = {"d_model": 32, "attn_dim": 16, "attn_heads": 2, "stages": 2, "roi_channels": 8, "fourier_bands": 2}
+
+
+def build_tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(bundle folder, checkpoint file) of a tiny random-weight model, exported with ``catfree3d export``'s function
+    once per test session into the session's temp folder (skips without torch)."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from catfree3d.export.model import CatFree3D, ModelConfig
+    from catfree3d.export.onnx_export import export_checkpoint
+
+    root = tmp_path_factory.getbasetemp() / "tiny_catfree3d"
+    bundle, ckpt = root / "bundle", root / "last.pt"
+    if not (bundle / "manifest.json").is_file():
+        root.mkdir(exist_ok=True)
+        torch.manual_seed(0)
+        model = CatFree3D(ModelConfig(**TINY))
+        with torch.no_grad():  # random confidences spread over a useful range
+            model.denoiser.mu_head[-1].bias.fill_(1.0)
+        torch.save({"model": model.state_dict(), "config": model.config.to_dict(),
+                    "alphas_cumprod": model.alphas_cumprod.tolist(), "step": 7,
+                    "train_config": {"data": str(root / "train.json"), "steps": 7},
+                    "metrics": {"val_iou3d": 0.25}}, ckpt)
+        export_checkpoint(ckpt, bundle)
+    return bundle, ckpt
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny random-weight bundle's folder (see :func:`build_tiny_bundle`)."""
+    return build_tiny_bundle(tmp_path_factory)[0]

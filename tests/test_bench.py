@@ -21,6 +21,7 @@ from catfree3d.bench.stages import GLUE_STAGES, OrtEngine, StageClock, make_scen
 from catfree3d.bench.worker import MIN_REPEATS, interleave
 from catfree3d.errors import InputError
 from catfree3d.runtime.bundle import MANIFEST_NAME, Bundle, sha256_file
+from conftest import build_tiny_bundle
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
@@ -30,9 +31,7 @@ pytest.importorskip("onnx")
 def tiny(tmp_path_factory) -> tuple[Path, Path]:
     """(bundle folder, checkpoint) of the tiny model, the bundle given a second backbone as an "int8" variant
     (a copy of the fp32 graph: the benchmark only needs a variant to measure, not a quantised one)."""
-    from test_export_parity import tiny_bundle
-
-    source, ckpt = tiny_bundle(tmp_path_factory)
+    source, ckpt = build_tiny_bundle(tmp_path_factory)
     folder = Path(shutil.copytree(source, tmp_path_factory.mktemp("bench") / "bundle"))
     shutil.copyfile(folder / "backbone.onnx", folder / "backbone_int8.onnx")
     manifest = json.loads((folder / MANIFEST_NAME).read_text())

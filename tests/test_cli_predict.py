@@ -19,7 +19,6 @@ from catfree3d.atomic import write_text_atomic
 from catfree3d.cli import main
 from catfree3d.inputs import default_intrinsics, depth_region
 
-from test_detector import tiny_bundle  # the session fixture, built once for both files
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "examples"

@@ -18,45 +18,6 @@ from catfree3d.inputs import default_intrinsics
 from catfree3d.runtime.geometry import box_corners, box_to_2d, rotation_6d_to_matrix
 
 
-REPO = Path(__file__).resolve().parents[1]
-#: Sources a tiny bundle depends on: a change to any of them rebuilds the cached bundle.
-BUNDLE_SOURCES = sorted(
-    [*(REPO / "export").glob("*.py"), *(REPO / "runtime").glob("*.py"), REPO / "models_spec" / "spec.json"]
-)
-
-
-@pytest.fixture(scope="session")
-def tiny_bundle(request: pytest.FixtureRequest) -> Path:
-    """A bundle of a tiny random-weight model (pretrained backbone, 1-stage d=32 head) made by the exporter.
-
-    Exporting takes ~45 s on one loaded core, so the bundle is kept in pytest's cache folder under the sha256 of
-    the exporter, runtime and spec sources, rebuilt when any of them changes (other versions made over an hour
-    ago are removed). Skips without torch.
-    """
-    pytest.importorskip("torch")
-    import hashlib
-
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in BUNDLE_SOURCES)).hexdigest()[:16]
-    folder = Path(request.config.cache.mkdir(f"catfree3d_tiny_bundle_{digest}"))
-    out = folder / "bundle"
-    if not (out / "manifest.json").is_file():
-        import shutil
-        import time
-
-        import torch
-
-        from catfree3d.export.model import CatFree3D, ModelConfig
-        from catfree3d.export.onnx_export import export_bundle
-
-        torch.manual_seed(0)
-        model = CatFree3D(ModelConfig(d_model=32, attn_dim=16, attn_heads=2, stages=1, roi_channels=8))
-        export_bundle(model, out, {"sha256": digest * 4, "file": "tiny-random.pt"})
-        for stale in folder.parent.glob("catfree3d_tiny_bundle_*"):  # old versions; a recent one may be in use
-            if stale != folder and time.time() - stale.stat().st_mtime > 3600:
-                shutil.rmtree(stale, ignore_errors=True)
-    return out
-
-
 K = np.array([[400.0, 0.0, 160.0], [0.0, 400.0, 120.0], [0.0, 0.0, 1.0]])
 BOXES = np.array([[40.0, 50.0, 120.0, 170.0], [150.0, 80.0, 300.0, 200.0], [10.0, 10.0, 30.0, 40.0]])
 DEPTHS = np.array([3.0, 5.5, 8.0])

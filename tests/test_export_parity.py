@@ -1,7 +1,7 @@
 """Export of a tiny random-weight CatFree3D and parity of the numpy + onnxruntime runtime with the torch sampler.
 
-The bundle is exported once per test session (into pytest's session temp folder, shared with test_runtime.py
-through :func:`tiny_bundle`); no trained model is needed.
+The bundle is exported once per test session (into pytest's session temp folder, shared with the other test files
+through conftest's :func:`build_tiny_bundle`); no trained model is needed.
 """
 
 from __future__ import annotations
@@ -18,30 +18,7 @@ import pytest
 torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 
-#: A small network: the real backbone (frozen ImageNet Lite0), a narrow head.
-TINY = {"d_model": 32, "attn_dim": 16, "attn_heads": 2, "stages": 2, "roi_channels": 8, "fourier_bands": 2}
-
-
-def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(bundle folder, checkpoint file) of a tiny random-weight model, exported with ``catfree3d export``'s
-    function once per test session."""
-    from catfree3d.export.model import CatFree3D, ModelConfig
-    from catfree3d.export.onnx_export import export_checkpoint
-
-    root = tmp_path_factory.getbasetemp() / "tiny_catfree3d"
-    bundle, ckpt = root / "bundle", root / "last.pt"
-    if not (bundle / "manifest.json").is_file():
-        root.mkdir(exist_ok=True)
-        torch.manual_seed(0)
-        model = CatFree3D(ModelConfig(**TINY))
-        with torch.no_grad():  # random confidences spread over a useful range
-            model.denoiser.mu_head[-1].bias.fill_(1.0)
-        torch.save({"model": model.state_dict(), "config": model.config.to_dict(),
-                    "alphas_cumprod": model.alphas_cumprod.tolist(), "step": 7,
-                    "train_config": {"data": str(root / "train.json"), "steps": 7},
-                    "metrics": {"val_iou3d": 0.25}}, ckpt)
-        export_checkpoint(ckpt, bundle)
-    return bundle, ckpt
+from conftest import TINY, build_tiny_bundle
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +26,7 @@ def exported(tmp_path_factory):
     from catfree3d.export.onnx_export import load_checkpoint
     from catfree3d.runtime.pipeline import Pipeline
 
-    bundle, ckpt = tiny_bundle(tmp_path_factory)
+    bundle, ckpt = build_tiny_bundle(tmp_path_factory)
     model, _ = load_checkpoint(ckpt)
     return bundle, ckpt, model, Pipeline(bundle)
 

@@ -1,4 +1,4 @@
-"""The torch model, its geometry twins and the sampler agree with the numpy runtime; the graphs export."""
+"""The torch model, its geometry twins and the sampler agree with the numpy runtime (export: test_export_parity.py)."""
 
 import numpy as np
 import pytest
@@ -151,35 +151,3 @@ def test_config_defaults_come_from_the_spec() -> None:
     cfg = ModelConfig()
     assert (cfg.scale, cfg.T, cfg.schedule) == (spec().box_params.scale, spec().diffusion.T, spec().diffusion.schedule)
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
-
-
-def test_graph_modules_export_to_onnx_and_run_at_other_shapes(tiny_model: CatFree3D, tmp_path) -> None:
-    ort = pytest.importorskip("onnxruntime")
-    D = torch.export.Dim
-    feats = [torch.randn(1, c, 384 // s, 288 // s) for c, s in ((40, 8), (112, 16), (320, 32))]
-    boxes, prompt = torch.tensor([[10.0, 20, 100, 200], [50, 60, 70, 90]]), torch.rand(2, 9) + 0.2
-    n = D("N")
-    fdims = {2: D("h8"), 3: D("w8")}, {2: D("h16"), 3: D("w16")}, {2: D("h32"), 3: D("w32")}
-    torch.onnx.export(tiny_model.prompt_encoder, (*feats, boxes, prompt), tmp_path / "pe.onnx", dynamo=True,
-                      opset_version=18, input_names=["feat8", "feat16", "feat32", "boxes", "prompt"],
-                      output_names=["cond"], dynamic_shapes=(*fdims, {0: n}, {0: n}))
-    cond = tiny_model.prompt_encoder(*feats, boxes, prompt)
-    x, t = torch.randn(2, 10, 11), torch.full((2,), 999.0)
-    torch.onnx.export(tiny_model.denoiser, (x, t, cond, prompt), tmp_path / "dn.onnx", dynamo=True, opset_version=18,
-                      input_names=["x_t", "t", "cond", "prompt"], output_names=["x0", "mu"],
-                      dynamic_shapes=({0: n, 1: D("P")}, {0: n}, {0: n}, {0: n}))
-    pe, dn = (ort.InferenceSession(str(tmp_path / f)) for f in ("pe.onnx", "dn.onnx"))
-    for nobj, props, (H, W) in ((1, 1, (256, 320)), (5, 37, (384, 384))):
-        f = [torch.randn(1, c, H // s, W // s) for c, s in ((40, 8), (112, 16), (320, 32))]
-        b = torch.rand(nobj, 4) * 100
-        b[:, 2:] += b[:, :2] + 5
-        pr = torch.rand(nobj, 9) + 0.2
-        with torch.no_grad():
-            c = tiny_model.prompt_encoder(*f, b, pr)
-            xt, tt = torch.randn(nobj, props, 11), torch.full((nobj,), 400.0)
-            x0, mu = tiny_model.denoiser(xt, tt, c, pr)
-        got = pe.run(None, dict(zip(["feat8", "feat16", "feat32", "boxes", "prompt"], [a.numpy() for a in (*f, b, pr)])))
-        np.testing.assert_allclose(got[0], c.numpy(), atol=1e-4, rtol=1e-3)
-        got = dn.run(None, {"x_t": xt.numpy(), "t": tt.numpy(), "cond": c.numpy(), "prompt": pr.numpy()})
-        np.testing.assert_allclose(got[0], x0.numpy(), atol=1e-4, rtol=1e-3)
-        np.testing.assert_allclose(got[1], mu.numpy(), atol=1e-4, rtol=1e-3)

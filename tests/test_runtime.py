@@ -142,9 +142,9 @@ def test_onnx_header_reader_rejects_garbage():
 @pytest.fixture(scope="module")
 def bundle_dir(tmp_path_factory) -> Path:
     pytest.importorskip("torch")
-    from test_export_parity import tiny_bundle
+    from conftest import build_tiny_bundle
 
-    return tiny_bundle(tmp_path_factory)[0]
+    return build_tiny_bundle(tmp_path_factory)[0]
 
 
 @pytest.fixture(scope="module")
