@@ -65,6 +65,18 @@ def _box_from_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return corners.mean(axis=-2), lengths[..., ::-1], R
 
 
+def _box_fields(box: "Proposal | Box3D") -> dict[str, Any]:
+    """The JSON-ready geometry and confidence fields shared by :class:`Proposal` and :class:`Box3D`."""
+    return {
+        "center_cam": json_ready(box.center_cam),
+        "dimensions": json_ready(box.dimensions),
+        "R_cam": json_ready(box.R_cam),
+        "bbox3D_cam": json_ready(box.bbox3D_cam),
+        "bbox2D_proj": json_ready(box.bbox2D_proj),
+        "confidence": json_ready(box.confidence),
+    }
+
+
 @dataclass(frozen=True, eq=False)
 class Proposal:
     """One sampled hypothesis of an object's box (same frames and units as :class:`Box3D`)."""
@@ -78,14 +90,7 @@ class Proposal:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values (floats rounded to ROUND_DIGITS places)."""
-        return {
-            "center_cam": json_ready(self.center_cam),
-            "dimensions": json_ready(self.dimensions),
-            "R_cam": json_ready(self.R_cam),
-            "bbox3D_cam": json_ready(self.bbox3D_cam),
-            "bbox2D_proj": json_ready(self.bbox2D_proj),
-            "confidence": json_ready(self.confidence),
-        }
+        return _box_fields(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,12 +114,7 @@ class Box3D:
             "label": self.label,
             "bbox2D": json_ready(self.bbox2D),
             "depth": json_ready(self.depth),
-            "center_cam": json_ready(self.center_cam),
-            "dimensions": json_ready(self.dimensions),
-            "R_cam": json_ready(self.R_cam),
-            "bbox3D_cam": json_ready(self.bbox3D_cam),
-            "bbox2D_proj": json_ready(self.bbox2D_proj),
-            "confidence": json_ready(self.confidence),
+            **_box_fields(self),
         }
         if self.proposals is not None:
             out["proposals"] = [p.to_dict() for p in self.proposals]
