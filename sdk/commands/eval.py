@@ -33,6 +33,7 @@ def parse_box_noise(text: str) -> tuple[float, float]:
 def eval_command(
     data: Path = typer.Option(..., "--data", help="Omni3D-format test JSON (e.g. a `catfree3d synth` split)."),
     bundle: Optional[Path] = typer.Option(None, "--bundle", help="Model bundle folder (default: the shipped one)."),
+    variant: Optional[str] = typer.Option(None, "--variant", help="A variant of the bundle, e.g. int8 (its backbone)."),
     method: str = typer.Option("model", "--method", help="model | unprojection | gt."),
     seeds: int = typer.Option(10, "--seeds", help="Number of random seeds (0..N-1); results are averaged."),
     samples: Optional[int] = typer.Option(None, "--samples", help="Proposals per object (default: the bundle spec)."),
@@ -66,7 +67,8 @@ def eval_command(
         if suite not in SUITES:
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
-               "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt"}
+               "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
+               "--variant": variant is not None}
         if any(own.values()):
             raise InputError(f"--suite {suite} runs its own settings; drop {', '.join(k for k, v in own.items() if v)}")
         from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
@@ -78,7 +80,7 @@ def eval_command(
         )
     else:
         config = EvalConfig(
-            data=data, out=out, method=method, bundle=bundle, seeds=seeds, samples=samples, steps=steps,
+            data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
             box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
             limit=limit, image_root=image_root, threads=threads,
         )

@@ -34,6 +34,7 @@ class EvalConfig:
     out: Path
     method: str = "model"
     bundle: Path | None = None
+    variant: str | None = None
     seeds: int = 10
     samples: int | None = None
     steps: int | None = None
@@ -76,7 +77,7 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
         return UnprojectionMethod(), "Unprojection baseline (paper Sec. 5.2)"
     from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 
-    pipeline, bundle_name = load_pipeline(config.bundle, config.threads)
+    pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant)
     method = ModelMethod(pipeline, samples=config.samples, steps=config.steps)
     return method, f"model bundle `{bundle_name}`, {method.samples} proposals, {method.steps} DDIM step(s)"
 

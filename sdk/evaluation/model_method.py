@@ -18,10 +18,12 @@ from catfree3d.runtime.bundle import Bundle, default_bundle_path
 from catfree3d.runtime.pipeline import Pipeline
 
 
-def load_pipeline(bundle: Path | None, threads: int | None) -> tuple[Pipeline, str]:
-    """The pipeline of ``bundle`` (default: the shipped bundle) and the bundle's folder name for reports."""
+def load_pipeline(bundle: Path | None, threads: int | None, variant: str | None = None) -> tuple[Pipeline, str]:
+    """The pipeline of ``bundle`` (default: the shipped bundle; ``variant`` e.g. "int8" picks a manifest variant)
+    and the bundle's name for reports."""
     path = default_bundle_path() if bundle is None else Path(bundle)
-    return Pipeline(Bundle.load(path), threads=threads), path.name
+    name = path.name if variant is None else f"{path.name} ({variant})"
+    return Pipeline(Bundle.load(path, variant=variant), threads=threads), name
 
 
 class ModelMethod:
