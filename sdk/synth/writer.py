@@ -56,8 +56,8 @@ def _image_job(args: tuple[Path, int, str, int, int, tuple[str, ...] | None]) ->
     ok2, png = cv2.imencode(".png", np.clip(depth_mm, 0, 65535).astype(np.uint16))
     if not (ok and ok2):
         raise RuntimeError(f"image encoding failed for {stem}")
-    write_bytes_atomic(out / "images" / f"{stem}.jpg", jpg.tobytes())
-    write_bytes_atomic(out / "depth" / f"{stem}.png", png.tobytes())
+    write_bytes_atomic(out / "images" / f"{stem}.jpg", jpg.tobytes(), fsync=False)  # bulk: the JSON is fsynced
+    write_bytes_atomic(out / "depth" / f"{stem}.png", png.tobytes(), fsync=False)
     image = {
         "id": index, "dataset_id": 0, "dataset": "catfree3d-synth", "file_path": f"images/{stem}.jpg",
         "depth_path": f"depth/{stem}.png", "width": size, "height": size, "K": _r(scene.camera.K, 6),
