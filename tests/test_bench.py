@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from catfree3d.bench.machine import cpu_info
-from catfree3d.bench.stages import GLUE_STAGES, OrtEngine, StageClock, make_scene, staged_predict
-from catfree3d.bench.worker import MIN_REPEATS, interleave
+from catfree3d.export.bench.machine import cpu_info
+from catfree3d.export.bench.stages import GLUE_STAGES, OrtEngine, StageClock, make_scene, staged_predict
+from catfree3d.export.bench.worker import MIN_REPEATS, interleave
 from catfree3d.errors import InputError
 from catfree3d.runtime.bundle import MANIFEST_NAME, Bundle, sha256_file
 from conftest import build_tiny_bundle
@@ -58,7 +58,7 @@ def test_staged_replay_equals_pipeline_predict_and_times_every_stage(tiny, steps
 
 
 def test_torch_engine_runs_the_same_pipeline(tiny):
-    from catfree3d.bench.stages import TorchEngine
+    from catfree3d.export.bench.stages import TorchEngine
     from catfree3d.export.onnx_export import load_checkpoint
 
     bundle = Bundle.load(tiny[0])
@@ -79,7 +79,7 @@ def test_interleave_rotates_the_order_and_stops_at_the_budget():
 
 
 def test_backbone_macs_match_the_design_count_and_scale_with_area(tiny):
-    from catfree3d.bench.compute import graph_macs
+    from catfree3d.export.bench.compute import graph_macs
 
     path = Bundle.load(tiny[0]).graph_files["backbone"]
     full, quarter = graph_macs(path, (1, 3, 512, 512)), graph_macs(path, (1, 3, 256, 256))
@@ -97,7 +97,7 @@ def test_cpu_info_reads_model_cores_and_isa_flags(tmp_path):
 
 
 def test_checkpoint_must_be_the_bundles(tiny, tmp_path):
-    from catfree3d.bench.run import resolve_checkpoint
+    from catfree3d.export.bench.run import resolve_checkpoint
 
     bundle = Bundle.load(tiny[0])
     assert sha256_file(resolve_checkpoint(bundle, tiny[1])) == bundle.checkpoint_sha256
@@ -110,8 +110,8 @@ def test_checkpoint_must_be_the_bundles(tiny, tmp_path):
 
 @pytest.fixture(scope="module")
 def report(tiny, tmp_path_factory):
-    from catfree3d.bench.report import write_outputs
-    from catfree3d.bench.run import BenchOptions, run_bench
+    from catfree3d.export.bench.report import write_outputs
+    from catfree3d.export.bench.run import BenchOptions, run_bench
 
     options = BenchOptions(bundle=tiny[0], image_size=96, objects=(1, 3), samples=4, steps=(1, 2), threads=(1, 2),
                            compare_torch=True, ckpt=tiny[1], repeats=2, warmup=0, time_budget_s=None,

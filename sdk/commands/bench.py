@@ -53,7 +53,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Per-stage latency (median, p90) of the numpy + onnxruntime pipeline on a synthetic scene, with the
         machine, versions, peak memory, cold start and the backbone's GFLOP/s against a measured matmul peak."""
-        from catfree3d.bench.run import BenchOptions, display_path, run_bench
+        from catfree3d.export.bench.run import BenchOptions, display_path, run_bench
         from catfree3d.runtime.bundle import default_bundle_path
 
         options = BenchOptions(
@@ -76,12 +76,12 @@ def register(app: typer.Typer) -> None:
         words = [display_path(Path(a)) if Path(a).is_absolute() else a for a in sys.argv[1:]]
         report = {"command": " ".join(["catfree3d", *(shlex.quote(w) for w in words)]), **report}
         if out is not None:
-            from catfree3d.bench.report import write_outputs
+            from catfree3d.export.bench.report import write_outputs
 
             write_outputs(report, out)
         if as_json:
             typer.echo(json.dumps(report, indent=2))
         else:
-            from catfree3d.bench.report import to_markdown
+            from catfree3d.export.bench.report import to_markdown
 
             typer.echo(to_markdown(report))

@@ -1,4 +1,4 @@
-"""Cold start in a fresh process: ``python -m catfree3d.bench.coldstart BUNDLE IMAGE_SIZE OBJECTS THREADS``.
+"""Cold start in a fresh process: ``python -m catfree3d.export.bench.coldstart BUNDLE IMAGE_SIZE OBJECTS THREADS``.
 
 Prints one JSON object (seconds): ``import_s`` (importing the numpy + onnxruntime runtime), ``load_s`` (bundle
 verification and session creation), ``first_predict_s`` (the first prediction, 10 proposals, 1 step by the
@@ -23,14 +23,14 @@ def main(argv: list[str] | None = None) -> int:
     imported = time.perf_counter()
     pipeline = Pipeline(bundle, threads=int(threads))
     loaded = time.perf_counter()
-    from catfree3d.bench.stages import make_scene
+    from catfree3d.export.bench.stages import make_scene
 
     scene = make_scene(int(image_size), int(objects))
     begin = time.perf_counter()
     pipeline.predict(scene.image, scene.boxes, scene.depths, scene.K)
     done = time.perf_counter()
 
-    from catfree3d.bench.machine import peak_rss_mb
+    from catfree3d.export.bench.machine import peak_rss_mb
 
     print(json.dumps({"import_s": imported - start, "load_s": loaded - imported, "first_predict_s": done - begin,
                       "total_s": (imported - start) + (loaded - imported) + (done - begin),

@@ -1,9 +1,9 @@
 """The benchmark coordinator: one worker process per thread count, cold starts, compute efficiency, the report.
 
 This process never creates an onnxruntime session or imports torch: every measurement runs in a fresh child
-(:mod:`catfree3d.bench.worker`, :mod:`catfree3d.bench.coldstart`) whose environment fixes the thread counts and
+(:mod:`catfree3d.export.bench.worker`, :mod:`catfree3d.export.bench.coldstart`) whose environment fixes the thread counts and
 OMP_WAIT_POLICY=PASSIVE before anything is imported. The report is a JSON-serialisable dict (milliseconds unless
-a key says otherwise); :mod:`catfree3d.bench.report` renders it as Markdown and checks the issue's budgets.
+a key says otherwise); :mod:`catfree3d.export.bench.report` renders it as Markdown and checks the issue's budgets.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from catfree3d.bench.machine import cpu_info, library_versions, load_average
+from catfree3d.export.bench.machine import cpu_info, library_versions, load_average
 from catfree3d.errors import InputError
 from catfree3d.runtime.bundle import Bundle, resolve_providers, sha256_file
 from catfree3d.runtime.preprocess import LetterboxTransform
@@ -124,7 +124,7 @@ def cold_start(bundle: Path, image_size: int, objects: int, threads: int, runs: 
     results = []
     for _ in range(runs):
         start = time.perf_counter()
-        out = _child(["catfree3d.bench.coldstart", str(bundle), str(image_size), str(objects), str(threads)],
+        out = _child(["catfree3d.export.bench.coldstart", str(bundle), str(image_size), str(objects), str(threads)],
                      thread_env(threads))
         record = json.loads(out.strip().splitlines()[-1])
         record["process_wall_s"] = time.perf_counter() - start
@@ -178,13 +178,13 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
                     done, total = (int(v) for v in line.split()[1:3])
                     progress(f"{threads} thread(s)", done, total)
 
-            _child(["catfree3d.bench.worker", str(cfg), str(res)], thread_env(threads), on_line)
+            _child(["catfree3d.export.bench.worker", str(cfg), str(res)], thread_env(threads), on_line)
             workers.append(json.loads(res.read_text(encoding="utf-8")))
     progress("cold start", 0, COLD_STARTS)
     cold = cold_start(Path(options.bundle).resolve(), options.image_size, headline[0], max(options.threads))
 
     size = backbone_input(bundle, options.image_size)
-    from catfree3d.bench.compute import graph_macs
+    from catfree3d.export.bench.compute import graph_macs
 
     macs = graph_macs(bundle.graph_files["backbone"], (1, 3, size[1], size[0]))
     compute = []
@@ -228,7 +228,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
                              "after shape inference at the backbone input", "by_threads": compute,
                              "by_input_size": by_size},
     }
-    from catfree3d.bench.report import acceptance
+    from catfree3d.export.bench.report import acceptance
 
     report["acceptance"] = acceptance(report)
     return report

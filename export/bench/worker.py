@@ -1,12 +1,12 @@
-"""One benchmark process for one thread count: ``python -m catfree3d.bench.worker CONFIG.json RESULT.json``.
+"""One benchmark process for one thread count: ``python -m catfree3d.export.bench.worker CONFIG.json RESULT.json``.
 
-onnxruntime sizes its global thread pool once per process, so the coordinator (:mod:`catfree3d.bench.run`)
+onnxruntime sizes its global thread pool once per process, so the coordinator (:mod:`catfree3d.export.bench.run`)
 starts one worker per thread count, with OMP_NUM_THREADS / OPENBLAS_NUM_THREADS / MKL_NUM_THREADS set to it and
 OMP_WAIT_POLICY=PASSIVE (torch's spinning OpenMP threads slow onnxruntime by ~40% otherwise: DESIGN.md 5) in its
 environment before anything is imported.
 
 For every (objects, steps) configuration the engines (onnxruntime fp32, the int8 variant, torch eager) run
-:func:`catfree3d.bench.stages.staged_predict` in turn within each repeat, the order rotating from one repeat to
+:func:`catfree3d.export.bench.stages.staged_predict` in turn within each repeat, the order rotating from one repeat to
 the next, so machine drift reaches all of them alike; ratios are medians of the per-repeat ratios. Progress
 lines ``progress DONE TOTAL`` go to stdout; the result is written to RESULT.json. Times are milliseconds.
 """
@@ -40,7 +40,7 @@ def summarize(values_ms: list[float]) -> dict[str, float]:
 
 def _stage_summary(records: list[dict[str, float]], objects: int) -> dict[str, Any]:
     """Summaries of per-repeat stage seconds: every stage, the denoise sum, the glue sum, total, objects/s."""
-    from catfree3d.bench.stages import GLUE_STAGES
+    from catfree3d.export.bench.stages import GLUE_STAGES
 
     names = list(records[0])
     ms = {name: [r[name] * 1e3 for r in records] for name in names}
@@ -55,7 +55,7 @@ def _stage_summary(records: list[dict[str, float]], objects: int) -> dict[str, A
 
 def _timed(run: Callable[[Any], Any]) -> Callable[[], dict[str, float]]:
     """A runner: one call of ``run(clock)`` -> per-stage seconds plus its wall-clock ``total``."""
-    from catfree3d.bench.stages import StageClock
+    from catfree3d.export.bench.stages import StageClock
 
     def runner() -> dict[str, float]:
         clock = StageClock()
@@ -108,9 +108,9 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
     """Measure everything ``config`` asks for at one thread count (keys: bundle, ckpt, providers, threads,
     image_size, objects, samples, steps, repeats, warmup, time_budget_s (seconds for the whole grid, or None),
     variants, compare_torch, headline, scaling, scaling_repeats). Returns the worker's part of the report."""
-    from catfree3d.bench.compute import matmul_peak
-    from catfree3d.bench.machine import load_average, peak_rss_mb
-    from catfree3d.bench.stages import OrtEngine, TorchEngine, letterbox_spec, make_scene, staged_predict
+    from catfree3d.export.bench.compute import matmul_peak
+    from catfree3d.export.bench.machine import load_average, peak_rss_mb
+    from catfree3d.export.bench.stages import OrtEngine, TorchEngine, letterbox_spec, make_scene, staged_predict
     from catfree3d.runtime.bundle import Bundle
     from catfree3d.runtime.pipeline import Pipeline
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from catfree3d.atomic import write_text_atomic
-from catfree3d.bench.run import HEADLINE
+from catfree3d.export.bench.run import HEADLINE
 
 #: The issue's budgets (acceptance of issue 5).
 BUDGETS = {"fp32_total_ms": 30.0, "int8_total_ms": 20.0, "torch_over_ort": 3.0, "glue_share": 0.10,
@@ -166,7 +166,7 @@ def write_outputs(report: dict[str, Any], out: Path) -> list[Path]:
     write_text_atomic(paths[0], json.dumps(report, indent=2) + "\n")
     write_text_atomic(paths[1], to_markdown(report))
     if report.get("scaling"):
-        from catfree3d.bench.plot import plot_scaling
+        from catfree3d.export.bench.plot import plot_scaling
 
         paths.append(out / "bench_scaling.png")
         plot_scaling(report, paths[-1])
