@@ -31,26 +31,16 @@ from catfree3d.atomic import write_bytes_atomic, write_text_atomic
 from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.evaluation.noise import BoxNoise, perturb_boxes
+from catfree3d.evaluation.prompts import gt_box_2d
 from catfree3d.export.config import TrainConfig, spec
 from catfree3d.export.diffusion import q_sample, sample, training_loss
 from catfree3d.export.features import FeatureCache, build_cache
 from catfree3d.export.model import N_PARAMS, CatFree3D, ModelConfig
 from catfree3d.export.torch_geometry import make_prompt
-from catfree3d.runtime.geometry import box_corners, box_to_2d, decode_box, encode_box
+from catfree3d.runtime.geometry import box_corners, decode_box, encode_box
 from catfree3d.runtime.preprocess import LetterboxTransform
 
 CHECKPOINT = "last.pt"
-
-
-def gt_box_2d(obj: Any, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """The object's GT 2D prompt box (4,) xyxy px, as the evaluation picks it: ``bbox2D_tight``, else
-    ``bbox2D_proj`` clipped to the image, else the clipped projection of the 3D corners."""
-    if np.all(np.isfinite(obj.bbox2D_tight)):
-        return obj.bbox2D_tight.astype(np.float64)
-    W, H = size
-    if np.all(np.isfinite(obj.bbox2D_proj)):
-        return np.clip(obj.bbox2D_proj, -0.5, np.array([W, H, W, H], dtype=np.float64) - 0.5)
-    return box_to_2d(obj.bbox3D_cam, K, np.array(size, dtype=np.float64))[1]
 
 
 def flip_labels(
@@ -99,7 +89,7 @@ class ObjectTable:
                 if obj.ignore:
                     continue
                 rows["image"].append(i)
-                rows["boxes"].append(gt_box_2d(obj, rec.K, (rec.width, rec.height)))
+                rows["boxes"].append(gt_box_2d(obj, rec.K, (rec.width, rec.height))[0])
                 rows["center"].append(obj.center_cam)
                 rows["dims"].append(obj.dimensions)
                 rows["R"].append(obj.R_cam)

@@ -29,7 +29,10 @@ BOX_SOURCES = ("tight", "proj_clipped", "computed")
 _MASK = (1 << 64) - 1  # SeedSequence takes non-negative integers
 
 
-def _gt_box(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, str]:
+def gt_box_2d(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, str]:
+    """The GT 2D prompt box (4,) xyxy px of an object and its source: ``bbox2D_tight`` ("tight"), else
+    ``bbox2D_proj`` clipped to the image ("proj_clipped"), else the clipped projection of the 3D box ("computed").
+    Training and evaluation both prompt with it."""
     if np.all(np.isfinite(obj.bbox2D_tight)):
         return obj.bbox2D_tight.copy(), "tight"
     W, H = size
@@ -69,7 +72,7 @@ class ImageContext:
         """The context of ``record`` with its non-ignored objects (possibly none)."""
         objects = [obj for obj in record.objects if not obj.ignore]
         size = (record.width, record.height)
-        pairs = [_gt_box(obj, record.K, size) for obj in objects]
+        pairs = [gt_box_2d(obj, record.K, size) for obj in objects]
         return cls(
             record=record,
             objects=objects,
