@@ -21,13 +21,17 @@ class TrainConfig:
     """Everything a training run depends on; written in full to ``<out>/config.json`` and into checkpoints.
 
     ``max_train_images`` keeps only the first N images of ``data`` (the feature cache costs one backbone pass per
-    image and mirrored copy). Sizes: a step takes ``images_per_step`` images of one letterbox bucket and up to ``objects_per_image`` of
-    each image's usable objects (the GT objects the data reader's ignore rules keep), each copied ``n_train``
+    image and mirrored copy). Sizes: a step takes ``images_per_step`` images of one letterbox bucket and up to
+    ``objects_per_image`` of each image's usable objects (the GT objects the data reader's ignore rules keep), each copied ``n_train``
     times with independent diffusion noise. Learning rate: linear warm-up over ``warmup_steps``, then x
     ``lr_gamma`` at each fraction of ``steps`` in ``lr_drops`` (the paper: x0.1 at 55% and 75%).
     Augmentation (per image / per step, drawn from the step's generator): mirror with probability 0.5 when
     ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.evaluation.noise) with
-    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``; depth times exp(N(0, depth_noise^2)).
+    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``. Depth prompts (catfree3d.export.batches):
+    each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
+    exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
+    with s ~ U(0, ``noisy_depth_max``)). ``photometric``: cache photometrically augmented image copies
+    (catfree3d.export.photometric) with this seed; None caches the images as they are.
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
     same mu gradient, but the box term weighted by eta_i / mean(eta) (detached), so the box gradient does not
     shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).
@@ -59,6 +63,9 @@ class TrainConfig:
     box_noise_prob: float = 0.5
     box_noise_max: float = 0.05
     depth_noise: float = 0.02
+    depth_sources: tuple[float, ...] = (0.4, 0.35, 0.25)
+    noisy_depth_max: float = 0.15
+    photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
     val_samples: int = 10
@@ -76,6 +83,7 @@ class TrainConfig:
         """Plain JSON-serialisable dict of every field."""
         out = asdict(self)
         out["lr_drops"] = list(self.lr_drops)
+        out["depth_sources"] = list(self.depth_sources)
         return out
 
     @classmethod
@@ -86,6 +94,7 @@ class TrainConfig:
         if unknown:
             raise InputError(f"{source}: unknown training option(s): {', '.join(unknown)}")
         values = dict(values)
-        if "lr_drops" in values:
-            values["lr_drops"] = tuple(float(v) for v in values["lr_drops"])
+        for key in ("lr_drops", "depth_sources"):
+            if key in values:
+                values[key] = tuple(float(v) for v in values[key])
         return cls(**values)

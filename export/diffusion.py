@@ -9,12 +9,13 @@ fed the same arrays must give the same boxes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from catfree3d.export.torch_geometry import chamfer_l1, decode_corners
+from catfree3d.export.torch_geometry import chamfer_l1
 from catfree3d.runtime.ddim import time_pairs
 
 if TYPE_CHECKING:
@@ -94,19 +95,14 @@ def training_loss(
     outputs: list[torch.Tensor],
     mu: torch.Tensor,
     gt_corners: torch.Tensor,
-    depth: torch.Tensor,
-    K: torch.Tensor,
-    image_size: torch.Tensor,
-    max_dims: torch.Tensor,
-    scale: float,
-    min_dim: float,
+    corners_of: Callable[[torch.Tensor], torch.Tensor],
     lambda_reg: float,
     normalize_weights: bool = True,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss, averaged over the head's stages: mean_i eta_i chamfer_i / diag + lambda_reg mean_i mu_i.
 
-    outputs: each stage's x0 (N,P,11); mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m;
-    depth (N,) the prompt depth (m) the predictions are decoded at; K (N,3,3); image_size (N,2) (W, H).
+    outputs: each stage's x0 (N,P,F); mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m;
+    ``corners_of(x0)`` the differentiable corners (N,P,8,3) m of parameters x0 under the objects' prompts.
     The Chamfer L1 of the 8 corners (paper supplementary) is divided by the GT box's space diagonal, so objects
     of every size weigh alike. With ``normalize_weights`` the box term uses the weights eta_i / mean(eta)
     (detached) and mu learns from eta_i * chamfer_i with the chamfer detached: mu has the paper's gradient (optimum
@@ -116,8 +112,7 @@ def training_loss(
     """
     diag = (gt_corners[:, 6] - gt_corners[:, 0]).norm(dim=-1)  # v0 -> v6 is a space diagonal
     eta = torch.exp(-mu)
-    errs = [chamfer_l1(decode_corners(x0, depth, K, image_size, max_dims, scale, min_dim), gt_corners[:, None])
-            / diag[:, None] for x0 in outputs]
+    errs = [chamfer_l1(corners_of(x0), gt_corners[:, None]) / diag[:, None] for x0 in outputs]
     err = errs[-1]
     if normalize_weights:
         w = (eta / eta.mean()).detach()

@@ -3,7 +3,9 @@
 Images are letterboxed and normalised exactly as the runtime does (:func:`catfree3d.runtime.preprocess.preprocess`)
 and run through the backbone exported to ONNX (onnxruntime is ~4x faster than eager torch on one core; the
 features match torch to ~1e-4). With ``flip`` the horizontally mirrored ORIGINAL image is cached too (mirror
-first, then letterbox, so the label transform :func:`catfree3d.export.train.flip_labels` applies unchanged).
+first, then letterbox, so the label transform :func:`catfree3d.export.batches.flip_labels` applies unchanged). With
+``augment`` every copy first goes through :func:`catfree3d.export.photometric.augment` with its own generator
+(seed, image index, copy): the cache holds differently augmented copies (augmentation before caching).
 
 Layout of a cache folder (one per annotation file content, image size and flip setting)::
 
@@ -33,6 +35,7 @@ import torch
 
 from catfree3d.data import Omni3DDataset
 from catfree3d.errors import InputError
+from catfree3d.export import photometric
 from catfree3d.export.backbone import TAP_CHANNELS
 from catfree3d.export.config import spec
 from catfree3d.export.model import STRIDES, Backbone
@@ -41,12 +44,12 @@ from catfree3d.runtime.preprocess import LetterboxTransform, preprocess
 _FORMAT = 1
 
 
-def cache_key(dataset: Omni3DDataset, flip: bool) -> str:
-    """Name of the cache folder of ``dataset``: annotation-file stem + hash of its bytes, the image spec, flip and
-    the number of images used (a run may keep only the first N)."""
+def cache_key(dataset: Omni3DDataset, flip: bool, augment: int | None = None) -> str:
+    """Name of the cache folder of ``dataset``: annotation-file stem + hash of its bytes, the image spec, flip,
+    the augmentation seed (None: no augmentation) and the number of images used (a run may keep only the first N)."""
     h = hashlib.sha256(dataset.path.read_bytes())
-    h.update(json.dumps([_FORMAT, spec().data["image"], flip, len(dataset.images)], sort_keys=True).encode())
-    return f"{dataset.path.stem}-{h.hexdigest()[:12]}{'-flip' if flip else ''}"
+    h.update(json.dumps([_FORMAT, spec().data["image"], flip, len(dataset.images), augment], sort_keys=True).encode())
+    return f"{dataset.path.stem}-{h.hexdigest()[:12]}{'-flip' if flip else ''}{'-aug' if augment is not None else ''}"
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -88,10 +91,11 @@ def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
     return run
 
 
-def _fill(folder: str, buckets: dict, jobs: list[tuple[str, int, int, list]], onnx: str | None,
-          shard: int, shards: int) -> int:
-    """Compute and store the maps of ``jobs[shard::shards]`` (file, W, H, [(bucket, row) per flip]) into the
-    memmaps of ``folder``; returns the number of images done. Runs in a worker process or in-process."""
+def _fill(folder: str, buckets: dict, jobs: list[tuple[int, str, int, int, list]], onnx: str | None,
+          shard: int, shards: int, augment: int | None) -> int:
+    """Compute and store the maps of ``jobs[shard::shards]`` (index, file, W, H, [(bucket, row) per flip]) into
+    the memmaps of ``folder``, photometrically augmented with seed ``augment`` unless None; returns the number of
+    images done. Runs in a worker process or in-process."""
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     image_spec = spec().image
@@ -103,12 +107,14 @@ def _fill(folder: str, buckets: dict, jobs: list[tuple[str, int, int, list]], on
         for name, info in buckets.items()
     }
     done = 0
-    for file, width, height, entries in jobs[shard::shards]:
+    for index, file, width, height, entries in jobs[shard::shards]:
         rgb = read_rgb(Path(file))
         if rgb.shape[:2] != (height, width):
             raise InputError(f"{file}: image is {rgb.shape[1]}x{rgb.shape[0]}, annotation says {width}x{height}")
         for flipped, (name, row) in enumerate(entries):
             image = np.ascontiguousarray(rgb[:, ::-1]) if flipped else rgb
+            if augment is not None:
+                image = photometric.augment(image, np.random.default_rng([augment, index, flipped]))
             x, _ = preprocess(image, image_spec)
             for m, f in zip(maps[name], run(x)):
                 m[row] = f[0].astype(np.float16)
@@ -166,25 +172,27 @@ def build_cache(
     threads: int = 1,
     progress: Callable[[int, int], None] | None = None,
     engine: str = "onnx",
+    augment: int | None = None,
 ) -> FeatureCache:
     """The feature cache of ``dataset`` under ``cache_dir`` (built now unless a complete one exists).
 
     ``engine``: "onnx" (onnxruntime, ~4x faster on one core) or "torch" (eager, no export cost; same features to
     ~1e-4). ``threads``: worker processes (one thread each; processes share busy cores better than threads),
     started with "spawn": a calling script needs the usual ``if __name__ == "__main__":`` guard.
-    ``progress(done, total)`` is called after each image. Concurrent callers wait on a lock file.
+    ``progress(done, total)`` is called after each image. Concurrent callers wait on a lock file. ``augment``:
+    the seed of the photometric augmentation of every cached copy (None: the images as they are).
     """
-    root = cache_dir / cache_key(dataset, flip)
+    root = cache_dir / cache_key(dataset, flip, augment)
     cache_dir.mkdir(parents=True, exist_ok=True)
     with open(cache_dir / f".{root.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not (root / "done").exists():
-            _build(dataset, root, flip, engine, max(1, threads), progress)
+            _build(dataset, root, flip, engine, max(1, threads), progress, augment)
     return open_cache(root)
 
 
 def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers: int,
-           progress: Callable[[int, int], None] | None) -> None:
+           progress: Callable[[int, int], None] | None, augment: int | None) -> None:
     image_spec = spec().image
     if root.exists():
         shutil.rmtree(root)
@@ -194,7 +202,7 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
         buckets: dict[str, dict] = {}
         jobs = []
         for i, rec in enumerate(dataset.images):
-            tf = LetterboxTransform.fit(rec.width, rec.height, image_spec.input_long_side, image_spec.stride)
+            tf = LetterboxTransform.for_spec(rec.width, rec.height, image_spec)
             name = f"{tf.input_size[1]}x{tf.input_size[0]}"
             info = buckets.setdefault(name, {"H": tf.input_size[1], "W": tf.input_size[0], "rows": 0})
             entries = []
@@ -202,7 +210,7 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
                 entries.append((name, info["rows"]))
                 info["rows"] += 1
             rows[str(i)] = entries
-            jobs.append((str(rec.file_path), rec.width, rec.height, entries))
+            jobs.append((i, str(rec.file_path), rec.width, rec.height, entries))
         for name, info in buckets.items():
             (tmp / f"bucket_{name}").mkdir()
             for s, c in zip(STRIDES, TAP_CHANNELS):
@@ -214,7 +222,7 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
             export_backbone(Path(onnx))
         total = len(jobs)
         if workers == 1:
-            _fill(str(tmp), buckets, jobs, onnx, 0, 1)
+            _fill(str(tmp), buckets, jobs, onnx, 0, 1, augment)
         else:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -222,7 +230,7 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
             chunks = [(k, workers * 8) for k in range(workers * 8)]  # small shards: progress and balance
             done = 0
             with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(_fill, str(tmp), buckets, jobs, onnx, k, n) for k, n in chunks]
+                futures = [pool.submit(_fill, str(tmp), buckets, jobs, onnx, k, n, augment) for k, n in chunks]
                 for future in as_completed(futures):
                     done += future.result()
                     if progress is not None:

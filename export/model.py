@@ -8,9 +8,10 @@
   current box estimate (stage 0: x_t), modulated (FiLM) by the sinusoidal time embedding plus ``cond``, each
   predicting a refined x0; proposals never interact. A confidence branch gives mu (confidence = exp(-mu)).
 
-The head predicts in a well-conditioned space anchored on the prompt and converts to the paper's x0 inside the
-graph: u, v = 2D box centre + offset * half box size (normalised image coordinates), dims = sqrt(w3d * h3d) *
-exp(raw) metres, 6D as is; then x0 = scale * [u', v', 2 dims / max_dims - 1, p6] (runtime/geometry.encode_box).
+The head predicts in a well-conditioned space anchored on the prompt and converts to x0 (the spec's ``relative``
+box encoding, catfree3d.runtime.box_params) inside the graph: u, v = 2D box centre + offset * box size (normalised
+image coordinates), log(dims / r) as is, 6D as is, and the surface-to-centre offset dz, kept only for surface
+prompts. The prompt holds no metres (runtime/prompts.py), so the network is scale-equivariant by construction.
 
 Boxes given to the prompt encoder are (x1, y1, x2, y2) pixels of the letterboxed backbone input, pixel centres at
 integers, so a pixel coordinate px sits at grid_sample coordinate 2 (px + 0.5) / W_in - 1 (align_corners=False).
@@ -33,28 +34,19 @@ from catfree3d.export.config import spec
 
 #: Feature strides of feat8, feat16, feat32.
 STRIDES = (8, 16, 32)
-#: Number of box parameters (spec box_params.names) and prompt fields (spec prompt.fields).
-N_PARAMS = 11
-N_PROMPT = 9
-#: Index of the prompt fields used by the head (spec prompt.fields order).
-_U2D, _V2D, _W2D, _H2D, _W3D, _H3D, _Z = range(7)
-#: Smallest unprojected size (m) / depth (m) used inside logs and square roots.
-_SIZE_FLOOR = 1e-3
-#: Bound of the log-size offset the head may predict (exp(6) = 400x the unprojected size).
+#: Bound of the log-size offset the head may predict (exp(6) = 400x the reference size).
 _LOG_DIM_BOUND = 6.0
-
-
-def _spec_max_dims() -> float | list[float]:
-    value = spec().box_params.max_dims
-    return float(value) if isinstance(value, (int, float)) else [float(v) for v in value]
+#: Initial surface-to-centre offset dz (in reference sizes) of the head's output bias.
+_DZ_INIT = 0.3
 
 
 @dataclass
 class ModelConfig:
     """Hyper-parameters of the network; saved in every checkpoint (``asdict``) and restored with ``from_dict``.
 
-    ``max_dims``, ``scale``, ``T`` and ``schedule`` default to the spec's values (box_params, diffusion).
-    ``objective`` is "diffusion" (the paper) or "regress" (the same network fed x_t = 0 at t = ``regress_t``).
+    ``prompt_fields``, ``param_names``, ``log_dims_range``, ``scale``, ``T`` and ``schedule`` default to the spec's
+    values (prompt, box_params, diffusion). ``objective`` is "diffusion" (the paper) or "regress" (the same network
+    fed x_t = 0 at t = ``regress_t``).
     """
 
     d_model: int = 256
@@ -68,7 +60,9 @@ class ModelConfig:
     ffn_mult: int = 2
     objective: str = "diffusion"
     regress_t: int = 0
-    max_dims: float | list[float] = field(default_factory=lambda: _spec_max_dims())
+    prompt_fields: list[str] = field(default_factory=lambda: list(spec().prompt_fields))
+    param_names: list[str] = field(default_factory=lambda: list(spec().box_params.names))
+    log_dims_range: float = field(default_factory=lambda: float(spec().box_params.log_dims_range))
     scale: float = field(default_factory=lambda: float(spec().box_params.scale))
     T: int = field(default_factory=lambda: int(spec().diffusion.T))
     schedule: str = field(default_factory=lambda: str(spec().diffusion.schedule))
@@ -81,6 +75,20 @@ class ModelConfig:
     def from_dict(cls, values: dict[str, Any]) -> ModelConfig:
         """Rebuild from :meth:`to_dict` output; unknown keys are an error (a config from another version)."""
         return cls(**values)
+
+    @property
+    def n_params(self) -> int:
+        """Box parameters per proposal (12: u, v, w, h, l, 6D, dz)."""
+        return len(self.param_names)
+
+    @property
+    def n_prompt(self) -> int:
+        """Prompt fields per object."""
+        return len(self.prompt_fields)
+
+    def field_index(self, name: str) -> int:
+        """Index of prompt field ``name``."""
+        return self.prompt_fields.index(name)
 
     @property
     def roi_groups(self) -> int:
@@ -155,12 +163,6 @@ def sample_rois(feat: torch.Tensor, grid: torch.Tensor, image_index: torch.Tenso
     return out.reshape(b, c, slots, s * s)[image_index, :, slot].transpose(1, 2)  # (N, S*S, C)
 
 
-def prompt_features(prompt: torch.Tensor) -> torch.Tensor:
-    """Head input (N, 12) from the prompt (N, 9): the 9 fields plus log z, log w3d, log h3d."""
-    logs = torch.log(prompt[:, [_Z, _W3D, _H3D]].clamp(min=_SIZE_FLOOR))
-    return torch.cat([prompt, logs], dim=-1)
-
-
 class PromptEncoder(nn.Module):
     """cond = g(feat8, feat16, feat32, boxes, prompt): (N, D), computed once per object."""
 
@@ -177,9 +179,9 @@ class PromptEncoder(nn.Module):
         self.global_kv = nn.Linear(TAP_CHANNELS[2], 2 * a)
         fourier = 4 * cfg.fourier_bands
         self.global_pos = nn.Linear(fourier, 2 * a)
-        self.query = _mlp(12 + fourier, d, a)
+        self.query = _mlp(cfg.n_prompt + fourier, d, a)
         self.attn_out = nn.Sequential(nn.Linear(a, d), nn.GELU(), nn.LayerNorm(d))
-        self.prompt_mlp = _mlp(12, d, d)
+        self.prompt_mlp = _mlp(cfg.n_prompt, d, d)
         self.fuse = nn.Sequential(_mlp(3 * d, d, d), nn.LayerNorm(d))
 
     def forward(
@@ -191,7 +193,7 @@ class PromptEncoder(nn.Module):
         prompt: torch.Tensor,
         image_index: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """feats (B,C,H/s,W/s), boxes (N,4) xyxy letterboxed-input px, prompt (N,9) -> cond (N, D).
+        """feats (B,C,H/s,W/s), boxes (N,4) xyxy letterboxed-input px, prompt (N,F) -> cond (N, D).
 
         B = 1 in the graph; training passes cached maps of several images and ``image_index`` (N,) long,
         non-decreasing (objects grouped by image).
@@ -226,8 +228,7 @@ class PromptEncoder(nn.Module):
         k, v = kv.chunk(2, dim=-1)
         centre = (boxes[:, 0:2] + boxes[:, 2:4]) * 0.5 + 0.5
         centre_n = torch.stack([centre[:, 0] / in_w, centre[:, 1] / in_h], dim=-1) * 2.0 - 1.0
-        pfeat = prompt_features(prompt)
-        q = self.query(torch.cat([pfeat, _fourier(centre_n, cfg.fourier_bands)], dim=-1))  # (N, A)
+        q = self.query(torch.cat([prompt, _fourier(centre_n, cfg.fourier_bands)], dim=-1))  # (N, A)
         heads, dh = cfg.attn_heads, cfg.attn_dim // cfg.attn_heads
         qh = q.reshape(n, heads, 1, dh)
         kh = k.reshape(n, -1, heads, dh).transpose(1, 2)  # (N, H, L, dh)
@@ -235,7 +236,7 @@ class PromptEncoder(nn.Module):
         weights = torch.softmax(qh @ kh.transpose(-1, -2) * (1.0 / math.sqrt(dh)), dim=-1)
         attn_vec = self.attn_out((weights @ vh).reshape(n, cfg.attn_dim))
 
-        return self.fuse(torch.cat([roi_vec, attn_vec, self.prompt_mlp(pfeat)], dim=-1))
+        return self.fuse(torch.cat([roi_vec, attn_vec, self.prompt_mlp(prompt)], dim=-1))
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -249,21 +250,22 @@ def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
 class _Stage(nn.Module):
     """One refinement stage: embed the current box, FiLM-modulated residual MLP, predict raw box offsets."""
 
-    def __init__(self, d: int, ffn: int) -> None:
+    def __init__(self, d: int, ffn: int, n_params: int) -> None:
         super().__init__()
-        self.box_embed = nn.Linear(N_PARAMS, d)
+        self.box_embed = nn.Linear(n_params, d)
         self.film = nn.Linear(d, 2 * d)
         self.norm = nn.LayerNorm(d, elementwise_affine=False)
         self.ffn = _mlp(d, ffn, d)
         self.out_norm = nn.LayerNorm(d)
-        self.out = nn.Linear(d, N_PARAMS)
+        self.out = nn.Linear(d, n_params)
         nn.init.normal_(self.out.weight, std=0.01)
         with torch.no_grad():
             self.out.bias.zero_()
-            self.out.bias[5:] = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])  # start at the identity rotation
+            self.out.bias[5:11] = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])  # start at the identity rotation
+            self.out.bias[11] = _DZ_INIT
 
     def forward(self, h: torch.Tensor, box: torch.Tensor, ctx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """h (N,P|1,D) state, box (N,P,11) current x / scale, ctx (N,D) -> new state (N,P,D), raw (N,P,11)."""
+        """h (N,P|1,D) state, box (N,P,12) current x / scale, ctx (N,D) -> new state (N,P,D), raw (N,P,12)."""
         h = h + self.box_embed(box)
         scale, shift = self.film(F.silu(ctx))[:, None, :].chunk(2, dim=-1)
         h = h + self.ffn(self.norm(h) * (1.0 + scale) + shift)
@@ -279,25 +281,25 @@ class Denoiser(nn.Module):
         d = cfg.d_model
         self.time_mlp = _mlp(d, d, d)
         self.init_state = nn.Linear(d, d)
-        self.stages = nn.ModuleList(_Stage(d, cfg.ffn_mult * d) for _ in range(cfg.stages))
-        self.mu_head = nn.Sequential(nn.Linear(d + 2 * N_PARAMS, d), nn.GELU(), nn.Linear(d, 1))
-        self.register_buffer("max_dims", torch.tensor(cfg.max_dims, dtype=torch.float32).expand(3).clone())
+        self.stages = nn.ModuleList(_Stage(d, cfg.ffn_mult * d, cfg.n_params) for _ in range(cfg.stages))
+        self.mu_head = nn.Sequential(nn.Linear(d + 2 * cfg.n_params, d), nn.GELU(), nn.Linear(d, 1))
+        self._fields = [cfg.field_index(f) for f in ("u2d", "v2d", "w2d", "h2d", "surface")]
 
     def to_x0(self, raw: torch.Tensor, prompt: torch.Tensor) -> torch.Tensor:
-        """Paper-space x0 (N,P,11) from raw head outputs (N,P,11) anchored on the prompt (N,9)."""
+        """x0 (N,P,12) in the relative encoding from raw head outputs (N,P,12) anchored on the prompt (N,F)."""
         cfg = self.cfg
         p = prompt[:, None, :]
-        u = p[..., _U2D] + p[..., _W2D] * raw[..., 0]
-        v = p[..., _V2D] + p[..., _H2D] * raw[..., 1]
-        size = torch.sqrt((p[..., _W3D] * p[..., _H3D]).clamp(min=_SIZE_FLOOR * _SIZE_FLOOR))
-        dims = size[..., None] * torch.exp(raw[..., 2:5].clamp(-_LOG_DIM_BOUND, _LOG_DIM_BOUND))
-        dims_n = 2.0 * dims / self.max_dims - 1.0
-        return cfg.scale * torch.cat([u[..., None], v[..., None], dims_n, raw[..., 5:]], dim=-1)
+        u2d, v2d, w2d, h2d, surface = (p[..., i] for i in self._fields)
+        u = u2d + w2d * raw[..., 0]
+        v = v2d + h2d * raw[..., 1]
+        dims_n = raw[..., 2:5].clamp(-_LOG_DIM_BOUND, _LOG_DIM_BOUND) / cfg.log_dims_range
+        dz = raw[..., 11] * surface
+        return cfg.scale * torch.cat([u[..., None], v[..., None], dims_n, raw[..., 5:11], dz[..., None]], dim=-1)
 
     def forward_stages(
         self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, prompt: torch.Tensor
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """Every stage's x0 (list of ``stages`` tensors (N,P,11)) and mu (N,P) of the last stage (training)."""
+        """Every stage's x0 (list of ``stages`` tensors (N,P,12)) and mu (N,P) of the last stage (training)."""
         ctx = cond + self.time_mlp(timestep_embedding(t, self.cfg.d_model))
         h = self.init_state(cond)[:, None, :]
         box = x_t / self.cfg.scale
@@ -314,7 +316,7 @@ class Denoiser(nn.Module):
     def forward(
         self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, prompt: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """x_t (N,P,11), t (N,) float in [0,T), cond (N,D), prompt (N,9) -> x0 (N,P,11), mu (N,P)."""
+        """x_t (N,P,12), t (N,) float in [0,T), cond (N,D), prompt (N,F) -> x0 (N,P,12), mu (N,P)."""
         outputs, mu = self.forward_stages(x_t, t, cond, prompt)
         return outputs[-1], mu
 

@@ -2,7 +2,8 @@
 
 Same conventions as :mod:`catfree3d.runtime.geometry` (camera +x right, +y down, +z forward, metres; dims
 [w, h, l] with l on local x, h on local y, w on local z; 6D = first two rows of R; allocentric rotation about the
-ray through the projected centre) and :mod:`catfree3d.runtime.prompts`. Tests keep each twin equal to numpy.
+ray through the projected centre) and :mod:`catfree3d.runtime.box_params` (the ``relative`` encoding). Tests keep
+each twin equal to numpy. Prompts need no twin: training computes them with :mod:`catfree3d.runtime.prompts`.
 """
 
 from __future__ import annotations
@@ -12,22 +13,6 @@ import torch
 from catfree3d.runtime.geometry import CORNER_SIGNS
 
 _EPS = 1e-12
-
-
-def make_prompt(boxes: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, image_size: torch.Tensor) -> torch.Tensor:
-    """Prompt vectors (N, 9) from boxes (N, 4) xyxy px, depth (N,) m, K (N, 3, 3) and image_size (N, 2) = (W, H).
-
-    Fields (original image frame): u2d, v2d, w2d, h2d, w3d, h3d, z, ray_x, ray_y (runtime.prompts.make_prompt).
-    """
-    W, H = image_size[:, 0], image_size[:, 1]
-    fx, fy, cx0, cy0 = K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]
-    cx = (boxes[:, 0] + boxes[:, 2]) / 2.0
-    cy = (boxes[:, 1] + boxes[:, 3]) / 2.0
-    bw = boxes[:, 2] - boxes[:, 0]
-    bh = boxes[:, 3] - boxes[:, 1]
-    fields = [2.0 * cx / W - 1.0, 2.0 * cy / H - 1.0, bw / W, bh / H, bw * depth / fx, bh * depth / fy, depth,
-              (cx - cx0) / fx, (cy - cy0) / fy]
-    return torch.stack(fields, dim=-1)
 
 
 def _normalize(v: torch.Tensor) -> torch.Tensor:
@@ -68,24 +53,34 @@ def box_corners(center: torch.Tensor, dims: torch.Tensor, R: torch.Tensor) -> to
     return local @ R.transpose(-1, -2) + center[..., None, :]
 
 
-def decode_corners(
-    x0: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, image_size: torch.Tensor, max_dims: torch.Tensor,
-    scale: float, min_dim: float,
-) -> torch.Tensor:
-    """Corners (N, P, 8, 3) of paper-space params x0 (N, P, 11) at depth (N,) m with K (N, 3, 3), image_size (N, 2).
+def reference_size(boxes: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """r (N,) m = z sqrt(bw bh / (fx fy)) of boxes (N, 4) px at depth (N,) m with K (N, 3, 3) (box_params twin)."""
+    bw = (boxes[:, 2] - boxes[:, 0]).clamp(min=1e-6)
+    bh = (boxes[:, 3] - boxes[:, 1]).clamp(min=1e-6)
+    return depth * torch.sqrt(bw * bh / (K[:, 0, 0] * K[:, 1, 1]))
 
-    Twin of runtime.geometry.decode_box + box_corners: centre = z K^-1 [u, v, 1], dims clamped at ``min_dim``.
+
+def decode_corners(
+    x0: torch.Tensor, boxes: torch.Tensor, depth: torch.Tensor, surface: torch.Tensor, K: torch.Tensor,
+    image_size: torch.Tensor, log_dims_range: float, scale: float, min_dim: float,
+) -> torch.Tensor:
+    """Corners (N, P, 8, 3) of relative-encoded params x0 (N, P, 12) (runtime.box_params.decode + box_corners).
+
+    boxes (N, 4) xyxy px and depth (N,) m are the prompts, surface (N,) 1.0 for surface depths (0.0: centre),
+    K (N, 3, 3), image_size (N, 2) (W, H). Centre = z_c K^-1 [u, v, 1] with z_c = max(z + surface dz r, z / 2).
     """
     x = x0 / scale
     wh = image_size[:, None, :]
     uv = (x[..., 0:2] + 1.0) / 2.0 * wh
-    dims = ((x[..., 2:5] + 1.0) / 2.0 * max_dims).clamp(min=min_dim)
+    r = reference_size(boxes, depth, K)[:, None]
+    dims = (r[..., None] * torch.exp((x[..., 2:5] * log_dims_range).clamp(-30.0, 30.0))).clamp(min=min_dim)
     Kb = K[:, None]
     R = ray_rotation(uv, Kb) @ rotation_6d_to_matrix(x[..., 5:11])
     z = depth[:, None]
+    z = torch.maximum(z + surface[:, None] * x[..., 11] * r, 0.5 * z)
     cx = (uv[..., 0] - Kb[..., 0, 2]) / Kb[..., 0, 0] * z
     cy = (uv[..., 1] - Kb[..., 1, 2]) / Kb[..., 1, 1] * z
-    center = torch.stack([cx, cy, z.expand_as(cx)], dim=-1)
+    center = torch.stack([cx, cy, z], dim=-1)
     return box_corners(center, dims, R)
 
 

@@ -20,8 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-#: The spec format this code reads and writes.
-SPEC_FORMAT_VERSION = 1
+#: The spec format this code writes, and every format it reads. Format 1: the paper's absolute box parameters
+#: and a metric prompt; format 2 adds the scale-equivariant ``relative`` box encoding, the ``surface`` prompt,
+#: the pixel-budget letterbox (``image.input_pixels``) and the bundle's ``training_ranges``.
+SPEC_FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
+#: Box-parameter encodings (see catfree3d.runtime.box_params) and the number of parameters each has.
+BOX_ENCODINGS = {"absolute": 11, "relative": 12}
 #: The template shipped with the package.
 TEMPLATE_PATH = Path(__file__).with_name("spec.json")
 #: The three graphs of a bundle, in pipeline order.
@@ -84,8 +89,13 @@ class GraphSpec:
 
 @dataclass(frozen=True)
 class ImageSpec:
-    """Backbone input preprocessing: letterbox the long side to ``input_long_side`` px, pad bottom/right with
-    ``pad_value`` to multiples of ``stride``, then ``(rgb - normalize_mean) / normalize_std``."""
+    """Backbone input preprocessing: resize keeping the aspect ratio, pad bottom/right with ``pad_value`` to
+    multiples of ``stride``, then ``(rgb - normalize_mean) / normalize_std``.
+
+    Resize: with ``input_pixels`` None the long side becomes ``input_long_side`` px (format 1); otherwise the
+    image gets about ``input_pixels`` pixels (a pixel budget: a 3.3:1 frame keeps 1.8x more rows than with a fixed
+    long side, at the same cost) with its long side at most ``input_long_side`` px.
+    """
 
     channel_order: str
     input_long_side: int
@@ -93,19 +103,35 @@ class ImageSpec:
     pad_value: int
     normalize_mean: float
     normalize_std: float
+    input_pixels: int | None = None
 
 
 @dataclass(frozen=True)
 class BoxParamSpec:
-    """Box-parameter normalisation: ``x0 = scale * [2u/W-1, 2v/H-1, 2 dims/max_dims - 1, 6D]``.
+    """Box-parameter normalisation (catfree3d.runtime.box_params).
 
-    ``max_dims`` in metres, a scalar or one per [w, h, l]; decoded dims are clamped below at ``min_dim`` m.
+    ``absolute``: ``x0 = scale * [2u/W-1, 2v/H-1, 2 dims/max_dims - 1, 6D]``, ``max_dims`` in metres (a scalar or
+    one per [w, h, l]). ``relative``: ``x0 = scale * [2u/W-1, 2v/H-1, log(dims / r) / log_dims_range, 6D, dz]``.
+    Decoded dims are clamped below at ``min_dim`` m.
     """
 
     names: tuple[str, ...]
-    max_dims: float | tuple[float, float, float]
+    max_dims: float | tuple[float, float, float] | None
     scale: float
     min_dim: float
+    encoding: str = "absolute"
+    log_dims_range: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainingRanges:
+    """What a bundle was trained on (the central 99.8% of its training prompts and labels); a result outside is
+    flagged ``out_of_range``. ``depth_m`` prompt depth, ``box_px`` the shorter side of the 2D box in the backbone
+    input, ``dims_m`` every box dimension; each (low, high)."""
+
+    depth_m: tuple[float, float]
+    box_px: tuple[float, float]
+    dims_m: tuple[float, float]
 
 
 @dataclass(frozen=True)
@@ -158,6 +184,8 @@ class Spec:
     graphs: dict[str, GraphSpec]
     parity: ParitySpec
     dims: dict[str, int | None]
+    training_ranges: TrainingRanges | None = None
+    format_version: int = SPEC_FORMAT_VERSION
 
     def sizes(self, **dynamic: int) -> dict[str, int]:
         """Symbol sizes for :meth:`TensorSpec.resolve`: the fixed ``dims`` plus the given dynamic ones."""
@@ -196,8 +224,8 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
     if not isinstance(data, dict):
         r.fail("", "expected a JSON object")
     version = r.integer(data, "format_version", minimum=1)
-    if version != SPEC_FORMAT_VERSION:
-        r.fail("format_version", f"this catfree3d reads format {SPEC_FORMAT_VERSION}, the file has {version}")
+    if version not in READABLE_FORMATS:
+        r.fail("format_version", f"this catfree3d reads formats {READABLE_FORMATS}, the file has {version}")
 
     im = r.section(data, "image")
     image = ImageSpec(
@@ -207,6 +235,8 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         pad_value=r.integer(im, "image.pad_value", minimum=0, maximum=255),
         normalize_mean=r.number(im, "image.normalize_mean"),
         normalize_std=r.number(im, "image.normalize_std", positive=True),
+        input_pixels=(r.integer(im, "image.input_pixels", minimum=1024)
+                      if version >= 2 and im.get("input_pixels") is not None else None),
     )
     if image.input_long_side % image.stride:
         r.fail("image.input_long_side", f"{image.input_long_side} is not a multiple of stride {image.stride}")
@@ -215,10 +245,13 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
 
     bp = r.section(data, "box_params")
     names = r.names(bp, "box_params.names")
-    if len(names) != 11:
-        r.fail("box_params.names", f"expected 11 names [u, v, w, h, l, 6D], got {len(names)}")
-    max_dims_raw = r.get(bp, "box_params.max_dims")
-    if isinstance(max_dims_raw, list):
+    encoding = r.choice(bp, "box_params.encoding", tuple(BOX_ENCODINGS)) if version >= 2 else "absolute"
+    if len(names) != BOX_ENCODINGS[encoding]:
+        r.fail("box_params.names", f"the {encoding} encoding has {BOX_ENCODINGS[encoding]} names, got {len(names)}")
+    max_dims_raw = r.get(bp, "box_params.max_dims", required=encoding == "absolute")
+    if max_dims_raw is None:
+        max_dims = None
+    elif isinstance(max_dims_raw, list):
         if len(max_dims_raw) != 3:
             r.fail("box_params.max_dims", f"expected a number or 3 numbers [w, h, l], got {len(max_dims_raw)}")
         max_dims: float | tuple[float, float, float] = tuple(  # type: ignore[assignment]
@@ -231,6 +264,8 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         max_dims=max_dims,
         scale=r.number(bp, "box_params.scale", positive=True),
         min_dim=r.number(bp, "box_params.min_dim", positive=True),
+        encoding=encoding,
+        log_dims_range=(r.number(bp, "box_params.log_dims_range", positive=True) if encoding == "relative" else 1.0),
     )
 
     df = r.section(data, "diffusion")
@@ -281,9 +316,24 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
     parity = ParitySpec(*(r.number(pa, f"parity.{k}", positive=True)
                           for k in ("corners_m", "confidence_abs", "graph_atol", "graph_rtol")))
 
+    ranges = None
+    if version >= 2 and data.get("training_ranges") is not None:
+        tr = r.section(data, "training_ranges")
+        ranges = TrainingRanges(*(_interval(r, tr, f"training_ranges.{k}") for k in ("depth_m", "box_px", "dims_m")))
+
     return Spec(data=copy.deepcopy(data), source=source, trained=trained, image=image, prompt_fields=prompt_fields,
                 box_params=box_params, diffusion=diffusion, sampling=sampling, graphs=graphs, parity=parity,
-                dims=dims)
+                dims=dims, training_ranges=ranges, format_version=version)
+
+
+def _interval(r: "_Reader", obj: dict, field: str) -> tuple[float, float]:
+    value = r.get(obj, field, key=field.rsplit(".", 1)[1])
+    if not isinstance(value, list) or len(value) != 2:
+        r.fail(field, "expected [low, high]")
+    low, high = (r.number({"v": v}, field, key="v", positive=True) for v in value)
+    if not low < high:
+        r.fail(field, f"expected low < high, got [{low}, {high}]")
+    return low, high
 
 
 def _alphas_cumprod(r: "_Reader", table: Any, T: int) -> tuple[float, ...]:

@@ -1,7 +1,9 @@
 """Letterbox preprocessing for the backbone, with the transform recorded so boxes and K map both ways.
 
-The image is resized so its long side becomes ``image.input_long_side`` pixels (aspect kept; cv2.INTER_AREA when
-shrinking, INTER_LINEAR when growing), then padded at the bottom and right with ``image.pad_value`` to multiples
+The image is resized keeping its aspect ratio (cv2.INTER_AREA when shrinking, INTER_LINEAR when growing): to about
+``image.input_pixels`` pixels with the long side at most ``image.input_long_side`` (the pixel budget of format-2
+specs: a wide frame keeps more rows at the same cost), or, without ``input_pixels``, so that its long side becomes
+``image.input_long_side``. It is then padded at the bottom and right with ``image.pad_value`` to multiples
 of ``image.stride``, then normalised to ``(rgb - mean) / std`` as a (1, 3, H, W) float32 tensor (spec ``image``).
 
 Pixel centres sit at integer coordinates in both frames, so a point x of the original image lands at
@@ -16,7 +18,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from catfree3d.models_spec import ImageSpec
 from catfree3d.runtime.errors import InputError
 
@@ -30,14 +31,23 @@ class LetterboxTransform:
     input_size: tuple[int, int]
 
     @classmethod
-    def fit(cls, width: int, height: int, long_side: int, stride: int) -> LetterboxTransform:
-        """The letterbox of a ``width`` x ``height`` image: long side -> ``long_side``, pad to ``stride``."""
+    def fit(cls, width: int, height: int, long_side: int, stride: int,
+            pixels: int | None = None) -> LetterboxTransform:
+        """The letterbox of a ``width`` x ``height`` image, padded to multiples of ``stride``: resized to about
+        ``pixels`` pixels with the long side at most ``long_side``, or (``pixels`` None) long side -> ``long_side``."""
         if width < 1 or height < 1:
             raise InputError(f"image size must be at least 1 x 1 pixels, got {width} x {height}")
         ratio = long_side / max(width, height)
+        if pixels is not None:
+            ratio = min(ratio, math.sqrt(pixels / (width * height)))
         w, h = max(1, round(width * ratio)), max(1, round(height * ratio))
         pad_w, pad_h = math.ceil(w / stride) * stride, math.ceil(h / stride) * stride
         return cls((int(width), int(height)), (int(w), int(h)), (int(pad_w), int(pad_h)))
+
+    @classmethod
+    def for_spec(cls, width: int, height: int, image_spec: ImageSpec) -> LetterboxTransform:
+        """The letterbox the spec's ``image`` section prescribes for a ``width`` x ``height`` image."""
+        return cls.fit(width, height, image_spec.input_long_side, image_spec.stride, image_spec.input_pixels)
 
     @property
     def scale(self) -> np.ndarray:
@@ -91,7 +101,7 @@ def letterbox(image_rgb: np.ndarray, image_spec: ImageSpec) -> tuple[np.ndarray,
     """Resize and pad an RGB uint8 image (H, W, 3) as the spec says -> (H_in, W_in, 3) uint8 and its transform."""
     image_rgb = check_image(image_rgb)
     height, width = image_rgb.shape[:2]
-    tf = LetterboxTransform.fit(width, height, image_spec.input_long_side, image_spec.stride)
+    tf = LetterboxTransform.for_spec(width, height, image_spec)
     if tf.resized_size == tf.original_size:
         resized = image_rgb
     else:

@@ -1,43 +1,80 @@
-"""The 9-number prompt vector of an object (numpy), fields and frames as in the spec's ``prompt`` section.
+"""The prompt vector of an object (numpy): one number per field the spec's ``prompt.fields`` names, in that order.
 
-All numbers are in the ORIGINAL image frame (not the letterboxed backbone input), so the prompt does not change
-when the image is resized. With box centre (cx, cy), size (bw, bh) in pixels, depth z in metres and the
-intrinsics K (fx, fy, cx0, cy0), the fields are
+Every field is computed in the ORIGINAL image frame (not the letterboxed backbone input), so the prompt does not
+change when the image is resized. With box centre (cx, cy), size (bw, bh) in pixels, prompt depth z in metres, the
+intrinsics K (fx, fy, cx0, cy0) and the image size (W, H):
 
-    u2d = 2 cx / W - 1,  v2d = 2 cy / H - 1,  w2d = bw / W,  h2d = bh / H,
-    w3d = bw z / fx,  h3d = bh z / fy (metres, the paper's unprojected box size),  z,
-    ray_x = (cx - cx0) / fx,  ray_y = (cy - cy0) / fy.
+===========  ===================================================  =====================================
+field        value                                                invariant to scaling the scene
+===========  ===================================================  =====================================
+u2d, v2d     2 cx / W - 1, 2 cy / H - 1                           yes
+w2d, h2d     bw / W, bh / H                                       yes
+ray_x/ray_y  (cx - cx0) / fx, (cy - cy0) / fy (the viewing ray)   yes
+log_aw/ah    log(bw / fx), log(bh / fy) (angular size, radians)   yes
+surface      1 when the depth is of the visible surface, else 0   yes
+w3d, h3d     bw z / fx, bh z / fy (metres; format 1 only)         no
+z            z (metres; format 1 only)                            no
+===========  ===================================================  =====================================
 
-The torch twin used in training is ``catfree3d.export.torch_geometry.make_prompt``; a test keeps them equal.
+Format-2 bundles use only scale-invariant fields: the network never sees metres, so scaling every depth by k
+scales every box by k (the metric scale comes from the depth in :mod:`catfree3d.runtime.box_params`), and its
+confidence does not change with depth.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from catfree3d.runtime.errors import InputError
 
-#: Number of prompt fields (spec ``prompt.fields``).
-PROMPT_SIZE = 9
+_Fields = dict[str, np.ndarray]
+
+#: Every known prompt field: name -> function of the basic quantities (cx, cy, bw, bh, W, H, fx, fy, cx0, cy0, z,
+#: surface), each (N,) float64.
+FIELDS: dict[str, Callable[[_Fields], np.ndarray]] = {
+    "u2d": lambda q: 2.0 * q["cx"] / q["W"] - 1.0,
+    "v2d": lambda q: 2.0 * q["cy"] / q["H"] - 1.0,
+    "w2d": lambda q: q["bw"] / q["W"],
+    "h2d": lambda q: q["bh"] / q["H"],
+    "w3d": lambda q: q["bw"] * q["z"] / q["fx"],
+    "h3d": lambda q: q["bh"] * q["z"] / q["fy"],
+    "z": lambda q: q["z"],
+    "ray_x": lambda q: (q["cx"] - q["cx0"]) / q["fx"],
+    "ray_y": lambda q: (q["cy"] - q["cy0"]) / q["fy"],
+    "log_aw": lambda q: np.log(np.maximum(q["bw"], 1e-6) / q["fx"]),
+    "log_ah": lambda q: np.log(np.maximum(q["bh"], 1e-6) / q["fy"]),
+    "surface": lambda q: q["surface"],
+}
 
 
-def make_prompt(boxes_xyxy: np.ndarray, depth: np.ndarray, K: np.ndarray, image_size: tuple[float, float]) -> np.ndarray:
-    """Prompt vectors (N, 9) float32 from boxes (N, 4) xyxy px, depths (N,) m, K (3, 3) and image_size (W, H) px."""
+def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                image_size: tuple[float, float] | np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
+    """Prompt vectors (N, len(fields)) float32.
+
+    boxes (N, 4) xyxy px, depth (N,) m, K (3, 3) or (N, 3, 3), image_size (W, H) or (N, 2) px, surface (N,) bool
+    (None: every depth is a centre depth). Unknown field names raise ValueError (a spec from a newer version).
+    """
     boxes = np.asarray(boxes_xyxy, dtype=np.float64)
     z = np.asarray(depth, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
     if boxes.ndim != 2 or boxes.shape[1] != 4:
         raise InputError(f"boxes must have shape (N, 4), got {boxes.shape}")
-    if z.shape != (boxes.shape[0],):
-        raise InputError(f"depths must have shape ({boxes.shape[0]},), got {z.shape}")
-    if K.shape != (3, 3):
+    n = boxes.shape[0]
+    if z.shape != (n,):
+        raise InputError(f"depths must have shape ({n},), got {z.shape}")
+    if K.shape not in ((3, 3), (n, 3, 3)):
         raise InputError(f"K must have shape (3, 3), got {K.shape}")
-    W, H = float(image_size[0]), float(image_size[1])
-    fx, fy, cx0, cy0 = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    cx = (boxes[:, 0] + boxes[:, 2]) / 2.0
-    cy = (boxes[:, 1] + boxes[:, 3]) / 2.0
-    bw = boxes[:, 2] - boxes[:, 0]
-    bh = boxes[:, 3] - boxes[:, 1]
-    fields = [2.0 * cx / W - 1.0, 2.0 * cy / H - 1.0, bw / W, bh / H, bw * z / fx, bh * z / fy, z,
-              (cx - cx0) / fx, (cy - cy0) / fy]
-    return np.stack(fields, axis=-1).astype(np.float32)
+    unknown = [f for f in fields if f not in FIELDS]
+    if unknown:
+        raise ValueError(f"unknown prompt field(s) {unknown} (known: {', '.join(FIELDS)})")
+    size = np.asarray(image_size, dtype=np.float64)
+    q = {
+        "cx": (boxes[:, 0] + boxes[:, 2]) / 2.0, "cy": (boxes[:, 1] + boxes[:, 3]) / 2.0,
+        "bw": boxes[:, 2] - boxes[:, 0], "bh": boxes[:, 3] - boxes[:, 1],
+        "W": size[..., 0], "H": size[..., 1], "fx": K[..., 0, 0], "fy": K[..., 1, 1],
+        "cx0": K[..., 0, 2], "cy0": K[..., 1, 2], "z": z,
+        "surface": np.zeros(n) if surface is None else np.asarray(surface, dtype=np.float64).reshape(n),
+    }
+    return np.stack([np.broadcast_to(FIELDS[f](q), (n,)) for f in fields], axis=-1).astype(np.float32)

@@ -413,12 +413,16 @@ class BoxSource:
 # -------------------------------------------------------------------------------------------------- depth maps
 
 
-def load_depth_map(path: PathLike, image_size: tuple[int, int]) -> np.ndarray:
+def load_depth_map(path: PathLike, image_size: tuple[int, int], scale: float | None = None) -> np.ndarray:
     """A metric depth map (H, W) float64 in metres, NaN where there is no depth.
 
-    ``.png``: 16-bit single channel, millimetres, 0 = no depth. ``.npy``: (H, W) numbers in metres (non-finite or
-    <= 0 = no depth). It must have the image's size ``image_size`` = (W, H).
+    ``.png``: 16-bit single channel, ``scale`` metres per unit (default 0.001: millimetres), 0 = no depth.
+    ``.npy``: (H, W) numbers times ``scale`` (default 1: metres; non-finite or <= 0 = no depth). It must have the
+    image's size ``image_size`` = (W, H).
     """
+    if scale is not None and not (isinstance(scale, (int, float)) and not isinstance(scale, bool)
+                                  and math.isfinite(scale) and scale > 0):
+        raise InputError(f"depth scale must be a finite number > 0 (metres per unit), got {scale!r}")
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such depth map file")
@@ -436,7 +440,7 @@ def load_depth_map(path: PathLike, image_size: tuple[int, int]) -> np.ndarray:
             raise InputError(
                 f"{p}: a depth PNG must be 16-bit single-channel (millimetres), got {raw.dtype} {raw.shape}"
             )
-        depth = raw.astype(np.float64) / 1000.0
+        depth = raw.astype(np.float64) * (0.001 if scale is None else float(scale))
     elif suffix == ".npy":
         try:
             raw = np.load(p, allow_pickle=False)
@@ -446,7 +450,7 @@ def load_depth_map(path: PathLike, image_size: tuple[int, int]) -> np.ndarray:
             raw = raw[:, :, 0]
         if raw.ndim != 2 or not (np.issubdtype(raw.dtype, np.floating) or np.issubdtype(raw.dtype, np.integer)):
             raise InputError(f"{p}: a depth .npy must be an (H, W) array of metres, got {raw.dtype} {raw.shape}")
-        depth = raw.astype(np.float64)
+        depth = raw.astype(np.float64) * (1.0 if scale is None else float(scale))
     else:
         raise InputError(f"{p}: depth maps must be .png (16-bit, mm) or .npy (metres)")
     width, height = image_size

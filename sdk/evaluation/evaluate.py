@@ -16,13 +16,13 @@ from catfree3d.atomic import write_text_atomic
 from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.evaluation import plots
-from catfree3d.evaluation.methods import METHODS, GroundTruthMethod, Method, UnprojectionMethod
+from catfree3d.evaluation.methods import METHODS, BlindCubeMethod, GroundTruthMethod, Method, UnprojectionMethod
 from catfree3d.evaluation.noise import BoxNoise
 from catfree3d.evaluation.report import eval_report, write_json
 from catfree3d.evaluation.runner import Setting, run_settings
 from catfree3d.evaluation.scores import score, summarize
 
-DEPTH_SOURCES = ("gt", "noisy")
+DEPTH_SOURCES = ("gt", "noisy", "map")
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,8 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
         return GroundTruthMethod(), "ground truth as prediction (plumbing check)"
     if config.method == "unprojection":
         return UnprojectionMethod(), "Unprojection baseline (paper Sec. 5.2)"
+    if config.method == "cube":
+        return BlindCubeMethod(), "blind camera-aligned cube (2D box back-projected at the depth, as deep as wide)"
     from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 
     pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant)
@@ -87,7 +89,8 @@ def run_eval(config: EvalConfig) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
-    setting = Setting(config.method, method, tuple(range(config.seeds)), config.box_noise, depth_noise)
+    setting = Setting(config.method, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
+                      "map" if config.depth_source == "map" else "gt")
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, description=f"eval {config.method}")[setting.name]
     inference = time.perf_counter() - start

@@ -1,7 +1,9 @@
-"""The methods the evaluation compares: the model (runtime Pipeline), the paper's Unprojection baseline, and GT.
+"""The methods the evaluation compares: the model (runtime Pipeline), the paper's Unprojection baseline, a blind
+camera-aligned cube, and GT.
 
-A method maps the prompts of one image (2D boxes, depths) to 3D boxes (corners (N, 8, 3), camera frame, metres)
-and a confidence per box (N,) in [0, 1], used by AP3D to rank detections.
+A method maps the prompts of one image (2D boxes, depths, and whether each depth is of the visible surface) to 3D
+boxes (corners (N, 8, 3), camera frame, metres) and a confidence per box (N,) in [0, 1], used by AP3D to rank
+detections.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 from catfree3d.evaluation.prompts import ImageContext
 from catfree3d.runtime.geometry import box_corners, unproject
 
-METHODS = ("model", "unprojection", "gt")
+METHODS = ("model", "unprojection", "cube", "gt")
 
 
 @dataclass
@@ -32,8 +34,10 @@ class Method(Protocol):
     #: Whether predictions depend on the seed (stochastic sampling); deterministic methods run one seed.
     stochastic: bool
 
-    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, seed: int) -> MethodOutput:
-        """Boxes for the prompts ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m of the image ``ctx``."""
+    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
+                seed: int) -> MethodOutput:
+        """Boxes for the prompts ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m of the image ``ctx``; ``surface``
+        (N,) bool marks depths measured on the visible surface (a depth map) rather than at the box centre."""
         ...
 
 
@@ -43,7 +47,8 @@ class GroundTruthMethod:
     name = "gt"
     stochastic = False
 
-    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, seed: int) -> MethodOutput:
+    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
+                seed: int) -> MethodOutput:
         """The GT corners of ``ctx``'s evaluated objects, confidence 1."""
         return MethodOutput(ctx.gt_corners.copy(), np.ones(len(ctx.gt_corners)))
 
@@ -61,17 +66,41 @@ class UnprojectionMethod:
     name = "unprojection"
     stochastic = False
 
-    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, seed: int) -> MethodOutput:
+    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
+                seed: int) -> MethodOutput:
         """Back-projected, camera-aligned boxes for the prompts; confidence 1."""
+        z = ctx.gt_corners[..., 2]
+        return _camera_aligned(ctx, boxes, depths, z.max(axis=-1) - z.min(axis=-1))
+
+
+class BlindCubeMethod:
+    """A blind baseline that knows only what the model knows: the 2D box back-projected at the prompt depth,
+    camera-aligned (R = I), with an extent along camera z equal to its extent along x (its width).
+
+    Unlike Unprojection it takes nothing from the GT box; a model that cannot beat it has learnt no 3D shape. The
+    prompt depth is taken as the centre's whatever its kind (the cube does not know a surface from a centre)."""
+
+    name = "cube"
+    stochastic = False
+
+    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
+                seed: int) -> MethodOutput:
+        """Camera-aligned boxes as deep as they are wide; confidence 1."""
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         depths = np.asarray(depths, dtype=np.float64).reshape(-1)
-        K = ctx.record.K
-        centre_px = np.stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2], axis=1)
-        centre = unproject(centre_px, depths, K)
-        x_extent = (boxes[:, 2] - boxes[:, 0]) * depths / K[0, 0]
-        y_extent = (boxes[:, 3] - boxes[:, 1]) * depths / K[1, 1]
-        z = ctx.gt_corners[..., 2]
-        z_extent = z.max(axis=-1) - z.min(axis=-1)
-        dims = np.stack([z_extent, y_extent, x_extent], axis=1)  # [w, h, l]
-        R = np.broadcast_to(np.eye(3), (len(boxes), 3, 3))
-        return MethodOutput(box_corners(centre, dims, R), np.ones(len(boxes)))
+        return _camera_aligned(ctx, boxes, depths, (boxes[:, 2] - boxes[:, 0]) * depths / ctx.record.K[0, 0])
+
+
+def _camera_aligned(ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, z_extent: np.ndarray) -> MethodOutput:
+    """The 2D boxes (N, 4) px back-projected at ``depths`` (N,) m: centre ``z K^-1 [u_c, v_c, 1]``, extents
+    ``w2d z / fx`` (camera x) and ``h2d z / fy`` (camera y), ``z_extent`` (N,) m along camera z, R = I."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    depths = np.asarray(depths, dtype=np.float64).reshape(-1)
+    K = ctx.record.K
+    centre_px = np.stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2], axis=1)
+    centre = unproject(centre_px, depths, K)
+    x_extent = (boxes[:, 2] - boxes[:, 0]) * depths / K[0, 0]
+    y_extent = (boxes[:, 3] - boxes[:, 1]) * depths / K[1, 1]
+    dims = np.stack([z_extent, y_extent, x_extent], axis=1)  # [w, h, l] with R = I: l on x, h on y, w on z
+    R = np.broadcast_to(np.eye(3), (len(boxes), 3, 3))
+    return MethodOutput(box_corners(centre, dims, R), np.ones(len(boxes)))

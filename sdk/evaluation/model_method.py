@@ -38,21 +38,21 @@ class ModelMethod:
         #: A direct-regression bundle draws no noise: its predictions do not depend on the seed.
         self.stochastic = pipeline.spec.diffusion.objective != "regress"
 
-    def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray):
+    def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray):
         key_f = ("features", id(self.pipeline))
         if key_f not in ctx.cache:
             ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb)
-        key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes())
+        key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes())
         if key_c not in ctx.cache:
-            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K)
+            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface)
         return ctx.cache[key_c]
 
-    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, seed: int) -> MethodOutput:
+    def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
+                seed: int) -> MethodOutput:
         """The min-mu proposal per object; confidence exp(-mu)."""
         boxes = np.ascontiguousarray(boxes, dtype=np.float64)
         depths = np.ascontiguousarray(depths, dtype=np.float64)
-        conditions = self._conditions(ctx, boxes, depths)
+        conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool))
         drawn = self.pipeline.sample(conditions, samples=self.samples, steps=self.steps, seed=seed)
-        size = (ctx.record.width, ctx.record.height)
-        pred = self.pipeline.decode(drawn, depths, ctx.record.K, size)
+        pred = self.pipeline.decode(drawn, conditions)
         return MethodOutput(pred.corners, pred.confidence)

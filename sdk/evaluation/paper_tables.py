@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
+from catfree3d.errors import InputError
 from catfree3d.evaluation import plots
 from catfree3d.evaluation.evaluate import display_path, load_eval_data
 from catfree3d.evaluation.methods import UnprojectionMethod
@@ -29,7 +30,6 @@ from catfree3d.evaluation.noise import BoxNoise
 from catfree3d.evaluation.report import fmt, md_table, write_json
 from catfree3d.evaluation.runner import Predictions, Setting, run_settings
 from catfree3d.evaluation.scores import Scores, score, summarize
-from catfree3d.errors import InputError
 
 # The paper's published numbers (3DV 2025; SUN RGB-D test set, GT 2D boxes + GT depth; IoU in %).
 #: Table 2: novel categories, IoU (%).

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from catfree3d.data import ImageRecord, Object3D
+from catfree3d.depth_prompts import record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.evaluation.noise import BoxNoise, perturb_boxes, perturb_depths
 from catfree3d.runtime.geometry import box_corners, box_to_2d
@@ -90,16 +91,29 @@ class ImageContext:
         return self._image
 
     def prompts(
-        self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Prompt boxes (N, 4) px and depths (N,) m, corrupted by ``box_noise`` / relative ``depth_noise``.
+        self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator, depth_source: str = "gt"
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Prompt boxes (N, 4) px, depths (N,) m and surface flags (N,) bool.
 
-        The generator is always advanced by the same draws (box noise first, then depth), so two settings
-        given generators in the same state see the same noise.
+        Boxes are corrupted by ``box_noise``. ``depth_source`` "gt": the GT centre depth times
+        exp(N(0, depth_noise^2)) (``surface`` False); "map": the visible-surface depth of each (noisy) box read from
+        the image's depth map by the ``--depth-map`` rule (``surface`` True), or the GT centre depth where the
+        box's central region holds no valid depth. The generator is always advanced by the same draws (box noise
+        first, then depth), so two settings given generators in the same state see the same noise.
         """
         boxes = perturb_boxes(self.boxes, (self.record.width, self.record.height), box_noise, rng)
         depths = perturb_depths(self.depths, depth_noise, rng)
-        return boxes, depths
+        surface = np.zeros(len(depths), dtype=bool)
+        if depth_source == "map":
+            if "depth_map" not in self.cache:
+                self.cache["depth_map"] = record_depth_map(self.record)
+                if self.cache["depth_map"] is None:
+                    raise InputError(f"{self.record.file_path}: image {self.record.id}: --depth-source map needs "
+                                     "a depth map (depth_path) for every image")
+            measured = surface_depths(self.cache["depth_map"], boxes)
+            surface = np.isfinite(measured)
+            depths = np.where(surface, measured, depths)
+        return boxes, depths, surface
 
 
 def read_image_rgb(record: ImageRecord) -> np.ndarray:

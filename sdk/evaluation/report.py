@@ -69,6 +69,15 @@ def per_category_table(summary: dict) -> str:
     return md_table(headers, rows)
 
 
+def height_table(summary: dict) -> str:
+    """IoU3D / NHD per bin of the 2D prompt box height (original image px)."""
+    rows = []
+    for b in summary["by_height"]:
+        label = f"{b['low']:.0f}-{b['high']:.0f} px" if b["high"] is not None else f">= {b['low']:.0f} px"
+        rows.append([label, b["n"], fmt("iou3d", b["iou3d"]), fmt("nhd", b["nhd"])])
+    return md_table(["2D box height", "objects", _ARROWS["iou3d"], _ARROWS["nhd"]], rows)
+
+
 def ap_table(summary: dict) -> str:
     """AP3D (category average, mean over seeds) at each IoU threshold and their mean."""
     ap = summary["ap3d"]
@@ -87,7 +96,9 @@ def prompts_line(summary: dict, depth_source: str) -> str:
         f"; box noise sigma_scale={noise['sigma_scale']:.2f}, sigma_trans={noise['sigma_trans']:.2f}"
         if noise["sigma_scale"] > 0 or noise["sigma_trans"] > 0 else ""
     )
-    depth = "GT depth" if depth_source == "gt" else f"GT depth x exp(N(0, {summary['depth_noise']:.2f}^2))"
+    depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
+             "map": f"surface depth from the depth maps ({100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
+                    "GT centre depth where a box's centre region has no valid depth)"}[depth_source]
     return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}."
 
 
@@ -116,6 +127,10 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
     if len(summary["seeds"]) > 1:
         lines += ["## Randomness over seeds (paper Table 5)", "", randomness_table(summary), ""]
     lines += ["## Per category", "", per_category_table(summary), ""]
+    lines += ["## Per 2D box height (objects averaged, not categories)", "", height_table(summary), ""]
+    if summary.get("confidence_spearman") is not None:
+        lines += [f"Spearman rank correlation of confidence and IoU3D across objects: "
+                  f"{summary['confidence_spearman']:.3f}.", ""]
     if "ap3d" in summary:
         lines += [
             "## AP3D (extra, Omni3D-style matching per image and category)",

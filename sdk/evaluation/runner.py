@@ -24,13 +24,15 @@ from catfree3d.evaluation.prompts import ImageContext, image_rng, sampler_seed
 @dataclass(frozen=True)
 class Setting:
     """One evaluated configuration: ``method`` run with each of ``seeds`` on prompts corrupted by ``box_noise``
-    and a relative depth noise ``depth_noise`` (0: GT depth)."""
+    and a relative depth noise ``depth_noise`` (0: GT depth), with depths from ``depth_source`` ("gt": GT centre
+    depths, "map": surface depths from the data's depth maps; see ImageContext.prompts)."""
 
     name: str
     method: Method
     seeds: tuple[int, ...]
     box_noise: BoxNoise = BoxNoise()
     depth_noise: float = 0.0
+    depth_source: str = "gt"
 
     @property
     def effective_seeds(self) -> tuple[int, ...]:
@@ -46,7 +48,8 @@ class Predictions:
 
     ``corners`` (S, M, 8, 3) and ``gt_corners`` (M, 8, 3) are camera-frame metres; ``confidence`` (S, M);
     ``image_ids`` / ``object_ids`` (M,) int; ``categories`` / ``groups`` / ``box_source`` per object;
-    ``prompt_boxes`` (M, 4) the clean GT 2D prompt boxes (xyxy px);
+    ``prompt_boxes`` (M, 4) the clean GT 2D prompt boxes (xyxy px); ``surface`` (S, M) whether each prompt depth
+    was a surface depth; ``image_sizes`` (M, 2) (W, H) px;
     ``seconds``: wall time spent in the method's ``predict`` (the first setting of an image also pays for the
     image's shared work, e.g. the backbone).
     """
@@ -63,6 +66,8 @@ class Predictions:
     corners: np.ndarray
     confidence: np.ndarray
     seconds: float
+    surface: np.ndarray
+    image_sizes: np.ndarray
 
 
 @dataclass
@@ -77,6 +82,8 @@ class _Accumulator:
     gt: list[np.ndarray] = field(default_factory=list)
     corners: list[np.ndarray] = field(default_factory=list)  # per image: (S, N, 8, 3)
     confidence: list[np.ndarray] = field(default_factory=list)  # per image: (S, N)
+    surface: list[np.ndarray] = field(default_factory=list)  # per image: (S, N)
+    sizes: list[tuple[int, int]] = field(default_factory=list)  # per object
     seconds: float = 0.0
 
     def finish(self) -> Predictions:
@@ -95,6 +102,8 @@ class _Accumulator:
             corners=np.concatenate(self.corners, axis=1) if self.corners else np.zeros((S, 0, 8, 3)),
             confidence=np.concatenate(self.confidence, axis=1) if self.confidence else np.zeros((S, 0)),
             seconds=self.seconds,
+            surface=np.concatenate(self.surface, axis=1) if self.surface else np.zeros((S, 0), dtype=bool),
+            image_sizes=np.array(self.sizes, dtype=np.float64).reshape(-1, 2),
         )
 
 
@@ -139,16 +148,20 @@ def run_settings(
 def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     seeds = setting.effective_seeds
     image_id = ctx.record.id
-    corners, confidence = [], []
+    corners, confidence, surfaces = [], [], []
     start = time.perf_counter()
     for seed in seeds:
-        boxes, depths = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0))
-        out = setting.method.predict(ctx, boxes, depths, sampler_seed(seed, image_id))
+        boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
+                                             setting.depth_source)
+        out = setting.method.predict(ctx, boxes, depths, surface, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)
+        surfaces.append(surface)
     acc.seconds += time.perf_counter() - start
     acc.corners.append(np.stack(corners))
     acc.confidence.append(np.stack(confidence))
+    acc.surface.append(np.stack(surfaces))
+    acc.sizes += [(ctx.record.width, ctx.record.height)] * len(ctx.objects)
     acc.gt.append(ctx.gt_corners)
     acc.boxes.append(ctx.boxes)
     acc.image_ids += [image_id] * len(ctx.objects)

@@ -22,6 +22,8 @@ AP_THRESHOLDS = tuple(round(0.05 * k, 2) for k in range(1, 11))
 _RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 METRICS = ("iou3d", "nhd", "giou3d")
 GROUPS = ("all", "seen", "novel")
+#: Bin edges (px) of the 2D prompt box height in the original image, for the per-height table.
+HEIGHT_BINS = (0.0, 16.0, 32.0, 64.0, 128.0, float("inf"))
 
 
 @dataclass
@@ -118,6 +120,9 @@ def summarize(pred: Predictions, scores: Scores, with_ap: bool = True) -> dict:
             out["average"].setdefault(group, {})[metric] = None if avg is None else float(avg.mean())
             if group == "all":
                 out["randomness"][metric] = _stats(avg)
+    out["by_height"] = by_height(pred, scores)
+    out["confidence_spearman"] = confidence_spearman(pred, scores)
+    out["surface_prompts"] = float(pred.surface.mean()) if pred.surface.size else 0.0
     if with_ap:
         ap = ap3d(pred, scores_pairwise(pred, scores))
         out["ap3d"] = {
@@ -128,6 +133,32 @@ def summarize(pred: Predictions, scores: Scores, with_ap: bool = True) -> dict:
         for c in ap:
             out["per_category"][c]["ap3d"] = float(ap[c].mean())
     return out
+
+
+def by_height(pred: Predictions, scores: Scores) -> list[dict]:
+    """Object-averaged IoU3D and NHD (mean over seeds) per bin of the 2D prompt box height in the original image
+    (``HEIGHT_BINS``, px): [{"low", "high", "n", "iou3d", "nhd"}], empty bins with None metrics."""
+    heights = pred.prompt_boxes[:, 3] - pred.prompt_boxes[:, 1]
+    rows = []
+    for low, high in zip(HEIGHT_BINS[:-1], HEIGHT_BINS[1:]):
+        sel = (heights >= low) & (heights < high)
+        n = int(sel.sum())
+        rows.append({"low": low, "high": None if high == float("inf") else high, "n": n,
+                     "iou3d": float(scores.iou3d[:, sel].mean()) if n else None,
+                     "nhd": float(np.nanmean(scores.nhd[:, sel])) if n else None})
+    return rows
+
+
+def confidence_spearman(pred: Predictions, scores: Scores) -> float | None:
+    """Spearman's rank correlation of confidence and IoU3D across objects (mean over seeds): how well the
+    confidence ranks a result's quality. None with fewer than 3 objects or a constant confidence."""
+    from scipy.stats import spearmanr
+
+    if pred.confidence.shape[1] < 3:
+        return None
+    values = [spearmanr(c, i).statistic for c, i in zip(pred.confidence, scores.iou3d) if np.ptp(c) > 0]
+    values = [v for v in values if np.isfinite(v)]
+    return float(np.mean(values)) if values else None
 
 
 def scores_pairwise(pred: Predictions, scores: Scores) -> list[tuple[np.ndarray, np.ndarray]]:
