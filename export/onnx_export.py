@@ -46,7 +46,8 @@ from catfree3d.runtime.bundle import (BUNDLE_FORMAT_VERSION, MANIFEST_NAME, META
                                       Bundle, create_session, sha256_file)
 from catfree3d.runtime.ddim import draw_noise
 from catfree3d.runtime.errors import InputError
-from catfree3d.runtime.geometry import box_corners, decode_box
+from catfree3d.runtime import box_params
+from catfree3d.runtime.geometry import box_corners
 from catfree3d.runtime.pipeline import Pipeline
 from catfree3d.runtime.preprocess import preprocess
 from catfree3d.runtime.prompts import make_prompt
@@ -119,7 +120,7 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int, T: int) -> dict[s
     wh = rng.uniform(0.1, 0.4, (n, 2)) * (W, H)
     boxes = np.concatenate([xy, xy + wh], axis=1)
     K = np.array([[1.1 * W, 0.0, W / 2], [0.0, 1.1 * W, H / 2], [0.0, 0.0, 1.0]])
-    prompt = make_prompt(boxes, rng.uniform(1.0, 10.0, n), K, (W, H))
+    prompt = make_prompt(spec.prompt_fields, boxes, rng.uniform(1.0, 10.0, n), K, (W, H), rng.random(n) < 0.5)
     D = spec.dims["D"] or 1
     values = {
         "image": rng.uniform(-1.0, 1.0, (1, 3, H, W)),
@@ -197,17 +198,17 @@ def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: Orde
     return proto
 
 
-def filled_spec(model: CatFree3D) -> Spec:
-    """The template spec with the model's trained values: schedule table, T, objective, box normalisation, D."""
+def filled_spec(model: CatFree3D, ranges: dict[str, list[float]] | None = None) -> Spec:
+    """The template spec with the model's trained values: schedule table, T, objective, box normalisation, D, and
+    the ``training_ranges`` recorded by training (None: none recorded)."""
     cfg = model.config
     data = template_dict()
     data["diffusion"].update(T=int(cfg.T), schedule=cfg.schedule, objective=cfg.objective,
                              regress_t=int(cfg.regress_t),
                              alphas_cumprod=[float(a) for a in np.asarray(model.alphas_cumprod, dtype=np.float64)])
-    max_dims = cfg.max_dims
-    data["box_params"].update(max_dims=float(max_dims) if np.isscalar(max_dims) else [float(v) for v in max_dims],
-                              scale=float(cfg.scale))
+    data["box_params"].update(log_dims_range=float(cfg.log_dims_range), scale=float(cfg.scale))
     data["dims"]["D"] = int(cfg.d_model)
+    data["training_ranges"] = ranges
     return parse_spec(data, source=SPEC_NAME, trained=True)
 
 
@@ -260,7 +261,7 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
     if out.exists() and not (out.is_dir() and (not any(out.iterdir()) or (out / MANIFEST_NAME).is_file())):
         raise InputError(f"{out}: exists and is not a bundle folder; refusing to replace it")
     model = model.eval()
-    spec = filled_spec(model)
+    spec = filled_spec(model, checkpoint.get("training_ranges"))
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; a bundle folder gets the usual permissions
@@ -472,22 +473,23 @@ def compare_with_torch(model: CatFree3D, pipe: Pipeline, image: np.ndarray, boxe
     """Largest differences between the runtime and torch on one image: every proposal's corners (m) and
     confidence, the torch side fed the runtime's preprocessing, prompts and noise (draw_noise of ``seed``)."""
     spec = pipe.spec
-    got = pipe.sample(pipe.encode_prompts(pipe.encode_image(image), boxes, depths, K), samples=samples, steps=steps,
-                      seed=seed, eta=eta)
+    surface = np.arange(len(boxes)) % 2 == 1
+    conditions = pipe.encode_prompts(pipe.encode_image(image), boxes, depths, K, surface)
+    got = pipe.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta)
     tensor, transform = preprocess(image, spec.image)
     feats = model.backbone(torch.from_numpy(tensor))
     boxes_in = torch.from_numpy(transform.boxes_to_input(boxes).astype(np.float32))
-    prompt = torch.from_numpy(make_prompt(boxes, depths, K, transform.original_size))
+    prompt = torch.from_numpy(conditions.prompt)
     cond = model.prompt_encoder(*feats, boxes_in, prompt)
     x_T, step_noise = draw_noise(np.random.default_rng(seed), len(boxes), samples, steps, eta,
                                  len(spec.box_params.names))
     as_t = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float32))  # noqa: E731
     ref = torch_sample(model, cond, prompt, as_t(x_T), steps=steps, eta=eta,
                        step_noise=None if step_noise is None else [as_t(a) for a in step_noise])
-    bp, size = spec.box_params, transform.original_size
+    frame = (boxes, depths, surface, K, np.asarray(transform.original_size, dtype=np.float64))
 
     def corners(params: np.ndarray) -> np.ndarray:
-        return box_corners(*decode_box(params, depths[:, None], K, size, bp.max_dims, bp.scale, bp.min_dim))
+        return box_corners(*box_params.decode(spec.box_params, params, *frame))
 
     ref_params = ref["proposal_params"].numpy().astype(np.float64)
     ref_mu = ref["proposal_mu"].numpy().astype(np.float64)
@@ -499,7 +501,7 @@ def checkpoint_record(path: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
     """What the manifest records of a checkpoint file: sha256, name, step, configs and metrics."""
     return {"sha256": sha256_file(path), "file": path.name, "step": checkpoint.get("step"),
             "config": checkpoint.get("config"), "train_config": checkpoint.get("train_config"),
-            "metrics": checkpoint.get("metrics")}
+            "metrics": checkpoint.get("metrics"), "training_ranges": checkpoint.get("training_ranges")}
 
 
 def load_checkpoint(path: str | Path) -> tuple[CatFree3D, dict[str, Any]]:

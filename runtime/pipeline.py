@@ -18,10 +18,12 @@ from typing import Sequence
 
 import numpy as np
 
+from catfree3d.models_spec import Spec
+from catfree3d.runtime import box_params
 from catfree3d.runtime.bundle import Bundle
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.errors import InputError
-from catfree3d.runtime.geometry import box_corners, decode_box
+from catfree3d.runtime.geometry import box_corners
 from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
 from catfree3d.runtime.prompts import make_prompt
 
@@ -36,10 +38,17 @@ class ImageFeatures:
 
 @dataclass(frozen=True)
 class Conditions:
-    """Per-object conditioning: ``cond`` (N, D) from the prompt encoder and the ``prompt`` vectors (N, 9)."""
+    """Per-object conditioning: ``cond`` (N, D) from the prompt encoder, the ``prompt`` vectors (N, F), and the
+    prompts the box decoding needs: ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m of the original image,
+    ``surface`` (N,) bool (depth of the visible surface, not the centre), ``K`` (3, 3), ``image_size`` (W, H)."""
 
     cond: np.ndarray
     prompt: np.ndarray
+    boxes: np.ndarray
+    depths: np.ndarray
+    surface: np.ndarray
+    K: np.ndarray
+    image_size: tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -53,8 +62,10 @@ class Samples:
 @dataclass(frozen=True)
 class Prediction:
     """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
-    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, 11). ``proposals`` (when asked for) holds
-    params (N, P, 11), mu (N, P), confidence (N, P) and corners (N, P, 8, 3) of every proposal."""
+    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, F). ``proposals`` (when asked for) holds
+    params (N, P, F), mu (N, P), confidence (N, P) and corners (N, P, 8, 3) of every proposal.
+    ``out_of_range`` (N,) lists, per object, why the input or result lies outside what the bundle was trained on
+    (empty: inside; see :func:`range_flags`)."""
 
     center: np.ndarray
     dims: np.ndarray
@@ -64,6 +75,7 @@ class Prediction:
     mu: np.ndarray
     params: np.ndarray
     proposals: dict[str, np.ndarray] | None = None
+    out_of_range: tuple[tuple[str, ...], ...] = ()
 
 
 class Pipeline:
@@ -92,15 +104,26 @@ class Pipeline:
         return ImageFeatures(dict(zip(self.spec.graphs["backbone"].output_names, outputs)), transform)
 
     def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray,
-                       K: np.ndarray) -> Conditions:
-        """cond (N, D) for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3)."""
+                       K: np.ndarray, surface: np.ndarray | None = None) -> Conditions:
+        """cond (N, D) for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3).
+
+        ``surface`` (N,) bool: which depths are of the visible surface (None: all are centre depths). A bundle
+        of spec format 1 has no surface prompt and refuses surface depths.
+        """
         boxes, depths, K = check_objects(boxes, depths, K)
-        prompt = make_prompt(boxes, depths, K, features.transform.original_size)
+        surface = np.zeros(len(boxes), dtype=bool) if surface is None else np.asarray(surface, dtype=bool)
+        if surface.shape != (len(boxes),):
+            raise InputError(f"surface flags must have shape ({len(boxes)},), got {surface.shape}")
+        if surface.any() and "surface" not in self.spec.prompt_fields:
+            raise InputError("this bundle (spec format 1) takes centre depths only; surface depths need a "
+                             "format-2 bundle")
+        size = features.transform.original_size
+        prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface)
         feeds = dict(features.feats)
         feeds["boxes"] = features.transform.boxes_to_input(boxes).astype(np.float32)
         feeds["prompt"] = prompt
         (cond,) = self._run("prompt_encoder", feeds)
-        return Conditions(cond, prompt)
+        return Conditions(cond, prompt, boxes, depths, surface, K, size)
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
                seed: int | np.random.Generator = 0, eta: float | None = None) -> Samples:
@@ -139,33 +162,33 @@ class Pipeline:
         x0, mu = self._run("denoise_step", feeds)
         return x0, mu
 
-    def decode(self, samples: Samples, depths: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
-               return_proposals: bool = False) -> Prediction:
-        """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame).
-
-        ``depths`` (N,) m, ``K`` (3, 3) and ``image_size`` (W, H) px of the original image.
-        """
-        bp = self.spec.box_params
-        depths = np.asarray(depths, dtype=np.float64)
+    def decode(self, samples: Samples, conditions: Conditions, return_proposals: bool = False) -> Prediction:
+        """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame) with the
+        prompts recorded in ``conditions``; flag results outside the bundle's training ranges."""
+        bp, c = self.spec.box_params, conditions
         n = samples.params.shape[0]
         best = np.argmin(samples.mu, axis=1)
         params = samples.params[np.arange(n), best]
         mu = samples.mu[np.arange(n), best]
-        center, dims, R = decode_box(params, depths, K, image_size, bp.max_dims, bp.scale, bp.min_dim)
+        frame = (c.boxes, c.depths, c.surface, c.K, np.asarray(c.image_size, dtype=np.float64))
+        center, dims, R = box_params.decode(bp, params, *frame)
         proposals = None
         if return_proposals:
-            pc, pd, pR = decode_box(samples.params, depths[:, None], K, image_size, bp.max_dims, bp.scale, bp.min_dim)
+            pc, pd, pR = box_params.decode(bp, samples.params, *frame)
             proposals = {"params": samples.params, "mu": samples.mu, "confidence": np.exp(-samples.mu),
                          "corners": box_corners(pc, pd, pR)}
-        return Prediction(center, dims, R, box_corners(center, dims, R), np.exp(-mu), mu, params, proposals)
+        flags = range_flags(self.spec, c, dims)
+        return Prediction(center, dims, R, box_corners(center, dims, R), np.exp(-mu), mu, params, proposals, flags)
 
     def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,
-                eta: float | None = None, return_proposals: bool = False) -> Prediction:
+                eta: float | None = None, return_proposals: bool = False,
+                surface: np.ndarray | None = None) -> Prediction:
         """3D boxes (camera frame, m) of the objects in boxes (N, 4) xyxy px of the image (H, W, 3) uint8 RGB.
 
-        ``depths`` (N,) m are the objects' centre depths, ``K`` (3, 3) the image's intrinsics. ``samples``,
-        ``steps``, ``eta`` default to the spec's sampling section (10, 1, as trained).
+        ``depths`` (N,) m are the objects' depths: of the box centre, or of the visible surface where ``surface``
+        (N,) bool says so; ``K`` (3, 3) the image's intrinsics. ``samples``, ``steps``, ``eta`` default to the
+        spec's sampling section (10, 1, as trained).
         """
         image_rgb = check_image(image_rgb)
         boxes, depths, K = check_objects(boxes, depths, K)
@@ -173,11 +196,13 @@ class Pipeline:
         if boxes.shape[0] == 0:
             p = _positive_int("samples", self.spec.sampling.samples if samples is None else samples)
             empty = Samples(np.zeros((0, p, len(self.spec.box_params.names))), np.zeros((0, p)))
-            return self.decode(empty, depths, K, size, return_proposals)
+            nothing = Conditions(np.zeros((0, 1), np.float32), np.zeros((0, len(self.spec.prompt_fields)), np.float32),
+                                 boxes, depths, np.zeros(0, dtype=bool), K, size)
+            return self.decode(empty, nothing, return_proposals)
         features = self.encode_image(image_rgb)
-        conditions = self.encode_prompts(features, boxes, depths, K)
+        conditions = self.encode_prompts(features, boxes, depths, K, surface)
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta)
-        return self.decode(drawn, depths, K, size, return_proposals)
+        return self.decode(drawn, conditions, return_proposals)
 
 
 def check_objects(boxes: np.ndarray, depths: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -202,6 +227,24 @@ def check_objects(boxes: np.ndarray, depths: np.ndarray, K: np.ndarray) -> tuple
     if bad.size:
         raise InputError(f"depths[{bad[0]}] = {depths[bad[0]]}: need a finite depth > 0 m")
     return boxes, depths, K
+
+
+def range_flags(spec: Spec, conditions: Conditions, dims: np.ndarray) -> tuple[tuple[str, ...], ...]:
+    """Per object, the reasons its input or result lies outside the bundle's ``training_ranges`` (spec): "depth"
+    (prompt depth, m), "box_size" (the shorter 2D box side in the backbone input, px), "dimensions" (a predicted
+    dimension, m). Empty tuples for a bundle without recorded ranges."""
+    ranges = spec.training_ranges
+    n = len(conditions.depths)
+    if ranges is None:
+        return ((),) * n
+    tf = LetterboxTransform.for_spec(*conditions.image_size, spec.image)
+    sides = np.minimum(conditions.boxes[:, 2] - conditions.boxes[:, 0],
+                       conditions.boxes[:, 3] - conditions.boxes[:, 1]) * float(tf.scale.min())
+    tests = (("depth", conditions.depths, ranges.depth_m), ("box_size", sides, ranges.box_px),
+             ("dimensions", dims, ranges.dims_m))
+    outside = [(name, np.any((np.reshape(v, (n, -1)) < lo) | (np.reshape(v, (n, -1)) > hi), axis=1))
+               for name, v, (lo, hi) in tests]
+    return tuple(tuple(name for name, bad in outside if bad[i]) for i in range(n))
 
 
 def _positive_int(name: str, value: int) -> int:

@@ -24,7 +24,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.errors import InputError
-from catfree3d.inputs import check_boxes, check_depths, check_K, default_intrinsics, load_image
+from catfree3d.inputs import (
+    check_boxes, check_depths, check_K, default_intrinsics, depths_from_map, load_image, map_in_metres,
+)
 from catfree3d.runtime.geometry import box_to_2d
 
 if TYPE_CHECKING:
@@ -65,6 +67,10 @@ def _box_from_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return corners.mean(axis=-2), lengths[..., ::-1], R
 
 
+#: What the caller's depth measures: the box centre's camera z, or the visible surface (a depth map, a LiDAR return).
+DEPTH_KINDS = ("center", "surface")
+
+
 def _box_fields(box: "Proposal | Box3D") -> dict[str, Any]:
     """The JSON-ready geometry and confidence fields shared by :class:`Proposal` and :class:`Box3D`."""
     return {
@@ -98,8 +104,8 @@ class Box3D:
     """The 3D box of one object, with Omni3D field names (arrays are read-only; compare with ``to_dict()``)."""
 
     bbox2D: np.ndarray  #: (4,) the input 2D box, xyxy pixels
-    depth: float  #: the input depth: camera z of the box centre, metres
-    center_cam: np.ndarray  #: (3,) box centre in the camera frame, metres (center_cam[2] == depth)
+    depth: float  #: the input depth, metres: the box centre's camera z, or the visible surface's (``depth_kind``)
+    center_cam: np.ndarray  #: (3,) box centre in the camera frame, metres (center_cam[2] == depth for "center")
     dimensions: np.ndarray  #: (3,) [w, h, l] metres
     R_cam: np.ndarray  #: (3, 3) object -> camera rotation, columns = the object's axes
     bbox3D_cam: np.ndarray  #: (8, 3) corners in the camera frame, metres, Omni3D vertex order
@@ -107,6 +113,10 @@ class Box3D:
     confidence: float  #: exp(-mu) > 0 of the chosen proposal; higher = more certain (ranks objects)
     label: Any = None  #: passed through from the input untouched
     proposals: tuple[Proposal, ...] | None = None  #: every sampled hypothesis when asked for
+    depth_kind: str = "center"  #: what ``depth`` measures: "center" or "surface"
+    #: why the input or result lies outside what the model was trained on ("depth", "box_size", "dimensions");
+    #: empty when inside. Such a result is an extrapolation: its confidence does not vouch for it.
+    out_of_range: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values (floats rounded to ROUND_DIGITS places; ``proposals`` only when present)."""
@@ -114,7 +124,10 @@ class Box3D:
             "label": self.label,
             "bbox2D": json_ready(self.bbox2D),
             "depth": json_ready(self.depth),
+            "depth_kind": self.depth_kind,
             **_box_fields(self),
+            "out_of_range": bool(self.out_of_range),
+            "out_of_range_reason": ", ".join(self.out_of_range) or None,
         }
         if self.proposals is not None:
             out["proposals"] = [p.to_dict() for p in self.proposals]
@@ -157,38 +170,56 @@ class Detector3D:
         self,
         image: str | os.PathLike[str] | np.ndarray,
         boxes: Sequence[Sequence[float]] | np.ndarray,
-        depth: float | Sequence[float] | np.ndarray,
+        depth: float | Sequence[float] | np.ndarray | None = None,
         K: Sequence[Sequence[float]] | np.ndarray | None = None,
         *,
+        depth_map: str | os.PathLike[str] | np.ndarray | None = None,
+        depth_scale: float | None = None,
+        depth_kind: str | None = None,
         labels: Sequence[Any] | None = None,
-        samples: int = 10,
-        steps: int = 1,
+        samples: int | None = None,
+        steps: int | None = None,
         seed: int = 0,
         return_proposals: bool = False,
     ) -> list[Box3D]:
         """One Box3D per input box, in input order.
 
         image: a path or an (H, W, 3) uint8 RGB array. boxes: (N, 4) xyxy pixels. depth: metres, a scalar for all
-        boxes or (N,). K: (3, 3) pinhole matrix; None assumes :func:`catfree3d.inputs.default_intrinsics`
-        (60 deg horizontal field of view, principal point at the centre). labels: N values passed through to
-        ``Box3D.label``. samples: proposals per object; steps: DDIM steps; seed: noise seed (same seed, same
-        result); return_proposals: keep every proposal in ``Box3D.proposals``.
+        boxes or (N,); or instead ``depth_map``: an (H, W) array of metres or a depth file (16-bit PNG, .npy),
+        read per box by the ``--depth-map`` rule (median of the valid depths in the box's central 50% x 50%;
+        0 and non-finite values are missing), times ``depth_scale`` (default: PNG millimetres, arrays and .npy
+        metres). depth_kind: "center" (the box centre's camera z; the default for ``depth``) or "surface" (the
+        visible surface, as a depth sensor sees it; implied by ``depth_map``): the model then places the centre
+        behind it. K: (3, 3) pinhole matrix; None assumes :func:`catfree3d.inputs.default_intrinsics` (60 deg
+        horizontal field of view, principal point at the centre). labels: N values passed through to
+        ``Box3D.label``. samples: proposals per object; steps: DDIM steps (None: the bundle's defaults); seed:
+        noise seed (same seed, same result); return_proposals: keep every proposal in ``Box3D.proposals``.
         """
         rgb = load_image(image)
         height, width = rgb.shape[:2]
         xyxy = check_boxes(boxes, (width, height))
-        z = check_depths(depth, len(xyxy))
+        if (depth is None) == (depth_map is None):
+            raise InputError("give exactly one of depth (metres per box) and depth_map")
+        kind = ("surface" if depth_map is not None else "center") if depth_kind is None else depth_kind
+        if kind not in DEPTH_KINDS:
+            raise InputError(f"depth_kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
+        if depth_map is not None:
+            z = depths_from_map(map_in_metres(depth_map, (width, height), depth_scale), xyxy)
+        else:
+            z = check_depths(depth, len(xyxy))
         K = default_intrinsics((width, height)) if K is None else check_K(K)
         labels = (None,) * len(xyxy) if labels is None else tuple(labels)
         if len(labels) != len(xyxy):
             raise InputError(f"labels: expected one label per box ({len(xyxy)}), got {len(labels)}")
-        samples = _int_at_least(samples, "samples", 1)
-        steps = _int_at_least(steps, "steps", 1)
+        sampling = self.bundle.spec.sampling
+        samples = _int_at_least(sampling.samples if samples is None else samples, "samples", 1)
+        steps = _int_at_least(sampling.steps if steps is None else steps, "steps", 1)
         seed = _int_at_least(seed, "seed", 0)
         if len(xyxy) == 0:
             return []
         pred = self._pipeline.predict(
-            rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed, return_proposals=return_proposals
+            rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed, return_proposals=return_proposals,
+            surface=np.full(len(xyxy), kind == "surface"),
         )
         size = np.array([width, height], dtype=np.float64)
         proj = box_to_2d(pred.corners, K, size)[0]
@@ -224,6 +255,8 @@ class Detector3D:
                 confidence=float(pred.confidence[i]),
                 label=labels[i],
                 proposals=proposals[i],
+                depth_kind=kind,
+                out_of_range=pred.out_of_range[i],
             )
             for i in range(len(xyxy))
         ]

@@ -413,6 +413,13 @@ class BoxSource:
 # -------------------------------------------------------------------------------------------------- depth maps
 
 
+def _check_depth_scale(scale: object) -> None:
+    """InputError unless ``scale`` is None or a finite number > 0 (metres per depth-map unit)."""
+    if scale is not None and not (isinstance(scale, (int, float)) and not isinstance(scale, bool)
+                                  and math.isfinite(scale) and scale > 0):
+        raise InputError(f"depth scale must be a finite number > 0 (metres per unit), got {scale!r}")
+
+
 def load_depth_map(path: PathLike, image_size: tuple[int, int], scale: float | None = None) -> np.ndarray:
     """A metric depth map (H, W) float64 in metres, NaN where there is no depth.
 
@@ -420,9 +427,7 @@ def load_depth_map(path: PathLike, image_size: tuple[int, int], scale: float | N
     ``.npy``: (H, W) numbers times ``scale`` (default 1: metres; non-finite or <= 0 = no depth). It must have the
     image's size ``image_size`` = (W, H).
     """
-    if scale is not None and not (isinstance(scale, (int, float)) and not isinstance(scale, bool)
-                                  and math.isfinite(scale) and scale > 0):
-        raise InputError(f"depth scale must be a finite number > 0 (metres per unit), got {scale!r}")
+    _check_depth_scale(scale)
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such depth map file")
@@ -456,6 +461,26 @@ def load_depth_map(path: PathLike, image_size: tuple[int, int], scale: float | N
     width, height = image_size
     if depth.shape != (height, width):
         raise InputError(f"{p}: depth map is {depth.shape[1]}x{depth.shape[0]}, the image is {width}x{height}")
+    depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+    return depth
+
+
+def map_in_metres(depth_map: PathLike | np.ndarray, image_size: tuple[int, int],
+                  scale: float | None = None) -> np.ndarray:
+    """A depth map given as a file (:func:`load_depth_map`) or an (H, W) numeric array times ``scale`` (default 1:
+    metres) as (H, W) float64 metres with NaN where there is no depth (0 or non-finite)."""
+    if not isinstance(depth_map, np.ndarray):
+        return load_depth_map(depth_map, image_size, scale)
+    width, height = image_size
+    if depth_map.ndim == 3 and depth_map.shape[2] == 1:
+        depth_map = depth_map[:, :, 0]
+    if depth_map.ndim != 2 or not (np.issubdtype(depth_map.dtype, np.floating)
+                                   or np.issubdtype(depth_map.dtype, np.integer)):
+        raise InputError(f"depth_map: expected an (H, W) numeric array, got {depth_map.dtype} {depth_map.shape}")
+    if depth_map.shape != (height, width):
+        raise InputError(f"depth_map: is {depth_map.shape[1]}x{depth_map.shape[0]}, the image is {width}x{height}")
+    _check_depth_scale(scale)
+    depth = depth_map.astype(np.float64) * (1.0 if scale is None else float(scale))
     depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
     return depth
 

@@ -1,5 +1,7 @@
 """The torch model, its geometry twins and the sampler agree with the numpy runtime (export: test_export_parity.py)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -7,11 +9,14 @@ from scipy.spatial.transform import Rotation
 
 from catfree3d.export.diffusion import make_alphas_cumprod, sample
 from catfree3d.export.model import CatFree3D, ModelConfig
-from catfree3d.export.torch_geometry import chamfer_l1, decode_corners, make_prompt as make_prompt_torch
-from catfree3d.export.train import flip_labels
+from catfree3d.export.batches import flip_labels
+from catfree3d.export.config import spec
+from catfree3d.export.torch_geometry import chamfer_l1, decode_corners
 from catfree3d.metrics import chamfer_l1 as chamfer_np
+from catfree3d.models_spec import load_spec
+from catfree3d.runtime import box_params
 from catfree3d.runtime.ddim import ddim_step
-from catfree3d.runtime.geometry import box_corners, decode_box, encode_box, project_points
+from catfree3d.runtime.geometry import box_corners, project_points
 from catfree3d.runtime.prompts import make_prompt
 
 K = np.array([[420.0, 0.0, 300.0], [0.0, 410.0, 190.0], [0.0, 0.0, 1.0]])
@@ -32,28 +37,75 @@ def tiny_model() -> CatFree3D:
     return CatFree3D(ModelConfig(d_model=32, stages=2, roi_channels=8, attn_dim=16)).eval()
 
 
-def test_prompt_torch_twin_equals_numpy() -> None:
-    rng = np.random.default_rng(0)
-    xy = rng.uniform(0, 500, (6, 2))
-    boxes = np.concatenate([xy, xy + rng.uniform(5, 120, (6, 2))], axis=1)
-    z = rng.uniform(0.5, 9, 6)
-    ref = make_prompt(boxes, z, K, SIZE)
-    got = make_prompt_torch(torch.from_numpy(boxes), torch.from_numpy(z), torch.from_numpy(K).expand(6, 3, 3),
-                            torch.tensor(SIZE, dtype=torch.float64).expand(6, 2))
-    np.testing.assert_allclose(got.numpy(), ref, rtol=1e-6, atol=1e-6)
+def _prompts(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 500, (n, 2))
+    return np.concatenate([xy, xy + rng.uniform(5, 120, (n, 2))], axis=1), rng.uniform(0.5, 9, n)
+
+
+def test_format1_prompt_fields_keep_their_formulas() -> None:
+    boxes, z = _prompts(6, 0)
+    ref = make_prompt(["u2d", "v2d", "w2d", "h2d", "w3d", "h3d", "z", "ray_x", "ray_y"], boxes, z, K, SIZE)
     assert ref.shape == (6, 9) and ref.dtype == np.float32
     np.testing.assert_allclose(ref[:, 4], (boxes[:, 2] - boxes[:, 0]) * z / K[0, 0], rtol=1e-6)  # w3d
+    np.testing.assert_allclose(ref[:, 7], ((boxes[:, 0] + boxes[:, 2]) / 2 - K[0, 2]) / K[0, 0], rtol=1e-6)
+
+
+def test_format2_prompt_holds_no_metres_and_marks_surface_depths() -> None:
+    boxes, z = _prompts(6, 1)
+    fields = spec().prompt_fields
+    surface = np.array([True, False] * 3)
+    near, far = (make_prompt(fields, boxes, z * k, K, SIZE, surface) for k in (1.0, 37.0))
+    np.testing.assert_array_equal(near, far)  # scaling the scene changes nothing the network sees
+    np.testing.assert_array_equal(near[:, fields.index("surface")], surface)
+    with pytest.raises(ValueError, match="unknown prompt field"):
+        make_prompt(["u2d", "zz"], boxes, z, K, SIZE)
+
+
+@pytest.mark.parametrize("template", ["relative", "absolute"])
+def test_box_parameters_round_trip(template: str) -> None:
+    bp = spec().box_params if template == "relative" else load_spec(
+        Path(__file__).parent / "data" / "spec_format1.json").box_params
+    center, dims, R = _boxes(6, 5)
+    boxes = np.tile([100.0, 80.0, 180.0, 200.0], (6, 1))
+    surface = np.array([True, False] * 3)
+    z = center[:, 2] - np.where(surface, 0.3, 0.0)  # surface prompts lie in front of the centre
+    x0 = box_params.encode(bp, center, dims, R, boxes, z, surface, K, np.array(SIZE, float))
+    assert x0.shape == (6, len(bp.names))
+    c, d, r = box_params.decode(bp, x0, boxes, z if template == "relative" else center[:, 2], surface, K,
+                                np.array(SIZE, float))
+    np.testing.assert_allclose(c, center, atol=1e-9)
+    np.testing.assert_allclose(d, dims, atol=1e-9)
+    np.testing.assert_allclose(r, R, atol=1e-9)
+
+
+def test_relative_decoding_is_scale_equivariant_and_never_shifts_a_centre_depth() -> None:
+    bp = spec().box_params
+    rng = np.random.default_rng(3)
+    boxes = np.tile([100.0, 80.0, 180.0, 200.0], (4, 1))
+    x0 = rng.normal(0, 0.5, (4, 12))
+    surface = np.array([True, True, False, False])
+    z = np.array([2.0, 5.0, 2.0, 5.0])
+    c1, d1, _ = box_params.decode(bp, x0, boxes, z, surface, K, np.array(SIZE, float))
+    c5, d5, _ = box_params.decode(bp, x0, boxes, 5 * z, surface, K, np.array(SIZE, float))
+    np.testing.assert_allclose(c5, 5 * c1, rtol=1e-12)
+    np.testing.assert_allclose(d5, 5 * d1, rtol=1e-12)
+    np.testing.assert_allclose(c1[~surface, 2], z[~surface])
 
 
 def test_decoded_corners_equal_runtime_geometry() -> None:
+    bp = spec().box_params
     center, dims, R = _boxes(5, 1)
-    x0 = encode_box(center, dims, R, K, np.array(SIZE, float), 4.0, 2.0)
-    x0 = x0[:, None, :] + np.random.default_rng(2).normal(0, 0.3, (5, 3, 11))  # 3 perturbed proposals each
-    ref_c, ref_d, ref_R = decode_box(x0, center[:, 2:3], K, np.array(SIZE, float), 4.0, 2.0)
-    ref = box_corners(ref_c, ref_d, ref_R)
-    got = decode_corners(torch.from_numpy(x0), torch.from_numpy(center[:, 2]), torch.from_numpy(K).expand(5, 3, 3),
-                         torch.tensor(SIZE, dtype=torch.float64).expand(5, 2), torch.tensor(4.0, dtype=torch.float64),
-                         2.0, 1e-3)
+    boxes = np.tile([100.0, 80.0, 180.0, 200.0], (5, 1))
+    surface = np.array([True, False, True, False, True])
+    z = center[:, 2] - 0.2 * surface
+    x0 = box_params.encode(bp, center, dims, R, boxes, z, surface, K, np.array(SIZE, float))
+    x0 = x0[:, None, :] + np.random.default_rng(2).normal(0, 0.3, (5, 3, 12))  # 3 perturbed proposals each
+    ref = box_corners(*box_params.decode(bp, x0, boxes, z, surface, K, np.array(SIZE, float)))
+    got = decode_corners(torch.from_numpy(x0), torch.from_numpy(boxes), torch.from_numpy(z),
+                         torch.from_numpy(surface.astype(np.float64)), torch.from_numpy(K).expand(5, 3, 3),
+                         torch.tensor(SIZE, dtype=torch.float64).expand(5, 2), bp.log_dims_range, bp.scale,
+                         bp.min_dim)
     np.testing.assert_allclose(got.numpy(), ref, atol=1e-9)
 
 
@@ -92,7 +144,7 @@ def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
         cond = tiny_model.prompt_encoder(*feats, boxes, prompt)
         alone = tiny_model.prompt_encoder(*feats, boxes[1:2], prompt[1:2])
         torch.testing.assert_close(alone[0], cond[1], atol=1e-5, rtol=1e-5)
-        x = torch.randn(3, 5, 11, generator=g)
+        x = torch.randn(3, 5, 12, generator=g)
         t = torch.tensor([999.0, 500.0, 3.0])
         x0, mu = tiny_model.denoiser(x, t, cond, prompt)
         x2 = x.clone()
@@ -124,7 +176,7 @@ def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
 def test_torch_sampler_matches_runtime_ddim(tiny_model: CatFree3D) -> None:
     n, p, steps, eta = 2, 4, 3, 0.5
     rng = np.random.default_rng(0)
-    x_T, noise = rng.standard_normal((n, p, 11)), [rng.standard_normal((n, p, 11)) for _ in range(steps)]
+    x_T, noise = rng.standard_normal((n, p, 12)), [rng.standard_normal((n, p, 12)) for _ in range(steps)]
     cond, prompt = torch.randn(n, 32), torch.rand(n, 9) + 0.2
     out = sample(tiny_model, cond, prompt, torch.from_numpy(x_T).float(), steps=steps, eta=eta,
                  step_noise=[torch.from_numpy(a).float() for a in noise])

@@ -37,12 +37,24 @@ def test_letterbox_shape_and_padding(size):
     image = np.full((H, W, 3), 200, dtype=np.uint8)
     padded, tf = letterbox(image, SPEC.image)
     assert padded.shape[0] % 32 == 0 and padded.shape[1] % 32 == 0
-    assert max(tf.resized_size) == SPEC.image.input_long_side
+    im = SPEC.image
     w, h = tf.resized_size
+    # the pixel budget: about input_pixels pixels (rounding of each side), the long side capped
+    assert max(w, h) == im.input_long_side or abs(w * h / im.input_pixels - 1) < 2.5 * (w + h) / (w * h)
+    assert max(w, h) <= im.input_long_side and abs(w / h - W / H) <= (W / H) / min(w, h)
     assert np.all(padded[:h, :w] == 200) and np.all(padded[h:] == 0) and np.all(padded[:, w:] == 0)
     tensor, _ = preprocess(image, SPEC.image)
     assert tensor.shape == (1, 3) + padded.shape[:2] and tensor.dtype == np.float32
     assert np.isclose(tensor[0, 0, 0, 0], (200 - 127) / 128)
+
+
+def test_pixel_budget_keeps_the_cost_of_a_square_image_and_gives_wide_frames_more_rows():
+    square = LetterboxTransform.for_spec(512, 512, SPEC.image)
+    kitti = LetterboxTransform.for_spec(1242, 375, SPEC.image)
+    long_side = LetterboxTransform.fit(1242, 375, 384, 32)
+    assert square.input_size == (384, 384)
+    assert kitti.resized_size[1] > 1.8 * long_side.resized_size[1]
+    assert kitti.input_size[0] * kitti.input_size[1] <= 1.1 * 384 * 384
 
 
 def test_letterbox_round_trip_of_points_boxes_and_K():
@@ -252,7 +264,7 @@ def test_predict_shapes_selection_and_confidence(pipe):
     image, boxes, depths, K = _scene(5)
     pred = pipe.predict(image, boxes, depths, K, samples=7, return_proposals=True)
     assert pred.center.shape == (5, 3) and pred.dims.shape == (5, 3) and pred.R.shape == (5, 3, 3)
-    assert pred.corners.shape == (5, 8, 3) and pred.params.shape == (5, 11)
+    assert pred.corners.shape == (5, 8, 3) and pred.params.shape == (5, len(pipe.spec.box_params.names))
     assert np.allclose(pred.confidence, np.exp(-pred.mu))
     best = np.argmin(pred.proposals["mu"], axis=1)
     assert np.allclose(pred.corners, pred.proposals["corners"][np.arange(5), best])

@@ -22,7 +22,8 @@ def test_template_loads_with_the_documented_contract():
     assert tuple(spec.graphs) == GRAPH_NAMES
     assert spec.graphs["denoise_step"].output_names == ("x0", "mu")
     assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
-    assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 11
+    assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 12
+    assert spec.format_version == 2 and spec.box_params.encoding == "relative" and spec.training_ranges is None
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
     assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None}
 
@@ -46,7 +47,7 @@ def test_shapes_resolve_symbols_and_strides():
     sizes = spec.sizes(H=96, W=160, N=2, P=37)
     assert spec.graphs["backbone"].outputs[0].resolve(sizes) == (1, 40, 12, 20)
     assert spec.graphs["prompt_encoder"].outputs[0].resolve(sizes) == (2, 64)
-    assert spec.graphs["denoise_step"].inputs[0].resolve(sizes) == (2, 37, 11)
+    assert spec.graphs["denoise_step"].inputs[0].resolve(sizes) == (2, 37, 12)
     with pytest.raises(ValueError, match="not a multiple of 8"):
         TensorSpec("feat8", "float32", (1, 40, "H/8")).resolve({"H": 100})
 
@@ -63,10 +64,15 @@ def _set(data: dict, path: str, value) -> dict:
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        ("format_version", 2, r"format_version: this catfree3d reads format 1"),
+        ("format_version", 3, r"format_version: this catfree3d reads formats \(1, 2\), the file has 3"),
+        ("box_params.encoding", "polar", r"box_params.encoding: expected one of absolute, relative"),
+        ("box_params.names", list("abcdefghijk"), r"box_params.names: the relative encoding has 12 names, got 11"),
+        ("box_params.log_dims_range", 0, r"box_params.log_dims_range: must be > 0"),
+        ("image.input_pixels", 10, r"image.input_pixels: must be >= 1024"),
+        ("training_ranges", {"depth_m": [1, 0.5], "box_px": [1, 2], "dims_m": [1, 2]},
+         r"training_ranges.depth_m: expected low < high"),
         ("image.stride", 0, r"image.stride: must be >= 1"),
         ("image.normalize_std", 0.0, r"image.normalize_std: must be > 0"),
-        ("box_params.max_dims", [1.0, 2.0], r"box_params.max_dims: expected a number or 3 numbers"),
         ("box_params.scale", "2", r"box_params.scale: expected a finite number"),
         ("diffusion.alphas_cumprod", [0.5, 0.4], r"diffusion.alphas_cumprod: expected a list of T=1000 numbers"),
         ("diffusion.prediction", "eps", r"diffusion.prediction: expected one of x0"),
@@ -79,6 +85,18 @@ def _set(data: dict, path: str, value) -> dict:
 def test_invalid_fields_are_named(path, value, message):
     with pytest.raises(SpecError, match=r"^spec.json: " + message):
         parse_spec(_set(_trained(), path, value), trained=True)
+
+
+def test_format1_bundle_spec_still_loads():
+    from pathlib import Path
+
+    old = json.loads((Path(__file__).parent / "data" / "spec_format1.json").read_text())  # the first release
+    old["format_version"] = 1
+    spec = parse_spec(old, trained=True)
+    assert spec.box_params.encoding == "absolute" and spec.image.input_pixels is None
+    old["box_params"]["max_dims"] = [1.0, 2.0]
+    with pytest.raises(SpecError, match=r"box_params.max_dims: expected a number or 3 numbers"):
+        parse_spec(old, trained=True)
 
 
 def test_schedule_table_must_not_increase():
