@@ -120,7 +120,9 @@ class Object3D:
 @dataclass
 class ImageRecord:
     """One image: absolute ``file_path``, size in pixels, intrinsics ``K`` (3, 3) float64, its objects, and the
-    metric depth map (16-bit PNG, millimetres) where the file names one (``depth_path``; synthetic sets)."""
+    metric depth map where the file names one (``depth_path``; synthetic sets): a 16-bit PNG whose values times
+    ``depth_scale`` are camera z in metres (0 = unknown). ``depth_scale`` is the image record's field, 0.001
+    (millimetres) where it has none."""
 
     id: int
     file_path: Path
@@ -129,6 +131,7 @@ class ImageRecord:
     K: np.ndarray
     objects: list[Object3D] = field(default_factory=list)
     depth_path: Path | None = None
+    depth_scale: float = 0.001
 
 
 @dataclass
@@ -254,7 +257,11 @@ def _read_image(path: Path, rec: object, root: Path, check_images: bool) -> Imag
     depth_path = None
     if rec.get("depth_path") is not None:
         depth_path = _resolve(where, "depth_path", rec["depth_path"], root, check_images)
-    return ImageRecord(id=iid, file_path=file_path, width=width, height=height, K=K, depth_path=depth_path)
+    scale = rec.get("depth_scale", 0.001)
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < scale < math.inf:
+        raise InputError(f"{where}: field 'depth_scale' must be a positive number (metres per unit), got {scale!r}")
+    return ImageRecord(id=iid, file_path=file_path, width=width, height=height, K=K, depth_path=depth_path,
+                       depth_scale=float(scale))
 
 
 def _resolve(where: str, key: str, value: object, root: Path, check: bool) -> Path:

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
-
-from catfree3d.synth.shapes import CHECKER, GRAIN, STRIPES, TILES
+from catfree3d.synth.shapes import CHECKER, GRAIN, STRIPES, TILES, WINDOWS
 
 _MODE_DEPTH, _MODE_COVER = 0, 1
 
@@ -140,6 +139,9 @@ def _pattern(kind, u, v, s):
     if kind == TILES:
         fu, fv = u / s - np.floor(u / s), v / s - np.floor(v / s)
         return 1.0 if fu < 0.04 or fv < 0.04 else 0.0
+    if kind == WINDOWS:  # a grid of window panes (u across, v up the facade)
+        fu, fv = u / s - np.floor(u / s), v / s - np.floor(v / s)
+        return 1.0 if 0.22 < fu < 0.78 and 0.3 < fv < 0.78 else 0.0
     return 0.0
 
 

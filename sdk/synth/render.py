@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from catfree3d.runtime.geometry import box_corners, box_to_2d
 from catfree3d.synth import raster
+from catfree3d.synth.look import develop
 from catfree3d.synth.scene import Scene
 
 #: Near clipping plane (m) of the rasteriser and of the projected boxes.
@@ -22,9 +22,9 @@ NEAR = 0.05
 #: Objects with fewer visible pixels, or a visible box side shorter than MIN_SIDE pixels, are dropped.
 MIN_PIXELS = 30
 MIN_SIDE = 4.0
-#: Pattern period (m) and contrast, indexed by pattern id: PLAIN, CHECKER, STRIPES, GRAIN, TILES.
-_PERIOD = np.array([1.0, 0.5, 0.12, 0.08, 0.45])
-_CONTRAST = np.array([0.0, 0.25, 0.12, 0.18, 0.35])
+#: Pattern period (m) and contrast, indexed by pattern id: PLAIN, CHECKER, STRIPES, GRAIN, TILES, WINDOWS.
+_PERIOD = np.array([1.0, 0.5, 0.12, 0.08, 0.45, 3.0])
+_CONTRAST = np.array([0.0, 0.25, 0.12, 0.18, 0.35, 0.6])
 
 
 @dataclass
@@ -76,8 +76,22 @@ def _front_facing(tris_cam: np.ndarray) -> np.ndarray:
     return np.sum(n * tris_cam[:, 0], axis=1) < 0
 
 
+def _sky(scene: Scene, image: np.ndarray, empty: np.ndarray) -> None:
+    """Paint the sky gradient (horizon colour to zenith colour by the elevation of each pixel's ray) into the
+    ``empty`` (H, W) pixels of ``image`` (H, W, 3) uint8, in place."""
+    cam = scene.camera
+    ys, xs = np.nonzero(empty)
+    rays = np.linalg.inv(cam.K) @ np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64)
+    d = cam.R_cw.T @ rays  # world directions (Y down)
+    elev = np.clip(-d[1] / np.linalg.norm(d, axis=0), 0.0, 1.0) ** 0.6
+    hor, zen = scene.sky
+    rgb = hor[None] * (1.0 - elev[:, None]) + zen[None] * elev[:, None]
+    image[ys, xs] = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
 def render_scene(scene: Scene) -> Rendered:
-    """Rasterise the scene and compute every kept object's ground truth."""
+    """Rasterise the scene and compute every kept object's ground truth (with the scene's sky and photo look,
+    where it has them)."""
     cam = scene.camera
     W, H = cam.width, cam.height
     world = [o.mesh.transformed(o.R_wo, o.t_wo) for o in scene.objects]
@@ -96,6 +110,10 @@ def render_scene(scene: Scene) -> Rendered:
     tri_id = np.where(tri_id >= 0, keep[np.maximum(tri_id, 0)], -1).astype(np.int32)
     image = raster.shade(tri_id, bary, uv, col, pat, _PERIOD[pat], _CONTRAST[pat], _lighting(tris_w, scene),
                          np.zeros(3, dtype=np.uint8))
+    if scene.sky is not None and np.any(tri_id < 0):
+        _sky(scene, image, tri_id < 0)
+    if scene.look is not None:
+        image = develop(image, scene.look)
     n_obj_tris = int(counts.sum())
     vis_px, tight = raster.visible_stats(tri_id, tri_obj, n_obj)
     obj_front = front[:n_obj_tris]

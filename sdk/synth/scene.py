@@ -11,14 +11,32 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from catfree3d.synth.categories import (
-    AGAINST_WALL, BY_NAME, CATEGORY_NAMES, FLOOR, ON_TOP, RANDOM_OBJECT, WALL, group_of,
+    AGAINST_WALL,
+    BY_NAME,
+    CATEGORY_NAMES,
+    FLOOR,
+    ON_TOP,
+    RANDOM_OBJECT,
+    WALL,
+    group_of,
 )
+from catfree3d.synth.look import Look, sample_look
 from catfree3d.synth.materials import color
+from catfree3d.synth.outdoor_categories import ALL_NAMES, OUTDOOR_NAMES, group_of_any
 from catfree3d.synth.randobj import random_object
 from catfree3d.synth.shapes import (
-    BOX, CHECKER, PLAIN, STRIPES, TILES, Mesh, Parts, build_mesh, rot_x, rot_y, rot_z,
+    BOX,
+    CHECKER,
+    PLAIN,
+    STRIPES,
+    TILES,
+    Mesh,
+    Parts,
+    build_mesh,
+    rot_x,
+    rot_y,
+    rot_z,
 )
 
 #: Horizontal field of view range (degrees), like indoor datasets.
@@ -31,6 +49,13 @@ N_CLUTTER = (2, 8)
 #: Share of random objects among annotated objects in train / val scenes, and of novel ones in test scenes.
 RANDOM_SHARE = 0.5
 NOVEL_SHARE = 0.5
+#: The dense indoor family (``--scene mixed``): more objects and clutter, drawn nearer the image centre, and
+#: non-square images (width / height ratios).
+DENSE_N_OBJECTS = (8, 16)
+DENSE_N_CLUTTER = (5, 12)
+DENSE_ASPECTS = (4 / 3, 4 / 3, 16 / 9, 1.0, 3 / 2)
+#: Scene families of ``catfree3d synth --scene``.
+SCENES = ("indoor", "outdoor", "mixed")
 
 
 @dataclass
@@ -65,13 +90,18 @@ class SceneObject:
 @dataclass
 class Scene:
     """Camera, annotated objects, unannotated scenery (room + clutter, world frame), lights (unit vectors towards
-    the lights, world frame, with their strengths) and the ambient level."""
+    the lights, world frame, with their strengths) and the ambient level; optionally a sky (horizon and zenith RGB
+    in [0, 1], drawn where nothing is hit), a photo :class:`Look` applied to the image, and the family name
+    (``"indoor"``, ``"indoor_dense"`` or ``"outdoor"``)."""
 
     camera: Camera
     objects: list[SceneObject]
     scenery: Mesh
     lights: list[tuple[np.ndarray, float]]
     ambient: float
+    sky: tuple[np.ndarray, np.ndarray] | None = None
+    look: Look | None = None
+    kind: str = "indoor"
 
 
 def centred_mesh(parts: Parts) -> tuple[Mesh, np.ndarray]:
@@ -84,11 +114,11 @@ def centred_mesh(parts: Parts) -> tuple[Mesh, np.ndarray]:
     return mesh, np.array([ext[2], ext[1], ext[0]])
 
 
-def _sample_camera(rng: np.random.Generator, size: int, room: np.ndarray) -> Camera:
+def _sample_camera(rng: np.random.Generator, img_w: int, img_h: int, room: np.ndarray) -> Camera:
     rw, rh, rd = room
     fov = np.deg2rad(rng.uniform(*FOV_DEG))
-    f = size / 2.0 / np.tan(fov / 2.0)
-    c = (size - 1) / 2.0 + rng.uniform(-PP_JITTER, PP_JITTER, 2) * size
+    f = img_w / 2.0 / np.tan(fov / 2.0)
+    c = np.array([img_w - 1, img_h - 1]) / 2.0 + rng.uniform(-PP_JITTER, PP_JITTER, 2) * np.array([img_w, img_h])
     K = np.array([[f, 0.0, c[0]], [0.0, f, c[1]], [0.0, 0.0, 1.0]])
     height = rng.uniform(0.6, min(2.0, rh - 0.3))
     pos = np.array([rng.uniform(0.3, 0.7) * rw, -height, rng.uniform(0.15, 0.8)])
@@ -96,7 +126,7 @@ def _sample_camera(rng: np.random.Generator, size: int, room: np.ndarray) -> Cam
     pitch = np.deg2rad(rng.uniform(-3.0, 35.0))  # positive: looking down
     roll = np.deg2rad(rng.normal(0.0, 3.0))
     R_wc = rot_y(yaw) @ rot_x(-pitch) @ rot_z(roll)
-    return Camera(K=K, R_cw=R_wc.T, t_cw=-R_wc.T @ pos, width=size, height=size)
+    return Camera(K=K, R_cw=R_wc.T, t_cw=-R_wc.T @ pos, width=img_w, height=img_h)
 
 
 def _room_mesh(rng: np.random.Generator, room: np.ndarray) -> tuple[Mesh, np.ndarray, int]:
@@ -154,9 +184,11 @@ def _clutter_parts(rng: np.random.Generator) -> Parts:
 class _Layout:
     """Footprints of things standing on the floor (circles in X-Z) and supporters' tops, for placement."""
 
-    def __init__(self, room: np.ndarray, camera: Camera) -> None:
+    def __init__(self, room: np.ndarray, camera: Camera, dense: bool = False) -> None:
         self.room = room
         self.camera = camera
+        self.dense = dense  # aim floor objects near the image columns of earlier ones (occlusion)
+        self.columns: list[float] = []  # image columns (px) of the floor objects placed so far
         self.circles: list[tuple[float, float, float]] = []
         self.tops: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []  # R_wo, t_wo, dims, top Y
 
@@ -169,7 +201,8 @@ class _Layout:
         cam = self.camera.position
         if np.hypot(x - cam[0], z - cam[2]) < r + 0.3:
             return False
-        return all(np.hypot(x - cx, z - cz) >= 0.85 * (r + cr) for cx, cz, cr in self.circles)
+        gap = 0.6 if self.dense else 0.85  # circles bound footprints loosely: dense rooms pack them closer
+        return all(np.hypot(x - cx, z - cz) >= gap * (r + cr) for cx, cz, cr in self.circles)
 
     def in_view(self, point: np.ndarray, margin: float = 0.25) -> bool:
         cam = self.camera
@@ -225,7 +258,10 @@ def _place(rng: np.random.Generator, obj_mesh: Mesh, dims: np.ndarray, placement
     for _ in range(25):
         frac = np.exp(rng.uniform(np.log(0.12), np.log(0.75)))  # apparent size as a fraction of the image
         dist = max(float(np.linalg.norm(dims)) * f / (frac * cam.width), r + 0.5)
-        u = rng.uniform(-0.1, 1.1) * cam.width
+        if layout.dense and layout.columns and rng.random() < 0.7:
+            u = layout.columns[int(rng.integers(0, len(layout.columns)))] + rng.normal(0.0, 0.08) * cam.width
+        else:
+            u = rng.uniform(-0.1, 1.1) * cam.width
         ang = heading + np.arctan((u - cam.K[0, 2]) / f)
         x, z = cpos[0] + dist * np.sin(ang), cpos[2] + dist * np.cos(ang)
         if not layout.free(x, z, r):
@@ -237,10 +273,37 @@ def _place(rng: np.random.Generator, obj_mesh: Mesh, dims: np.ndarray, placement
         if not layout.in_view(pos):
             continue
         layout.circles.append((x, z, r))
+        if layout.dense:
+            layout.columns.append(float(u))
         if supporter:
             layout.tops.append((R, pos, dims, pos[1] - h / 2))
         return R, pos
     return None
+
+
+def _occluders(rng: np.random.Generator, objects: list[SceneObject], layout: _Layout) -> list[Mesh]:
+    """3-8 unannotated assemblies (0.4-1.3 m) standing between the camera and annotated objects (dense rooms)."""
+    out = []
+    cpos = layout.camera.position
+    for _ in range(int(rng.integers(3, 9))):
+        if not objects:
+            break
+        target = objects[int(rng.integers(0, len(objects)))].t_wo
+        parts, _ = random_object(rng)
+        mesh, dims = centred_mesh(parts)
+        k = rng.uniform(0.4, 1.3) / float(dims.max())
+        mesh.tris = mesh.tris * k
+        r = 0.5 * float(np.hypot(dims[0], dims[2])) * k
+        for frac in rng.uniform(0.25, 0.85, 8):
+            x, z = cpos[[0, 2]] + frac * (target[[0, 2]] - cpos[[0, 2]])
+            if layout.free(float(x), float(z), r):
+                break
+        else:
+            continue
+        layout.circles.append((float(x), float(z), r))
+        R = rot_y(rng.uniform(0, 2 * np.pi))
+        out.append(mesh.transformed(R, np.array([x, -_lift(mesh, R), z])))
+    return out
 
 
 def _choose_categories(rng: np.random.Generator, n: int, split: str, names: tuple[str, ...]) -> list[str]:
@@ -258,24 +321,34 @@ def _choose_categories(rng: np.random.Generator, n: int, split: str, names: tupl
     return out
 
 
-def allowed_categories(split: str, categories: tuple[str, ...] | None = None) -> tuple[str, ...]:
+def allowed_categories(split: str, categories: tuple[str, ...] | None = None, scene: str = "indoor") -> tuple[str, ...]:
     """The category names a split draws from: train / val seen ones and random objects, test seen and novel
-    named ones; restricted to ``categories`` when given."""
-    names = CATEGORY_NAMES if split != "test" else tuple(c for c in CATEGORY_NAMES if c != RANDOM_OBJECT)
+    named ones; of the indoor categories, the outdoor ones (``scene="outdoor"``) or both (``"mixed"``, in id
+    order); restricted to ``categories`` when given."""
+    outdoor = tuple(c for c in ALL_NAMES if c in OUTDOOR_NAMES or c == RANDOM_OBJECT)
+    pool = {"indoor": CATEGORY_NAMES, "outdoor": outdoor, "mixed": ALL_NAMES}[scene]
+    names = pool if split != "test" else tuple(c for c in pool if c != RANDOM_OBJECT)
     if split != "test":
-        names = tuple(c for c in names if group_of(c) == "seen")
+        names = tuple(c for c in names if group_of_any(c) == "seen")
     if categories is not None:
         names = tuple(c for c in names if c in categories)
     return names
 
 
-def sample_scene(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...]) -> Scene:
-    """A random scene for an image of ``size`` x ``size`` pixels drawing annotated objects from ``names``."""
+def sample_scene(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...],
+                 dense: bool = False) -> Scene:
+    """A random room for an image of ``size`` x ``size`` pixels drawing annotated objects from ``names`` (indoor
+    names). ``dense``: the denser, more occluded family of ``--scene mixed`` (long image side ``size``, a photo
+    look)."""
     room = np.array([rng.uniform(3.5, 9.0), rng.uniform(2.4, 3.2), rng.uniform(4.0, 10.0)])
-    camera = _sample_camera(rng, size, room)
-    layout = _Layout(room, camera)
+    width = height = size
+    if dense:
+        height = max(round(size / float(rng.choice(DENSE_ASPECTS))), 16)
+    camera = _sample_camera(rng, width, height, room)
+    layout = _Layout(room, camera, dense)
     order = {FLOOR: 0, AGAINST_WALL: 1, WALL: 2, ON_TOP: 3}
-    picks = _choose_categories(rng, int(rng.integers(N_OBJECTS[0], N_OBJECTS[1] + 1)), split, names)
+    n_obj, n_clutter = (DENSE_N_OBJECTS, DENSE_N_CLUTTER) if dense else (N_OBJECTS, N_CLUTTER)
+    picks = _choose_categories(rng, int(rng.integers(n_obj[0], n_obj[1] + 1)), split, names)
     picks.sort(key=lambda c: (order[BY_NAME[c].placement] if c in BY_NAME else 0))  # supporters first
     room_mesh, floor_c, floor_pat = _room_mesh(rng, room)
     clutter = [room_mesh]
@@ -294,7 +367,7 @@ def sample_scene(rng: np.random.Generator, size: int, split: str, names: tuple[s
             objects.append(SceneObject(name, symmetric, mesh, dims, pose[0], pose[1]))
             if not tilt and pose[1][1] > -dims[1] / 2 - 0.01:  # standing on the floor
                 clutter.append(_contact_shadow(dims, pose[0], pose[1], floor_c, floor_pat))
-    for _ in range(int(rng.integers(N_CLUTTER[0], N_CLUTTER[1] + 1))):
+    for _ in range(int(rng.integers(n_clutter[0], n_clutter[1] + 1))):
         if rng.random() < 0.25:  # a rug: flat, under everything
             p = Parts()
             c = color(rng, str(rng.choice(["fabric", "plastic"])))
@@ -310,10 +383,15 @@ def sample_scene(rng: np.random.Generator, size: int, split: str, names: tuple[s
                 continue
             R, pos = pose
         clutter.append(mesh.transformed(R, pos))
+    if dense:
+        clutter.extend(_occluders(rng, objects, layout))
     az = rng.uniform(0, 2 * np.pi)
     el = rng.uniform(np.deg2rad(25), np.deg2rad(80))
     key = np.array([np.cos(el) * np.sin(az), -np.sin(el), np.cos(el) * np.cos(az)])
     az2 = az + rng.uniform(2.0, 4.3)
     fill = np.array([np.cos(0.5) * np.sin(az2), -np.sin(0.5), np.cos(0.5) * np.cos(az2)])
     lights = [(key, float(rng.uniform(0.45, 0.75))), (fill, float(rng.uniform(0.1, 0.25)))]
-    return Scene(camera, objects, Mesh.concat(clutter), lights, float(rng.uniform(0.3, 0.5)))
+    ambient = float(rng.uniform(0.3, 0.5))
+    if dense:
+        return Scene(camera, objects, Mesh.concat(clutter), lights, ambient, look=sample_look(rng), kind="indoor_dense")
+    return Scene(camera, objects, Mesh.concat(clutter), lights, ambient)

@@ -14,7 +14,7 @@ import numpy as np
 
 BOX, FRUSTUM, SPHERE, WEDGE = 0, 1, 2, 3
 #: Surface patterns understood by the rasteriser's shader (see raster.shade).
-PLAIN, CHECKER, STRIPES, GRAIN, TILES = 0, 1, 2, 3, 4
+PLAIN, CHECKER, STRIPES, GRAIN, TILES, WINDOWS = 0, 1, 2, 3, 4, 5
 
 _SEGMENTS = 12
 
@@ -123,7 +123,7 @@ class Parts:
         self.pattern.append(pattern)
         self.ratio.append(ratio)
 
-    def extend(self, other: "Parts") -> None:
+    def extend(self, other: Parts) -> None:
         """Append all parts of ``other``."""
         for name in ("kind", "center", "size", "rot", "color", "pattern", "ratio"):
             getattr(self, name).extend(getattr(other, name))
@@ -143,11 +143,11 @@ class Mesh:
     pattern: np.ndarray
 
     @staticmethod
-    def concat(meshes: list["Mesh"]) -> "Mesh":
+    def concat(meshes: list[Mesh]) -> Mesh:
         """One mesh holding all triangles of ``meshes`` in order."""
         return Mesh(*(np.concatenate([getattr(m, k) for m in meshes]) for k in ("tris", "uv", "color", "pattern")))
 
-    def transformed(self, R: np.ndarray, t: np.ndarray) -> "Mesh":
+    def transformed(self, R: np.ndarray, t: np.ndarray) -> Mesh:
         """The mesh with vertices mapped p -> R p + t."""
         return Mesh(self.tris @ R.T + t, self.uv, self.color, self.pattern)
 

@@ -1,8 +1,10 @@
 """Writing a synthetic set in Omni3D format: ``DIR/<split>.json``, ``DIR/images/<split>_NNNNNN.jpg`` and
-``DIR/depth/<split>_NNNNNN.png`` (uint16 camera z in millimetres, 0 where unknown).
+``DIR/depth/<split>_NNNNNN.png`` (uint16 camera z, 0 where unknown: millimetres for rooms; for street images
+1/256 m per unit, so depth stays valid to 255.99 m, with the image record's ``depth_scale`` saying metres per unit).
 
 Image i of a split is drawn from ``numpy.random.default_rng(SeedSequence([seed, split code, i]))`` alone, so the
-files do not depend on the number of worker processes. 3D values are rounded to 1e-6 m (R to 1e-6) and the corners
+files do not depend on the number of worker processes. With ``--scene mixed`` the image's first draw picks its
+family (street with probability ``OUTDOOR_SHARE``, else a dense room). 3D values are rounded to 1e-6 m (R to 1e-6) and the corners
 are computed from the rounded centre / dimensions / R, so the stored box is self-consistent; pixel values are
 rounded to 1e-4 px.
 """
@@ -16,18 +18,23 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 from catfree3d import __version__
 from catfree3d.atomic import write_bytes_atomic
 from catfree3d.errors import InputError
 from catfree3d.runtime.geometry import box_corners
-from catfree3d.synth.categories import CATEGORY_NAMES, group_of
+from catfree3d.synth.categories import CATEGORY_NAMES, RANDOM_OBJECT
+from catfree3d.synth.outdoor import sample_street_scene
+from catfree3d.synth.outdoor_categories import ALL_NAMES, OUTDOOR_NAMES, group_of_any
 from catfree3d.synth.render import Rendered, render_scene
-from catfree3d.synth.scene import Scene, allowed_categories, sample_scene
+from catfree3d.synth.scene import SCENES, Scene, allowed_categories, sample_scene
 
 SPLITS = ("train", "val", "test")
 JPEG_QUALITY = 92
-_CAT_ID = {name: i for i, name in enumerate(CATEGORY_NAMES)}
+#: Depth map units (metres per uint16 step): rooms in millimetres, street images 1/256 m (to 255.99 m).
+DEPTH_SCALE = {"indoor": 0.001, "indoor_dense": 0.001, "outdoor": 1.0 / 256.0}
+#: Share of street images in ``--scene mixed`` (the rest: dense rooms).
+OUTDOOR_SHARE = 0.55
+_CAT_ID = {name: i for i, name in enumerate(ALL_NAMES)}
 
 
 def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
@@ -35,34 +42,67 @@ def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, SPLITS.index(split), index]))
 
 
-def make_scene(seed: int, split: str, index: int, size: int,
-               categories: tuple[str, ...] | None = None) -> tuple[Scene, Rendered]:
+def sample_any(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...], scene: str) -> Scene:
+    """A scene of family ``scene`` (indoor | outdoor | mixed) drawing from ``names``; ``mixed`` picks a street (with
+    probability OUTDOOR_SHARE) or a dense room with the generator's first draw (a family without allowed names is
+    never picked)."""
+    if scene == "indoor":
+        return sample_scene(rng, size, split, names)
+    indoor = tuple(c for c in names if c in CATEGORY_NAMES)
+    outdoor = tuple(c for c in names if c in OUTDOOR_NAMES or c == RANDOM_OBJECT)
+    if scene == "outdoor":
+        return sample_street_scene(rng, size, split, outdoor)
+    street = rng.random() < OUTDOOR_SHARE
+    if street and outdoor or not indoor:
+        return sample_street_scene(rng, size, split, outdoor)
+    return sample_scene(rng, size, split, indoor, dense=True)
+
+
+def make_scene(seed: int, split: str, index: int, size: int, categories: tuple[str, ...] | None = None,
+               scene: str = "indoor") -> tuple[Scene, Rendered]:
     """Sample and render image ``index`` of a split (in memory)."""
-    scene = sample_scene(scene_rng(seed, split, index), size, split, allowed_categories(split, categories))
-    return scene, render_scene(scene)
+    names = allowed_categories(split, categories, scene)
+    sampled = sample_any(scene_rng(seed, split, index), size, split, names, scene)
+    return sampled, render_scene(sampled)
 
 
 def _r(x: np.ndarray, nd: int) -> list:
     return np.round(np.asarray(x, dtype=np.float64), nd).tolist()
 
 
-def _image_job(args: tuple[Path, int, str, int, int, tuple[str, ...] | None]) -> tuple[dict, list[dict]]:
+def encode_depth(depth: np.ndarray, scale: float) -> np.ndarray:
+    """Depth (H, W) float camera z in m (inf where nothing) -> uint16 units of ``scale`` m; 0 where unknown. Room
+    depths (mm) saturate at 65535; with a coarser scale, depths past the range are 0 (unknown), not clipped."""
+    units = np.where(np.isfinite(depth), np.round(depth / scale), 0.0)
+    if scale != DEPTH_SCALE["indoor"]:
+        units = np.where(units > 65535, 0.0, units)
+    return np.clip(units, 0, 65535).astype(np.uint16)
+
+
+def _image_job(args: tuple[Path, int, str, int, int, tuple[str, ...] | None, str]) -> tuple[dict, list[dict]]:
     """Render image ``index`` and write its JPEG and depth PNG; return its image record and annotations."""
-    out, seed, split, index, size, categories = args
-    scene, rendered = make_scene(seed, split, index, size, categories)
+    out, seed, split, index, size, categories, family = args
+    scene, rendered = make_scene(seed, split, index, size, categories, family)
     stem = f"{split}_{index:06d}"
-    ok, jpg = cv2.imencode(".jpg", rendered.image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    depth_mm = np.where(np.isfinite(rendered.depth), np.round(rendered.depth * 1000.0), 0.0)
-    ok2, png = cv2.imencode(".png", np.clip(depth_mm, 0, 65535).astype(np.uint16))
+    quality = JPEG_QUALITY if scene.look is None else scene.look.jpeg
+    ok, jpg = cv2.imencode(".jpg", rendered.image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if scene.kind == "indoor":
+        depth_mm = np.where(np.isfinite(rendered.depth), np.round(rendered.depth * 1000.0), 0.0)
+        depth = np.clip(depth_mm, 0, 65535).astype(np.uint16)
+    else:
+        depth = encode_depth(rendered.depth, DEPTH_SCALE[scene.kind])
+    ok2, png = cv2.imencode(".png", depth)
     if not (ok and ok2):
         raise RuntimeError(f"image encoding failed for {stem}")
     write_bytes_atomic(out / "images" / f"{stem}.jpg", jpg.tobytes(), fsync=False)  # bulk: the JSON is fsynced
     write_bytes_atomic(out / "depth" / f"{stem}.png", png.tobytes(), fsync=False)
     image = {
         "id": index, "dataset_id": 0, "dataset": "catfree3d-synth", "file_path": f"images/{stem}.jpg",
-        "depth_path": f"depth/{stem}.png", "width": size, "height": size, "K": _r(scene.camera.K, 6),
-        "src_90_rotate": 0, "src_flagged": False,
+        "depth_path": f"depth/{stem}.png", "width": scene.camera.width, "height": scene.camera.height,
+        "K": _r(scene.camera.K, 6), "src_90_rotate": 0, "src_flagged": False,
     }
+    if family != "indoor":
+        image.update(depth_scale=DEPTH_SCALE[scene.kind], scene=scene.kind)
     anns = []
     for o in rendered.objects:
         center, dims, R = np.round(o.center, 6), np.round(o.dims, 6), np.round(o.R, 6)
@@ -87,13 +127,17 @@ def generate(
     categories: tuple[str, ...] | None = None,
     workers: int = 1,
     progress: Callable[[Iterator], Iterator] | None = None,
+    scene: str = "indoor",
 ) -> tuple[Path, int]:
     """Generate ``images`` images of ``split`` into folder ``out``; returns the JSON path (``out/<split>.json``)
     and the number of annotated objects written.
 
-    ``categories`` restricts the named categories drawn (names as in ``CATEGORY_NAMES``); ``workers`` > 1 renders
-    in a process pool (same output). ``progress`` wraps the result iterator (e.g. a progress bar).
+    ``categories`` restricts the named categories drawn (names as in ``ALL_NAMES``); ``workers`` > 1 renders
+    in a process pool (same output). ``progress`` wraps the result iterator (e.g. a progress bar). ``scene``:
+    ``indoor`` (rooms; square images of ``size``), ``outdoor`` (streets; long side ``size``) or ``mixed``.
     """
+    if scene not in SCENES:
+        raise InputError(f"--scene must be one of {', '.join(SCENES)}, got {scene!r}")
     if split not in SPLITS:
         raise InputError(f"--split must be one of {', '.join(SPLITS)}, got {split!r}")
     if images < 1:
@@ -103,15 +147,17 @@ def generate(
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
     if categories is not None:
-        unknown = sorted(set(categories) - set(CATEGORY_NAMES))
+        known = allowed_categories("train", None, scene) + allowed_categories("test", None, scene)
+        unknown = sorted(set(categories) - set(known))
         if unknown:
-            raise InputError(f"--categories: unknown name(s) {', '.join(unknown)} (known: {', '.join(CATEGORY_NAMES)})")
-        if not allowed_categories(split, categories):
+            raise InputError(f"--categories: unknown name(s) {', '.join(unknown)} for --scene {scene} "
+                             f"(known: {', '.join(c for c in ALL_NAMES if c in known)})")
+        if not allowed_categories(split, categories, scene):
             raise InputError(f"--categories: none of {', '.join(categories)} is drawn by the {split} split")
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)
-    jobs = [(out, seed, split, i, size, categories) for i in range(images)]
+    jobs = [(out, seed, split, i, size, categories, scene) for i in range(images)]
     wrap = progress or (lambda it: it)
     if workers == 1:
         results = list(wrap(map(_image_job, jobs)))
@@ -124,18 +170,23 @@ def generate(
         image_recs.append(image)
         for a in anns:
             annotations.append({"id": len(annotations), **a})
+    depth_note = ("depth maps uint16 PNG in mm (0 = unknown)" if scene == "indoor" else
+                  "depth maps uint16 PNG, depth (m) = value * the image's depth_scale (0 = unknown or sky)")
+    info = {
+        "name": f"catfree3d synthetic {scene} scenes", "generator": f"catfree3d {__version__}", "split": split,
+        "seed": seed, "images": images, "size": size,
+        "categories_drawn": list(allowed_categories(split, categories, scene)),
+        "convention": "camera x right, y down, z forward (m); dimensions [w, h, l] with l on local x, h on local "
+                      "y (down), w on local z; R_cam object->camera; bbox3D_cam in Omni3D vertex order; " + depth_note,
+    }
+    if scene != "indoor":
+        info["scene"] = scene
+    listed = CATEGORY_NAMES if scene == "indoor" else ALL_NAMES
     doc = {
-        "info": {
-            "name": "catfree3d synthetic indoor scenes", "generator": f"catfree3d {__version__}", "split": split,
-            "seed": seed, "images": images, "size": size,
-            "categories_drawn": list(allowed_categories(split, categories)),
-            "convention": "camera x right, y down, z forward (m); dimensions [w, h, l] with l on local x, h on local "
-                          "y (down), w on local z; R_cam object->camera; bbox3D_cam in Omni3D vertex order; depth "
-                          "maps uint16 PNG in mm (0 = unknown)",
-        },
+        "info": info,
         "images": image_recs,
-        "categories": [{"id": i, "name": n, "supercategory": "", "group": group_of(n)}
-                       for i, n in enumerate(CATEGORY_NAMES)],
+        "categories": [{"id": i, "name": n, "supercategory": "", "group": group_of_any(n)}
+                       for i, n in enumerate(listed)],
         "annotations": annotations,
     }
     path = out / f"{split}.json"
