@@ -175,7 +175,7 @@ class Detector3D:
         *,
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
-        depth_kind: str | None = None,
+        depth_kind: str | Sequence[str] | None = None,
         labels: Sequence[Any] | None = None,
         samples: int | None = None,
         steps: int | None = None,
@@ -200,9 +200,12 @@ class Detector3D:
         xyxy = check_boxes(boxes, (width, height))
         if (depth is None) == (depth_map is None):
             raise InputError("give exactly one of depth (metres per box) and depth_map")
-        kind = ("surface" if depth_map is not None else "center") if depth_kind is None else depth_kind
-        if kind not in DEPTH_KINDS:
-            raise InputError(f"depth_kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
+        if depth_kind is None:
+            depth_kind = "surface" if depth_map is not None else "center"
+        kinds = (depth_kind,) * len(xyxy) if isinstance(depth_kind, str) else tuple(depth_kind)
+        if len(kinds) != len(xyxy) or any(k not in DEPTH_KINDS for k in kinds):
+            raise InputError(f"depth_kind: expected {' or '.join(DEPTH_KINDS)}, or one of them per box "
+                             f"({len(xyxy)}), got {depth_kind!r}")
         if depth_map is not None:
             z = depths_from_map(map_in_metres(depth_map, (width, height), depth_scale), xyxy)
         else:
@@ -219,7 +222,7 @@ class Detector3D:
             return []
         pred = self._pipeline.predict(
             rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed, return_proposals=return_proposals,
-            surface=np.full(len(xyxy), kind == "surface"),
+            surface=np.array([k == "surface" for k in kinds], dtype=bool),
         )
         size = np.array([width, height], dtype=np.float64)
         proj = box_to_2d(pred.corners, K, size)[0]
@@ -255,7 +258,7 @@ class Detector3D:
                 confidence=float(pred.confidence[i]),
                 label=labels[i],
                 proposals=proposals[i],
-                depth_kind=kind,
+                depth_kind=kinds[i],
                 out_of_range=pred.out_of_range[i],
             )
             for i in range(len(xyxy))

@@ -41,7 +41,9 @@ def build_tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, P
         torch.save({"model": model.state_dict(), "config": model.config.to_dict(),
                     "alphas_cumprod": model.alphas_cumprod.tolist(), "step": 7,
                     "train_config": {"data": str(root / "train.json"), "steps": 7},
-                    "metrics": {"val_iou3d": 0.25}}, ckpt)
+                    "metrics": {"val_iou3d": 0.25},
+                    "training_ranges": {"depth_m": [0.5, 60.0], "box_px": [8.0, 300.0], "dims_m": [0.05, 12.0]}},
+                   ckpt)
         export_checkpoint(ckpt, bundle)
     return bundle, ckpt
 

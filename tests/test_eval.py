@@ -14,7 +14,7 @@ import pytest
 from catfree3d.data import load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
-from catfree3d.evaluation.methods import GroundTruthMethod, UnprojectionMethod
+from catfree3d.evaluation.methods import BlindCubeMethod, GroundTruthMethod, UnprojectionMethod
 from catfree3d.evaluation.noise import MIN_BOX_PX, BoxNoise, perturb_boxes
 from catfree3d.evaluation.prompts import ImageContext
 from catfree3d.evaluation.runner import Setting, run_settings
@@ -113,12 +113,33 @@ def test_unprojection_matches_hand_computed_values(hand_scene: Path) -> None:
 
 def test_unprojection_z_extent_is_the_gt_boxs_extent_along_z(tiny_set: Path) -> None:
     ctx = ImageContext.from_record(load_omni3d(tiny_set).images[2])
-    out = UnprojectionMethod().predict(ctx, ctx.boxes, ctx.depths, seed=0)
+    centre = np.zeros(len(ctx.boxes), dtype=bool)
+    out = UnprojectionMethod().predict(ctx, ctx.boxes, ctx.depths, centre, seed=0)
     z_pred = np.ptp(out.corners[..., 2], axis=-1)
     z_gt = np.ptp(ctx.gt_corners[..., 2], axis=-1)
     assert np.allclose(z_pred, z_gt)
     # x extent = 2D width * z / fx
     assert np.allclose(np.ptp(out.corners[..., 0], axis=-1), (ctx.boxes[:, 2] - ctx.boxes[:, 0]) * ctx.depths / 500)
+
+
+def test_blind_cube_is_as_deep_as_wide_and_camera_aligned(tiny_set: Path) -> None:
+    ctx = ImageContext.from_record(load_omni3d(tiny_set).images[2])
+    out = BlindCubeMethod().predict(ctx, ctx.boxes, ctx.depths, np.zeros(len(ctx.boxes), dtype=bool), seed=0)
+    width = (ctx.boxes[:, 2] - ctx.boxes[:, 0]) * ctx.depths / 500
+    assert np.allclose(np.ptp(out.corners[..., 0], axis=-1), width)
+    assert np.allclose(np.ptp(out.corners[..., 2], axis=-1), width)
+    assert np.allclose(out.corners.mean(axis=1)[:, 2], ctx.depths)
+
+
+def test_depth_source_map_prompts_with_the_visible_surface(synth_set: Path) -> None:
+    ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
+    boxes, depths, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map")
+    assert np.array_equal(boxes, ctx.boxes) and surface.any()
+    # the visible surface lies in front of the centre for most objects (not all: the centre of a chair's box may
+    # show the wall behind it), and the map's values are what the prompt carries
+    assert np.median(ctx.depths[surface] - depths[surface]) > 0
+    np.testing.assert_array_equal(depths[~surface], ctx.depths[~surface])
+    assert not np.array_equal(depths[surface], ctx.depths[surface])
 
 
 def test_box_noise_follows_the_papers_equations() -> None:

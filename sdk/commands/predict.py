@@ -67,23 +67,28 @@ def _resolve_depths(
     depth: float | None,
     depth_map: Path | None,
     size: tuple[int, int],
-) -> np.ndarray:
-    """Per-box depth (N,) metres: the box file's own depth, else the depth map's, else --depth."""
+    depth_kind: str,
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Per-box depth (N,) metres and what each measures: the box file's own depth and --depth are of kind
+    ``depth_kind``; depths read from --depth-map are of the visible surface."""
     import numpy as np
 
     from catfree3d.inputs import check_depths, depths_from_map, load_depth_map
 
     z = prompts_depths.copy()
+    kinds = [depth_kind] * len(z)
     missing = np.flatnonzero(np.isnan(z))
     if missing.size:
         if depth_map is not None:
             dmap = load_depth_map(depth_map, size)
             z[missing] = depths_from_map(dmap, boxes[missing], str(depth_map), indices=missing.tolist())
+            for i in missing:
+                kinds[i] = "surface"
         elif depth is not None:
             z[missing] = depth
         else:
             raise InputError(f'{source}: box {missing[0]}: no depth (give the box a "depth", or --depth / --depth-map)')
-    return check_depths(z, len(boxes), source)
+    return check_depths(z, len(boxes), source), tuple(kinds)
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,7 @@ class _Job:
     rgb: np.ndarray
     boxes: np.ndarray
     depths: np.ndarray
+    depth_kinds: tuple[str, ...]
     labels: tuple[Any, ...]
     K: np.ndarray
     K_source: str
@@ -108,6 +114,7 @@ def _prepare(
     intrinsics: str | None,
     K_file: Path | None,
     fov: float | None,
+    depth_kind: str,
 ) -> _Job:
     """Load and validate everything one image needs, before any model runs."""
     from catfree3d.inputs import check_boxes, load_image
@@ -117,9 +124,9 @@ def _prepare(
     prompts = source.for_image(image_path)
     prompts.check_image_size(size)
     boxes = check_boxes(prompts.boxes, size, prompts.source)
-    z = _resolve_depths(prompts.depths, boxes, prompts.source, depth, depth_map, size)
+    z, kinds = _resolve_depths(prompts.depths, boxes, prompts.source, depth, depth_map, size, depth_kind)
     K, K_source = _resolve_K(rgb, prompts.K, intrinsics, K_file, fov)
-    return _Job(image_path, rgb, boxes, z, prompts.labels, K, K_source)
+    return _Job(image_path, rgb, boxes, z, kinds, prompts.labels, K, K_source)
 
 
 def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, all_proposals: bool
@@ -128,8 +135,8 @@ def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, a
     from catfree3d.detector import json_ready
 
     result = detector.predict(
-        job.rgb, job.boxes, job.depths, job.K, labels=job.labels, samples=samples, steps=steps, seed=seed,
-        return_proposals=all_proposals,
+        job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, labels=job.labels, samples=samples,
+        steps=steps, seed=seed, return_proposals=all_proposals,
     )
     doc = {
         "image": str(job.path),
@@ -206,6 +213,10 @@ def predict(
         None, "--depth-map", help="Metric depth map: 16-bit PNG (mm) or .npy (m), the image's size (a folder of "
         "<stem>.png/.npy for many images). Box depth = median of valid depths in the box's central 50% x 50%."
     ),
+    depth_kind: str = typer.Option(
+        "center", "--depth-kind", help="What --depth and the boxes' own depths measure: center (the box centre's "
+        "camera z) | surface (the visible surface, e.g. a LiDAR or depth-sensor reading). --depth-map is surface."
+    ),
     intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy in pixels."),
     K_file: Optional[Path] = typer.Option(None, "--K", help='K.json: a 3x3 list, {"K": ...} or {fx, fy, cx, cy}.'),
     fov: Optional[float] = typer.Option(
@@ -234,7 +245,12 @@ def predict(
     from catfree3d.inputs import BoxSource, list_images
 
     _check_options(depth, depth_map, intrinsics, K_file, fov)
-    inputs = dict(depth=depth, depth_map=depth_map, intrinsics=intrinsics, K_file=K_file, fov=fov)
+    from catfree3d.detector import DEPTH_KINDS
+
+    if depth_kind not in DEPTH_KINDS:
+        raise InputError(f"--depth-kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
+    inputs = dict(depth=depth, depth_map=depth_map, intrinsics=intrinsics, K_file=K_file, fov=fov,
+                  depth_kind=depth_kind)
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
 
