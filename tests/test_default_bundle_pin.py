@@ -1,0 +1,28 @@
+"""The shipped default bundle's predictions on the shipped example are pinned byte for byte (sha256 of the JSON).
+
+A refactoring of the runtime, the sampler or the CLI must not change a single byte of what a user gets. The pin
+changes only with the bundle or the output format; update it then, with the command in the test's docstring.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+#: sha256 of the JSON below, from the bundle of checkpoint 7757fa2a (sdk/models/default).
+PREDICTION_SHA256 = "29f5368a8e366393fb0cde0b390425fca35d71f0e0b7d264d767026e724e3c2e"
+
+
+def test_default_bundle_predictions_are_byte_identical() -> None:
+    """``catfree3d predict examples/scene.jpg --boxes examples/boxes.json --K examples/K.json --all-proposals``
+    (run from the repository root; ``| sha256sum`` gives the pin)."""
+    args = ["predict", "examples/scene.jpg", "--boxes", "examples/boxes.json", "--K", "examples/K.json",
+            "--all-proposals"]
+    run = subprocess.run([sys.executable, "-c", "from catfree3d.cli import main; main()", *args], cwd=REPO,
+                         capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=120)
+    assert run.returncode == 0, run.stderr.decode()
+    assert hashlib.sha256(run.stdout).hexdigest() == PREDICTION_SHA256
