@@ -1,24 +1,18 @@
-"""Diffusion schedule, forward noising and the torch DDIM sampler (paper Algorithm 2; parity reference).
+"""What training needs of the diffusion: the schedule table, forward noising and the paper's loss (with gradients).
 
-The sampler follows the spec's ``sampling`` section: times = floor(linspace(-1, T-1, steps+1)) reversed, pairs
-(t_now, t_next), x0 prediction, DDIM update with ``eta`` (t_next < 0 ends with x0), N proposals per object, the
-final box is the proposal with the smallest mu. Noise is passed in (x_T and per-step noise), so the numpy runtime
-fed the same arrays must give the same boxes.
+Sampling (DDIM, proposals, min-mu selection) is not here: it is the one numpy sampler,
+:class:`catfree3d.runtime.sampler.Sampler`, which runs the torch model through
+:class:`catfree3d.export.torch_engine.TorchEngine`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from catfree3d.export.torch_geometry import chamfer_l1, decode_corners
-from catfree3d.runtime.ddim import time_pairs
-
-if TYPE_CHECKING:
-    from catfree3d.export.model import CatFree3D
 
 
 def make_alphas_cumprod(T: int, schedule: str) -> np.ndarray:
@@ -34,60 +28,9 @@ def make_alphas_cumprod(T: int, schedule: str) -> np.ndarray:
 
 
 def q_sample(x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, alphas_cumprod: torch.Tensor) -> torch.Tensor:
-    """x_t = sqrt(ab_t) x0 + sqrt(1 - ab_t) noise; x0, noise (N,P,11), t (N,) long, alphas_cumprod (T,) tensor."""
+    """x_t = sqrt(ab_t) x0 + sqrt(1 - ab_t) noise; x0, noise (N,P,B), t (N,) long, alphas_cumprod (T,) tensor."""
     ab = alphas_cumprod[t].to(x0.dtype)[:, None, None]
     return ab.sqrt() * x0 + (1.0 - ab).sqrt() * noise
-
-
-def ddim_update(
-    x_t: torch.Tensor, x0: torch.Tensor, t_now: int, t_next: int, alphas_cumprod: np.ndarray, eta: float,
-    noise: torch.Tensor | None,
-) -> torch.Tensor:
-    """One DDIM step from x_t at t_now to t_next given the predicted x0; t_next < 0 returns x0."""
-    if t_next < 0:
-        return x0
-    a_now, a_next = float(alphas_cumprod[t_now]), float(alphas_cumprod[t_next])
-    eps = (x_t - math.sqrt(a_now) * x0) / math.sqrt(1.0 - a_now)
-    sigma = eta * math.sqrt((1.0 - a_now / a_next) * (1.0 - a_next) / (1.0 - a_now))
-    c = math.sqrt(max(1.0 - a_next - sigma**2, 0.0))
-    out = math.sqrt(a_next) * x0 + c * eps
-    if sigma > 0:
-        if noise is None:
-            raise ValueError("eta > 0 needs per-step noise")
-        out = out + sigma * noise
-    return out
-
-
-@torch.no_grad()
-def sample(
-    model: "CatFree3D",
-    cond: torch.Tensor,
-    prompt: torch.Tensor,
-    x_T: torch.Tensor,
-    steps: int = 1,
-    eta: float = 0.0,
-    step_noise: list[torch.Tensor] | None = None,
-) -> dict[str, torch.Tensor]:
-    """DDIM sampling of N objects x P proposals from cond (N,D), prompt (N,9) and initial noise x_T (N,P,11).
-
-    ``step_noise``: one (N,P,11) array per step (used only when eta > 0). For a "regress" model x_T is ignored and
-    a single pass at t = regress_t on x_t = 0 is made. Returns params (N,11) of the min-mu proposal, mu (N,),
-    and all proposals: proposal_params (N,P,11), proposal_mu (N,P).
-    """
-    cfg = model.config
-    n = cond.shape[0]
-    if cfg.objective == "regress":
-        x = torch.zeros_like(x_T)
-        x0, mu = model.denoiser(x, torch.full((n,), float(cfg.regress_t)), cond, prompt)
-    else:
-        x = x_T
-        for i, (t_now, t_next) in enumerate(time_pairs(cfg.T, steps)):
-            x0, mu = model.denoiser(x, torch.full((n,), float(t_now)), cond, prompt)
-            noise = step_noise[i] if step_noise is not None else None
-            x = ddim_update(x, x0, t_now, t_next, model.alphas_cumprod, eta, noise)
-    best = mu.argmin(dim=1)
-    idx = torch.arange(n)
-    return {"params": x0[idx, best], "mu": mu[idx, best], "proposal_params": x0, "proposal_mu": mu}
 
 
 def training_loss(
@@ -105,7 +48,7 @@ def training_loss(
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss, averaged over the head's stages: mean_i eta_i chamfer_i / diag + lambda_reg mean_i mu_i.
 
-    outputs: each stage's x0 (N,P,11); mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m;
+    outputs: each stage's x0 (N,P,B); mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m;
     depth (N,) the prompt depth (m) the predictions are decoded at; K (N,3,3); image_size (N,2) (W, H).
     The Chamfer L1 of the 8 corners (paper supplementary) is divided by the GT box's space diagonal, so objects
     of every size weigh alike. With ``normalize_weights`` the box term uses the weights eta_i / mean(eta)

@@ -33,12 +33,16 @@ from catfree3d.errors import InputError
 from catfree3d.evaluation.noise import BoxNoise, perturb_boxes
 from catfree3d.evaluation.prompts import gt_box_2d
 from catfree3d.export.config import TrainConfig, spec
-from catfree3d.export.diffusion import q_sample, sample, training_loss
+from catfree3d.export.contract import contract_record, filled_spec
+from catfree3d.export.diffusion import q_sample, training_loss
 from catfree3d.export.features import FeatureCache, build_cache
 from catfree3d.export.model import N_PARAMS, CatFree3D, ModelConfig
+from catfree3d.export.torch_engine import TorchEngine
 from catfree3d.export.torch_geometry import make_prompt
 from catfree3d.runtime.geometry import box_corners, decode_box, encode_box
 from catfree3d.runtime.preprocess import LetterboxTransform
+from catfree3d.runtime.sampler import Conditions, select_min_mu
+from catfree3d.runtime.sampler import Sampler as BoxSampler
 
 CHECKPOINT = "last.pt"
 
@@ -252,6 +256,7 @@ def validate(net: CatFree3D, table: ObjectTable, cache: FeatureCache, tcfg: Trai
         by_bucket.setdefault(cache.locate(i, False)[0], []).append(i)
     preds, gts, groups = [], [], []
     steps = spec().sampling.steps
+    box_sampler = BoxSampler(TorchEngine(net), filled_spec(net)[0])
     for bucket in sorted(by_bucket):
         ids = by_bucket[bucket]
         for start in range(0, len(ids), chunk):
@@ -259,9 +264,9 @@ def validate(net: CatFree3D, table: ObjectTable, cache: FeatureCache, tcfg: Trai
             batch = make_batch(table, cache, part, [False] * len(part), [table.objects[i] for i in part], mcfg)
             cond = net.prompt_encoder(*batch.feats, batch.boxes_in, batch.prompt, batch.image_index)
             rng = np.random.default_rng(start)
-            x_T = torch.from_numpy(rng.standard_normal((len(batch.x0), tcfg.val_samples, N_PARAMS))).float()
-            out = sample(net, cond, batch.prompt, x_T, steps=steps)
-            c, d, R = decode_box(out["params"].double().numpy(), batch.depth.double().numpy(),
+            out = box_sampler.sample(Conditions(cond, batch.prompt), samples=tcfg.val_samples, steps=steps, seed=rng)
+            params, _ = select_min_mu(out.params, out.mu)
+            c, d, R = decode_box(params, batch.depth.double().numpy(),
                                  batch.K.double().numpy(), batch.size.double().numpy(), mcfg.max_dims,
                                  mcfg.scale, spec().box_params.min_dim)
             preds.append(box_corners(c, d, R))
@@ -342,7 +347,7 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
     state = {"model": net.state_dict(), "config": net.config.to_dict(), "train_config": tcfg.to_dict(),
              "alphas_cumprod": net.alphas_cumprod.tolist(), "optimizer": opt.state_dict(),
              "scheduler": sched.state_dict(), "rng": torch.get_rng_state(), "step": step, "metrics": metrics,
-             "elapsed_s": elapsed}
+             "elapsed_s": elapsed, "contract": contract_record()}
     buf = io.BytesIO()
     torch.save(state, buf)
     write_bytes_atomic(path, buf.getvalue())

@@ -20,8 +20,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-#: The spec format this code reads and writes.
-SPEC_FORMAT_VERSION = 1
+#: The spec format this code writes. Format 1 (the first bundles) is still read: its ``sampling.time_pairs`` was a
+#: prose sentence describing the one rule there was, read as ``"linspace_floor"``.
+SPEC_FORMAT_VERSION = 2
+#: Every spec format this code reads.
+READABLE_FORMAT_VERSIONS = (1, 2)
+#: Named DDIM time-pair rules (``sampling.time_pairs``); :func:`catfree3d.runtime.ddim.time_pairs` implements them.
+#: ``linspace_floor``: times = floor(linspace(-1, T-1, steps+1)) reversed, pairs (t_now, t_next), the last t_next
+#: is -1 (ends with x0).
+TIME_PAIR_RULES = ("linspace_floor",)
 #: The template shipped with the package.
 TEMPLATE_PATH = Path(__file__).with_name("spec.json")
 #: The three graphs of a bundle, in pipeline order.
@@ -125,12 +132,14 @@ class DiffusionSpec:
 
 @dataclass(frozen=True)
 class SamplingSpec:
-    """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM) and the selection rule."""
+    """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM), the selection rule and
+    the time-pair rule (one of :data:`TIME_PAIR_RULES`)."""
 
     samples: int
     steps: int
     eta: float
     selection: str
+    time_pairs: str
 
 
 @dataclass(frozen=True)
@@ -196,8 +205,9 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
     if not isinstance(data, dict):
         r.fail("", "expected a JSON object")
     version = r.integer(data, "format_version", minimum=1)
-    if version != SPEC_FORMAT_VERSION:
-        r.fail("format_version", f"this catfree3d reads format {SPEC_FORMAT_VERSION}, the file has {version}")
+    if version not in READABLE_FORMAT_VERSIONS:
+        readable = ", ".join(str(v) for v in READABLE_FORMAT_VERSIONS)
+        r.fail("format_version", f"this catfree3d reads formats {readable}, the file has {version}")
 
     im = r.section(data, "image")
     image = ImageSpec(
@@ -215,8 +225,8 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
 
     bp = r.section(data, "box_params")
     names = r.names(bp, "box_params.names")
-    if len(names) != 11:
-        r.fail("box_params.names", f"expected 11 names [u, v, w, h, l, 6D], got {len(names)}")
+    if len(names) < 11:
+        r.fail("box_params.names", f"expected at least 11 names [u, v, w, h, l, 6D, ...], got {len(names)}")
     max_dims_raw = r.get(bp, "box_params.max_dims")
     if isinstance(max_dims_raw, list):
         if len(max_dims_raw) != 3:
@@ -257,6 +267,8 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         steps=r.integer(sm, "sampling.steps", minimum=1, maximum=T),
         eta=r.number(sm, "sampling.eta", minimum=0.0),
         selection=r.choice(sm, "sampling.selection", ("min_mu",)),
+        time_pairs=(TIME_PAIR_RULES[0] if version == 1 else
+                    r.choice(sm, "sampling.time_pairs", TIME_PAIR_RULES)),
     )
 
     dims_raw = r.section(data, "dims")

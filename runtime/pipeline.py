@@ -1,9 +1,10 @@
-"""The numpy + onnxruntime inference pipeline: image -> features -> per-object conditions -> DDIM -> 3D boxes.
+"""The numpy + onnxruntime inference pipeline: the one :class:`~catfree3d.runtime.sampler.Sampler` over a bundle's
+onnxruntime sessions.
 
-Stages (each public, so a benchmark can time them): :meth:`Pipeline.encode_image` (letterbox + backbone, once
-per image), :meth:`Pipeline.encode_prompts` (prompt vectors + prompt encoder, all objects in one batch),
-:meth:`Pipeline.sample` (DDIM over all objects x proposals at once, noise from ``numpy.random.default_rng(seed)``),
-:meth:`Pipeline.decode` (selection of the min-mu proposal, camera-frame boxes via ``geometry.decode_box``).
+Stages (each public, so a benchmark or an evaluation can run them apart): ``encode_image`` (letterbox + backbone,
+once per image), ``encode_prompts`` (prompt vectors + prompt encoder, all objects in one batch), ``sample`` (DDIM
+over all objects x proposals at once, noise from ``numpy.random.default_rng(seed)``), ``decode`` (min-mu
+selection, camera-frame boxes via ``geometry.decode_box``); see :mod:`catfree3d.runtime.sampler`.
 
 A Pipeline holds only its immutable bundle, spec and onnxruntime sessions (whose ``run`` is thread-safe), so one
 instance may serve several threads. Results depend only on the inputs and the seed.
@@ -11,62 +12,50 @@ instance may serve several threads. Results depend only on the inputs and the se
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from catfree3d.runtime.bundle import Bundle
-from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
-from catfree3d.runtime.errors import InputError
-from catfree3d.runtime.geometry import box_corners, decode_box
-from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
-from catfree3d.runtime.prompts import make_prompt
+from catfree3d.runtime.sampler import (Conditions, ImageFeatures, Prediction, Samples, Sampler, check_objects,
+                                       positive_int)
+
+__all__ = ["Conditions", "ImageFeatures", "OrtEngine", "Pipeline", "Prediction", "Samples", "check_objects",
+           "positive_int"]
 
 
-@dataclass(frozen=True)
-class ImageFeatures:
-    """Backbone outputs of one image (name -> (1, C, H_in/s, W_in/s) float32) and its letterbox transform."""
+class OrtEngine:
+    """The :class:`~catfree3d.runtime.sampler.Engine` of a bundle: its graphs as onnxruntime sessions on the
+    shared thread pool (``Bundle.open_sessions``); feeds and fetches named by the spec, in the spec's order."""
 
-    feats: dict[str, np.ndarray]
-    transform: LetterboxTransform
+    def __init__(self, bundle: Bundle, providers: Sequence[str] | str | None = None,
+                 threads: int | None = None) -> None:
+        self.spec = bundle.spec
+        self.sessions = bundle.open_sessions(providers, threads)
+        self.providers = tuple(self.sessions["backbone"].get_providers())
+        graphs = self.spec.graphs
+        self._io = {name: (graph.input_names, list(graph.output_names)) for name, graph in graphs.items()}
 
+    def _run(self, graph: str, *inputs: np.ndarray) -> list[np.ndarray]:
+        names, outputs = self._io[graph]
+        return self.sessions[graph].run(outputs, dict(zip(names, inputs, strict=True)))
 
-@dataclass(frozen=True)
-class Conditions:
-    """Per-object conditioning: ``cond`` (N, D) from the prompt encoder and the ``prompt`` vectors (N, 9)."""
+    def encode_image(self, image: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(self._run("backbone", image))
 
-    cond: np.ndarray
-    prompt: np.ndarray
+    def encode_prompts(self, features: tuple[np.ndarray, ...], boxes: np.ndarray,
+                       prompt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        (cond,) = self._run("prompt_encoder", *features, boxes, prompt)
+        return cond, prompt
 
-
-@dataclass(frozen=True)
-class Samples:
-    """Sampled proposals: box parameters ``params`` (N, P, 11) float64 and uncertainties ``mu`` (N, P)."""
-
-    params: np.ndarray
-    mu: np.ndarray
-
-
-@dataclass(frozen=True)
-class Prediction:
-    """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
-    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, 11). ``proposals`` (when asked for) holds
-    params (N, P, 11), mu (N, P), confidence (N, P) and corners (N, P, 8, 3) of every proposal."""
-
-    center: np.ndarray
-    dims: np.ndarray
-    R: np.ndarray
-    corners: np.ndarray
-    confidence: np.ndarray
-    mu: np.ndarray
-    params: np.ndarray
-    proposals: dict[str, np.ndarray] | None = None
+    def denoise(self, x_t: np.ndarray, t: np.ndarray, cond: np.ndarray,
+                prompt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x0, mu = self._run("denoise_step", x_t, t, cond, prompt)
+        return x0, mu
 
 
-class Pipeline:
+class Pipeline(Sampler):
     """Inference with a verified bundle on the given execution providers (CPU default) and thread count.
 
     ``threads`` sizes onnxruntime's process-wide thread pool (created once per process, shared by all sessions;
@@ -76,135 +65,6 @@ class Pipeline:
     def __init__(self, bundle: Bundle | str | Path, providers: Sequence[str] | str | None = None,
                  threads: int | None = None) -> None:
         self.bundle = bundle if isinstance(bundle, Bundle) else Bundle.load(bundle)
-        self.spec = self.bundle.spec
-        self._sessions = self.bundle.open_sessions(providers, threads)
-        self.providers = tuple(self._sessions["backbone"].get_providers())
-        self._alphas = np.asarray(self.spec.diffusion.alphas_cumprod, dtype=np.float64)
-
-    def _run(self, graph: str, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
-        names = list(self.spec.graphs[graph].output_names)
-        return self._sessions[graph].run(names, feeds)
-
-    def encode_image(self, image_rgb: np.ndarray) -> ImageFeatures:
-        """Letterbox, normalise and run the backbone on an (H, W, 3) uint8 RGB image."""
-        tensor, transform = preprocess(image_rgb, self.spec.image)
-        outputs = self._run("backbone", {self.spec.graphs["backbone"].input_names[0]: tensor})
-        return ImageFeatures(dict(zip(self.spec.graphs["backbone"].output_names, outputs)), transform)
-
-    def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray,
-                       K: np.ndarray) -> Conditions:
-        """cond (N, D) for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3)."""
-        boxes, depths, K = check_objects(boxes, depths, K)
-        prompt = make_prompt(boxes, depths, K, features.transform.original_size)
-        feeds = dict(features.feats)
-        feeds["boxes"] = features.transform.boxes_to_input(boxes).astype(np.float32)
-        feeds["prompt"] = prompt
-        (cond,) = self._run("prompt_encoder", feeds)
-        return Conditions(cond, prompt)
-
-    def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
-               seed: int | np.random.Generator = 0, eta: float | None = None) -> Samples:
-        """DDIM sampling of ``samples`` proposals per object (spec defaults where None).
-
-        Noise: ``rng.standard_normal((N, P, 11))`` for x_T, then one (N, P, 11) array per step when eta > 0, with
-        ``rng = numpy.random.default_rng(seed)`` (or the Generator given). A "regress" bundle makes one pass on
-        x_t = 0 at t = regress_t and draws no noise.
-        """
-        sp, df = self.spec.sampling, self.spec.diffusion
-        samples = _positive_int("samples", sp.samples if samples is None else samples)
-        steps = _positive_int("steps", sp.steps if steps is None else steps)
-        if steps > df.T:
-            raise InputError(f"steps must be at most T={df.T}, got {steps}")
-        eta = sp.eta if eta is None else float(eta)
-        if not math.isfinite(eta) or eta < 0:
-            raise InputError(f"eta must be a finite number >= 0, got {eta}")
-        cond, prompt = conditions.cond, conditions.prompt
-        n, size = cond.shape[0], len(self.spec.box_params.names)
-
-        if df.objective == "regress":
-            x = np.zeros((n, samples, size), dtype=np.float32)
-            x0, mu = self._denoise(x, df.regress_t, cond, prompt)
-            return Samples(x0.astype(np.float64), mu.astype(np.float64))
-
-        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        x, step_noise = draw_noise(rng, n, samples, steps, eta, size)
-        for i, (t_now, t_next) in enumerate(time_pairs(df.T, steps)):
-            x0, mu = self._denoise(x, t_now, cond, prompt)
-            x = ddim_step(x, x0, t_now, t_next, self._alphas, eta, None if step_noise is None else step_noise[i])
-        return Samples(x.astype(np.float64), mu.astype(np.float64))
-
-    def _denoise(self, x: np.ndarray, t: int, cond: np.ndarray, prompt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        feeds = {"x_t": np.ascontiguousarray(x, dtype=np.float32),
-                 "t": np.full((cond.shape[0],), float(t), dtype=np.float32), "cond": cond, "prompt": prompt}
-        x0, mu = self._run("denoise_step", feeds)
-        return x0, mu
-
-    def decode(self, samples: Samples, depths: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
-               return_proposals: bool = False) -> Prediction:
-        """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame).
-
-        ``depths`` (N,) m, ``K`` (3, 3) and ``image_size`` (W, H) px of the original image.
-        """
-        bp = self.spec.box_params
-        depths = np.asarray(depths, dtype=np.float64)
-        n = samples.params.shape[0]
-        best = np.argmin(samples.mu, axis=1)
-        params = samples.params[np.arange(n), best]
-        mu = samples.mu[np.arange(n), best]
-        center, dims, R = decode_box(params, depths, K, image_size, bp.max_dims, bp.scale, bp.min_dim)
-        proposals = None
-        if return_proposals:
-            pc, pd, pR = decode_box(samples.params, depths[:, None], K, image_size, bp.max_dims, bp.scale, bp.min_dim)
-            proposals = {"params": samples.params, "mu": samples.mu, "confidence": np.exp(-samples.mu),
-                         "corners": box_corners(pc, pd, pR)}
-        return Prediction(center, dims, R, box_corners(center, dims, R), np.exp(-mu), mu, params, proposals)
-
-    def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
-                samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,
-                eta: float | None = None, return_proposals: bool = False) -> Prediction:
-        """3D boxes (camera frame, m) of the objects in boxes (N, 4) xyxy px of the image (H, W, 3) uint8 RGB.
-
-        ``depths`` (N,) m are the objects' centre depths, ``K`` (3, 3) the image's intrinsics. ``samples``,
-        ``steps``, ``eta`` default to the spec's sampling section (10, 1, as trained).
-        """
-        image_rgb = check_image(image_rgb)
-        boxes, depths, K = check_objects(boxes, depths, K)
-        size = (image_rgb.shape[1], image_rgb.shape[0])
-        if boxes.shape[0] == 0:
-            p = _positive_int("samples", self.spec.sampling.samples if samples is None else samples)
-            empty = Samples(np.zeros((0, p, len(self.spec.box_params.names))), np.zeros((0, p)))
-            return self.decode(empty, depths, K, size, return_proposals)
-        features = self.encode_image(image_rgb)
-        conditions = self.encode_prompts(features, boxes, depths, K)
-        drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta)
-        return self.decode(drawn, depths, K, size, return_proposals)
-
-
-def check_objects(boxes: np.ndarray, depths: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validated float64 boxes (N, 4) xyxy px, depths (N,) m > 0 and K (3, 3); InputError naming the problem."""
-    try:
-        boxes = np.asarray(boxes, dtype=np.float64)
-        depths = np.asarray(depths, dtype=np.float64)
-        K = np.asarray(K, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"boxes, depths and K must be numeric arrays ({exc})") from None
-    if boxes.ndim != 2 or boxes.shape[1] != 4:
-        raise InputError(f"boxes must have shape (N, 4) xyxy, got {boxes.shape}")
-    if depths.shape != (boxes.shape[0],):
-        raise InputError(f"depths must have shape ({boxes.shape[0]},) (one per box), got {depths.shape}")
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K.tolist()}")
-    bad = np.flatnonzero(~np.all(np.isfinite(boxes), axis=1) | (boxes[:, 2] <= boxes[:, 0]) |
-                         (boxes[:, 3] <= boxes[:, 1]))
-    if bad.size:
-        raise InputError(f"boxes[{bad[0]}] = {boxes[bad[0]].tolist()}: need finite x1 < x2 and y1 < y2")
-    bad = np.flatnonzero(~np.isfinite(depths) | (depths <= 0))
-    if bad.size:
-        raise InputError(f"depths[{bad[0]}] = {depths[bad[0]]}: need a finite depth > 0 m")
-    return boxes, depths, K
-
-
-def _positive_int(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise InputError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+        engine = OrtEngine(self.bundle, providers, threads)
+        super().__init__(engine, self.bundle.spec)
+        self.providers = engine.providers

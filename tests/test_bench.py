@@ -17,10 +17,12 @@ import numpy as np
 import pytest
 
 from catfree3d.export.bench.machine import cpu_info
-from catfree3d.export.bench.stages import GLUE_STAGES, OrtEngine, StageClock, make_scene, staged_predict
+from catfree3d.export.bench.stages import GLUE_STAGES, StageClock, make_scene
 from catfree3d.export.bench.worker import MIN_REPEATS, interleave
 from catfree3d.errors import InputError
 from catfree3d.runtime.bundle import MANIFEST_NAME, Bundle, sha256_file
+from catfree3d.runtime.pipeline import OrtEngine
+from catfree3d.runtime.sampler import Sampler
 from conftest import build_tiny_bundle
 
 torch = pytest.importorskip("torch")
@@ -43,29 +45,31 @@ def tiny(tmp_path_factory) -> tuple[Path, Path]:
 
 
 @pytest.mark.parametrize("steps", [1, 3])
-def test_staged_replay_equals_pipeline_predict_and_times_every_stage(tiny, steps):
+def test_timed_run_equals_pipeline_predict_and_times_every_stage(tiny, steps):
     from catfree3d.runtime.pipeline import Pipeline
 
     bundle = Bundle.load(tiny[0])
     scene = make_scene(96, 4, seed=3)
     clock = StageClock()
-    got = staged_predict(OrtEngine(bundle), bundle.spec, scene, 7, steps, clock)
+    got = Sampler(OrtEngine(bundle), bundle.spec).predict(scene.image, scene.boxes, scene.depths, scene.K,
+                                                          samples=7, steps=steps, clock=clock)
     want = Pipeline(bundle).predict(scene.image, scene.boxes, scene.depths, scene.K, samples=7, steps=steps)
-    np.testing.assert_array_equal(got["corners"], want.corners)
-    np.testing.assert_array_equal(got["mu"], want.mu)
+    np.testing.assert_array_equal(got.corners, want.corners)
+    np.testing.assert_array_equal(got.mu, want.mu)
     expected = {"backbone", "prompt_encoder", *GLUE_STAGES, *(f"denoise_{i + 1}" for i in range(steps))}
     assert set(clock.seconds) == expected and all(v >= 0 for v in clock.seconds.values())
 
 
 def test_torch_engine_runs_the_same_pipeline(tiny):
-    from catfree3d.export.bench.stages import TorchEngine
-    from catfree3d.export.onnx_export import load_checkpoint
+    from catfree3d.export.checkpoint import load_checkpoint
+    from catfree3d.export.torch_engine import TorchEngine
 
     bundle = Bundle.load(tiny[0])
     scene = make_scene(96, 3, seed=1)
-    ort_out = staged_predict(OrtEngine(bundle), bundle.spec, scene, 5, 2, StageClock())
-    torch_out = staged_predict(TorchEngine(load_checkpoint(tiny[1])[0]), bundle.spec, scene, 5, 2, StageClock())
-    np.testing.assert_allclose(torch_out["corners"], ort_out["corners"], atol=bundle.spec.parity.corners_m)
+    args = (scene.image, scene.boxes, scene.depths, scene.K)
+    ort_out = Sampler(OrtEngine(bundle), bundle.spec).predict(*args, samples=5, steps=2, clock=StageClock())
+    torch_out = Sampler(TorchEngine(load_checkpoint(tiny[1])[0]), bundle.spec).predict(*args, samples=5, steps=2)
+    np.testing.assert_allclose(torch_out.corners, ort_out.corners, atol=bundle.spec.parity.corners_m)
 
 
 def test_interleave_rotates_the_order_and_stops_at_the_budget():
@@ -78,12 +82,12 @@ def test_interleave_rotates_the_order_and_stops_at_the_budget():
     assert len(stopped["a"]) == MIN_REPEATS
 
 
-def test_backbone_macs_match_the_design_count_and_scale_with_area(tiny):
+def test_backbone_macs_match_the_documented_count_and_scale_with_area(tiny):
     from catfree3d.export.bench.compute import graph_macs
 
     path = Bundle.load(tiny[0]).graph_files["backbone"]
     full, quarter = graph_macs(path, (1, 3, 512, 512)), graph_macs(path, (1, 3, 256, 256))
-    assert full["total"] == pytest.approx(1.90e9, rel=0.01)  # DESIGN.md 4: 1.90 GMAC at 512^2
+    assert full["total"] == pytest.approx(1.90e9, rel=0.01)  # docs/BENCH.md: 1.90 GMAC at 512^2
     assert full["Conv"] == full["total"] and quarter["total"] * 4 == full["total"]
 
 

@@ -22,7 +22,7 @@ from conftest import TINY, build_tiny_bundle
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    from catfree3d.export.onnx_export import load_checkpoint
+    from catfree3d.export.checkpoint import load_checkpoint
     from catfree3d.runtime.pipeline import Pipeline
 
     bundle, ckpt = build_tiny_bundle(tmp_path_factory)
@@ -80,24 +80,6 @@ def _scene(size, n, seed):
     return image, boxes, rng.uniform(1.0, 12.0, n), K
 
 
-def _torch_reference(model, spec, image, boxes, depths, K, samples, steps, eta, seed):
-    """The torch modules + torch DDIM sampler on the runtime's preprocessing and the runtime's noise order."""
-    from catfree3d.export.diffusion import sample
-    from catfree3d.runtime.preprocess import preprocess
-    from catfree3d.runtime.prompts import make_prompt
-
-    tensor, tf = preprocess(image, spec.image)
-    rng = np.random.default_rng(seed)
-    x_T = torch.from_numpy(rng.standard_normal((len(boxes), samples, 11)).astype(np.float32))
-    noise = [torch.from_numpy(rng.standard_normal((len(boxes), samples, 11)).astype(np.float32))
-             for _ in range(steps)] if eta > 0 else None
-    with torch.no_grad():
-        feats = model.backbone(torch.from_numpy(tensor))
-        prompt = torch.from_numpy(make_prompt(boxes, depths, K, tf.original_size))
-        cond = model.prompt_encoder(*feats, torch.from_numpy(tf.boxes_to_input(boxes).astype(np.float32)), prompt)
-        return sample(model, cond, prompt, x_T, steps=steps, eta=eta, step_noise=noise)
-
-
 @pytest.mark.parametrize(("size", "n", "samples", "steps", "eta"), [
     ((160, 120), 1, 10, 1, 0.0),    # one object
     ((120, 200), 4, 1, 1, 0.0),     # one proposal, portrait image
@@ -106,37 +88,25 @@ def _torch_reference(model, spec, image, boxes, depths, K, samples, steps, eta, 
     ((160, 120), 2, 10, 3, 0.8),    # stochastic DDIM
 ])
 def test_runtime_matches_torch_sampler_on_the_same_noise(exported, size, n, samples, steps, eta):
-    from catfree3d.runtime.geometry import box_corners, decode_box
+    from catfree3d.export.torch_engine import TorchEngine
+    from catfree3d.runtime.sampler import Sampler
 
     _, _, model, pipe = exported
     spec = pipe.spec
     image, boxes, depths, K = _scene(size, n, seed=n * 10 + steps)
     got = pipe.predict(image, boxes, depths, K, samples=samples, steps=steps, seed=5, eta=eta, return_proposals=True)
-    ref = _torch_reference(model, spec, image, boxes, depths, K, samples, steps, eta, seed=5)
-
-    bp = spec.box_params
-    ref_params = ref["params"].numpy().astype(np.float64)
-    ref_corners = box_corners(*decode_box(ref_params, depths, K, size, bp.max_dims, bp.scale, bp.min_dim))
-    assert np.max(np.abs(got.corners - ref_corners)) <= 1e-3
-    assert np.max(np.abs(got.confidence - np.exp(-ref["mu"].numpy()))) <= spec.parity.confidence_abs
-    ref_all = ref["proposal_params"].numpy().astype(np.float64)
-    ref_all_corners = box_corners(*decode_box(ref_all, depths[:, None], K, size, bp.max_dims, bp.scale, bp.min_dim))
+    ref = Sampler(TorchEngine(model), spec).predict(image, boxes, depths, K, samples=samples, steps=steps, seed=5,
+                                                     eta=eta, return_proposals=True)
+    assert np.max(np.abs(got.corners - ref.corners)) <= spec.parity.corners_m
+    assert np.max(np.abs(got.confidence - ref.confidence)) <= spec.parity.confidence_abs
     assert got.proposals["corners"].shape == (n, samples, 8, 3)
-    assert np.max(np.abs(got.proposals["corners"] - ref_all_corners)) <= 1e-3
-    assert np.max(np.abs(got.proposals["confidence"] - np.exp(-ref["proposal_mu"].numpy()))) <= \
-        spec.parity.confidence_abs
-
-
-def test_runtime_time_pairs_equal_the_torch_sampler(exported):
-    from catfree3d.export.diffusion import time_pairs as torch_pairs
-    from catfree3d.runtime.ddim import time_pairs
-
-    for steps in (1, 2, 3, 7, 1000):
-        assert time_pairs(1000, steps) == torch_pairs(1000, steps)
+    assert np.max(np.abs(got.proposals["corners"] - ref.proposals["corners"])) <= spec.parity.corners_m
+    assert np.max(np.abs(got.proposals["confidence"] - ref.proposals["confidence"])) <= spec.parity.confidence_abs
 
 
 def test_check_fails_loudly_on_a_model_that_differs_from_its_graphs(exported):
-    from catfree3d.export.onnx_export import ParityError, check_graphs, load_checkpoint
+    from catfree3d.export.checkpoint import load_checkpoint
+    from catfree3d.export.parity import ParityError, check_graphs
 
     bundle, ckpt, _, pipe = exported
     changed, _ = load_checkpoint(ckpt)
@@ -148,7 +118,7 @@ def test_check_fails_loudly_on_a_model_that_differs_from_its_graphs(exported):
 
 def test_export_refuses_to_replace_a_folder_that_is_not_a_bundle(exported, tmp_path):
     from catfree3d.errors import InputError
-    from catfree3d.export.onnx_export import export_bundle
+    from catfree3d.export.bundle_writer import export_bundle
 
     (tmp_path / "notes.txt").write_text("mine")
     with pytest.raises(InputError, match="is not a bundle folder"):
@@ -173,7 +143,7 @@ def test_cli_reports_bad_input_in_one_line(tmp_path):
 
 def test_a_file_that_is_not_a_checkpoint_is_an_input_error(tmp_path):
     from catfree3d.errors import InputError
-    from catfree3d.export.onnx_export import load_checkpoint
+    from catfree3d.export.checkpoint import load_checkpoint
 
     (tmp_path / "last.pt").write_bytes(b"garbage")
     with pytest.raises(InputError, match=r"last.pt: not a catfree3d checkpoint"):

@@ -5,7 +5,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from catfree3d.export.diffusion import make_alphas_cumprod, sample
+from catfree3d.export.backbone import TAP_CHANNELS
+from catfree3d.export.diffusion import make_alphas_cumprod
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.torch_geometry import chamfer_l1, decode_corners, make_prompt as make_prompt_torch
 from catfree3d.export.train import flip_labels
@@ -84,7 +85,7 @@ def test_flipped_labels_give_the_mirrored_box() -> None:
 
 def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
     g = torch.Generator().manual_seed(0)
-    feats = [torch.randn(1, c, 12, 10, generator=g) for c in (40, 112, 320)]
+    feats = [torch.randn(1, c, 12, 10, generator=g) for c in TAP_CHANNELS]
     feats[1], feats[2] = feats[1][:, :, :6, :5], feats[2][:, :, :3, :3]
     boxes = torch.tensor([[5.0, 8, 40, 60], [20, 30, 70, 90], [0, 0, 79, 95]])
     prompt = torch.rand(3, 9, generator=g) + 0.2
@@ -109,7 +110,7 @@ def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
 
 def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
     g = torch.Generator().manual_seed(1)
-    feats = [torch.randn(3, c, 96 // s, 64 // s, generator=g) for c, s in ((40, 8), (112, 16), (320, 32))]
+    feats = [torch.randn(3, c, 96 // s, 64 // s, generator=g) for c, s in zip(TAP_CHANNELS, (8, 16, 32))]
     image_index = torch.tensor([0, 0, 1, 2, 2, 2])
     boxes = torch.rand(6, 4, generator=g) * 40
     boxes[:, 2:] += boxes[:, :2] + 4
@@ -121,23 +122,30 @@ def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
     torch.testing.assert_close(batched, single, atol=1e-5, rtol=1e-5)
 
 
-def test_torch_sampler_matches_runtime_ddim(tiny_model: CatFree3D) -> None:
+def test_torch_engine_in_the_sampler_runs_the_denoiser_and_the_ddim_loop(tiny_model: CatFree3D) -> None:
+    from catfree3d.export.contract import filled_spec
+    from catfree3d.export.torch_engine import TorchEngine
+    from catfree3d.runtime.sampler import Conditions, Sampler, select_min_mu
+
     n, p, steps, eta = 2, 4, 3, 0.5
+    spec, _ = filled_spec(tiny_model)
     rng = np.random.default_rng(0)
     x_T, noise = rng.standard_normal((n, p, 11)), [rng.standard_normal((n, p, 11)) for _ in range(steps)]
     cond, prompt = torch.randn(n, 32), torch.rand(n, 9) + 0.2
-    out = sample(tiny_model, cond, prompt, torch.from_numpy(x_T).float(), steps=steps, eta=eta,
-                 step_noise=[torch.from_numpy(a).float() for a in noise])
+    out = Sampler(TorchEngine(tiny_model), spec).sample(Conditions(cond, prompt), samples=p, steps=steps, eta=eta,
+                                                        seed=np.random.default_rng(0))
     from catfree3d.runtime.ddim import time_pairs
 
-    x = x_T
+    x = x_T  # the same loop by hand: the torch denoiser, the numpy DDIM update, the noise in the documented order
     with torch.no_grad():
         for i, (t_now, t_next) in enumerate(time_pairs(1000, steps)):
             x0, mu = tiny_model.denoiser(torch.from_numpy(x).float(), torch.full((n,), float(t_now)), cond, prompt)
             x = ddim_step(x, x0.double().numpy(), t_now, t_next, tiny_model.alphas_cumprod, eta, noise[i])
-    np.testing.assert_allclose(out["proposal_params"].numpy(), x, atol=1e-4)
-    best = mu.argmin(dim=1)
-    np.testing.assert_allclose(out["params"].numpy(), x[np.arange(n), best.numpy()], atol=1e-4)
+    np.testing.assert_allclose(out.params, x, atol=1e-5)
+    params, best_mu = select_min_mu(out.params, out.mu)
+    best = mu.argmin(dim=1).numpy()
+    np.testing.assert_allclose(params, x[np.arange(n), best], atol=1e-5)
+    np.testing.assert_allclose(best_mu, mu.numpy()[np.arange(n), best], atol=1e-6)
 
 
 def test_cosine_schedule_is_decreasing_from_one_to_zero() -> None:

@@ -104,11 +104,11 @@ def test_ddim_step_is_exact_on_a_consistent_sample():
 
 
 def test_noise_is_drawn_in_the_documented_order():
-    x_T, steps = draw_noise(np.random.default_rng(3), 2, 5, 3, eta=0.5)
+    x_T, steps = draw_noise(np.random.default_rng(3), 2, 5, 3, eta=0.5, size=11)
     rng = np.random.default_rng(3)
     assert np.array_equal(x_T, rng.standard_normal((2, 5, 11)))
     assert len(steps) == 3 and all(np.array_equal(s, rng.standard_normal((2, 5, 11))) for s in steps)
-    assert draw_noise(np.random.default_rng(3), 2, 5, 3, eta=0.0)[1] is None
+    assert draw_noise(np.random.default_rng(3), 2, 5, 3, eta=0.0, size=11)[1] is None
 
 
 # --- providers, threads, bundle paths ------------------------------------------------------------------------

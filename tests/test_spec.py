@@ -13,7 +13,7 @@ def _trained() -> dict:
     data = template_dict()
     T = data["diffusion"]["T"]
     data["diffusion"]["alphas_cumprod"] = [1.0 - (t + 1) / (T + 1) for t in range(T)]
-    data["dims"]["D"] = 64
+    data["dims"].update(D=64, C8=40, C16=112, C32=320)
     return data
 
 
@@ -24,7 +24,8 @@ def test_template_loads_with_the_documented_contract():
     assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
     assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 11
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
-    assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None}
+    assert spec.sampling.time_pairs == "linspace_floor"
+    assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None, "C8": None, "C16": None, "C32": None}
 
 
 def test_template_is_not_a_bundle_spec():
@@ -37,7 +38,7 @@ def test_trained_spec_round_trips_through_json(tmp_path):
     path = tmp_path / "spec.json"
     path.write_text(spec.to_json())
     again = load_spec(path, trained=True)
-    assert again.dims == {"D": 64}
+    assert again.dims == {"D": 64, "C8": 40, "C16": 112, "C32": 320}
     assert again.diffusion.alphas_cumprod == spec.diffusion.alphas_cumprod
 
 
@@ -63,7 +64,9 @@ def _set(data: dict, path: str, value) -> dict:
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        ("format_version", 2, r"format_version: this catfree3d reads format 1"),
+        ("format_version", 3, r"format_version: this catfree3d reads formats 1, 2, the file has 3"),
+        ("sampling.time_pairs", "linspace", r"sampling.time_pairs: expected one of linspace_floor, got 'linspace'"),
+        ("dims.C8", None, r"dims.C8: missing"),
         ("image.stride", 0, r"image.stride: must be >= 1"),
         ("image.normalize_std", 0.0, r"image.normalize_std: must be > 0"),
         ("box_params.max_dims", [1.0, 2.0], r"box_params.max_dims: expected a number or 3 numbers"),
@@ -79,6 +82,26 @@ def _set(data: dict, path: str, value) -> dict:
 def test_invalid_fields_are_named(path, value, message):
     with pytest.raises(SpecError, match=r"^spec.json: " + message):
         parse_spec(_set(_trained(), path, value), trained=True)
+
+
+def test_a_format_1_spec_still_reads_with_the_one_time_pair_rule_it_described():
+    data = _trained()
+    data["format_version"] = 1
+    data["sampling"]["time_pairs"] = ("times = linspace(-1, T-1, steps+1) reversed, rounded down to integers; "
+                                      "pairs (t_now, t_next); t_next < 0 ends with x0")
+    for tensor in data["graphs"]["backbone"]["outputs"] + data["graphs"]["prompt_encoder"]["inputs"][:3]:
+        tensor["shape"][1] = {"C8": 40, "C16": 112, "C32": 320}[tensor["shape"][1]]
+    del data["dims"]["C8"], data["dims"]["C16"], data["dims"]["C32"]
+    spec = parse_spec(data, trained=True)
+    assert spec.sampling.time_pairs == "linspace_floor"
+    assert spec.graphs["backbone"].outputs[2].resolve(spec.sizes(H=64, W=96)) == (1, 320, 2, 3)
+
+
+def test_the_shipped_bundle_spec_is_read():
+    from pathlib import Path
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "sdk" / "models" / "default" / "spec.json", trained=True)
+    assert spec.sampling.time_pairs == "linspace_floor" and spec.image.input_long_side > 0
 
 
 def test_schedule_table_must_not_increase():

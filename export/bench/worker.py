@@ -2,11 +2,11 @@
 
 onnxruntime sizes its global thread pool once per process, so the coordinator (:mod:`catfree3d.export.bench.run`)
 starts one worker per thread count, with OMP_NUM_THREADS / OPENBLAS_NUM_THREADS / MKL_NUM_THREADS set to it and
-OMP_WAIT_POLICY=PASSIVE (torch's spinning OpenMP threads slow onnxruntime by ~40% otherwise: DESIGN.md 5) in its
-environment before anything is imported.
+OMP_WAIT_POLICY=PASSIVE (torch's spinning OpenMP threads slow onnxruntime by ~40% otherwise; see docs/BENCH.md)
+in its environment before anything is imported.
 
 For every (objects, steps) configuration the engines (onnxruntime fp32, the int8 variant, torch eager) run
-:func:`catfree3d.export.bench.stages.staged_predict` in turn within each repeat, the order rotating from one repeat to
+:meth:`catfree3d.runtime.sampler.Sampler.predict` (stage-timed) in turn within each repeat, the order rotating from one repeat to
 the next, so machine drift reaches all of them alike; ratios are medians of the per-repeat ratios. Progress
 lines ``progress DONE TOTAL`` go to stdout; the result is written to RESULT.json. Times are milliseconds.
 """
@@ -110,25 +110,27 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
     variants, compare_torch, headline, scaling, scaling_repeats). Returns the worker's part of the report."""
     from catfree3d.export.bench.compute import matmul_peak
     from catfree3d.export.bench.machine import load_average, peak_rss_mb
-    from catfree3d.export.bench.stages import OrtEngine, TorchEngine, letterbox_spec, make_scene, staged_predict
+    from catfree3d.export.bench.stages import letterbox_spec, make_scene
     from catfree3d.runtime.bundle import Bundle
-    from catfree3d.runtime.pipeline import Pipeline
+    from catfree3d.runtime.pipeline import OrtEngine, Pipeline
+    from catfree3d.runtime.sampler import Sampler
 
     load_start = load_average()
     threads, samples, repeats, warmup = config["threads"], config["samples"], config["repeats"], config["warmup"]
     bundle = Bundle.load(config["bundle"])
     spec = bundle.spec
-    engines = {"onnxruntime": OrtEngine(bundle, config["providers"], threads)}
+    engines = {"onnxruntime": Sampler(OrtEngine(bundle, config["providers"], threads), spec)}
     for variant in config["variants"]:
-        engines[f"onnxruntime-{variant}"] = OrtEngine(Bundle.load(config["bundle"], variant=variant),
-                                                      config["providers"], threads, name=f"onnxruntime-{variant}")
+        engines[f"onnxruntime-{variant}"] = Sampler(OrtEngine(Bundle.load(config["bundle"], variant=variant),
+                                                              config["providers"], threads), spec)
     if config["compare_torch"]:
         import torch
 
-        from catfree3d.export.onnx_export import load_checkpoint
+        from catfree3d.export.checkpoint import load_checkpoint
+        from catfree3d.export.torch_engine import TorchEngine
 
         torch.set_num_threads(threads)
-        engines["torch"] = TorchEngine(load_checkpoint(config["ckpt"])[0])
+        engines["torch"] = Sampler(TorchEngine(load_checkpoint(config["ckpt"])[0]), spec)
     pipeline = Pipeline(bundle, config["providers"], threads)
 
     grid = [(n, s) for n in config["objects"] for s in config["steps"]]
@@ -144,11 +146,11 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
     runs = []
     for index, (objects, steps) in enumerate(grid):
         scene = make_scene(config["image_size"], objects, seed=objects)
-        runners = {name: _timed(lambda clock, e=engine, sc=scene, st=steps: staged_predict(e, spec, sc, samples, st,
-                                                                                             clock))
+        runners = {name: _timed(lambda clock, e=engine, sc=scene, st=steps: e.predict(
+                       sc.image, sc.boxes, sc.depths, sc.K, samples=samples, steps=st, clock=clock))
                    for name, engine in engines.items()}
         headline = [objects, steps] == config["headline"]
-        if headline:  # the real Pipeline.predict beside its staged replay: the replay must not hide any cost
+        if headline:  # Pipeline.predict without a clock beside the timed runs: timing must not add any cost
             runners["pipeline.predict"] = _timed(lambda clock, sc=scene, st=steps: pipeline.predict(
                 sc.image, sc.boxes, sc.depths, sc.K, samples=samples, steps=st))
         records = interleave(runners, repeats, warmup, budget, tick)
@@ -186,8 +188,9 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
                 point["input_long_side"] = image_spec.input_long_side
                 scene = make_scene(value if axis == "input_size" else config["image_size"], point["objects"],
                                    seed=point["objects"])
-                runners[value] = _timed(lambda clock, sc=scene, pt=point, im=image_spec: staged_predict(
-                    ort, spec, sc, pt["samples"], pt["steps"], clock, im))
+                runners[value] = _timed(lambda clock, sc=scene, pt=point, im=image_spec: ort.predict(
+                    sc.image, sc.boxes, sc.depths, sc.K, samples=pt["samples"], steps=pt["steps"], clock=clock,
+                    image_spec=im))
                 points.append(point)
             records = interleave(runners, config["scaling_repeats"], 1)
             for point in points:
@@ -195,7 +198,7 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
                 tick()
             scaling[axis] = points
 
-    result: dict[str, Any] = {"threads": threads, "providers": list(engines["onnxruntime"].providers),
+    result: dict[str, Any] = {"threads": threads, "providers": list(engines["onnxruntime"].engine.providers),
                               "load_average": {"start": load_start, "end": load_average()},
                               "runs": runs, "scaling": scaling}
     result["matmul_peak_gflops"] = matmul_peak(config["providers"])

@@ -1,0 +1,36 @@
+"""Reading a training checkpoint for export: the model in eval mode and what the bundle manifest records of it."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from catfree3d.export.model import CatFree3D
+from catfree3d.runtime.bundle import sha256_file
+from catfree3d.runtime.errors import InputError
+
+
+def checkpoint_record(path: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """What the export needs of a checkpoint file: sha256, name, step, configs, metrics and the training-time
+    contract (:mod:`catfree3d.export.contract`; None for a checkpoint from before it)."""
+    return {"sha256": sha256_file(path), "file": path.name, "step": checkpoint.get("step"),
+            "config": checkpoint.get("config"), "train_config": checkpoint.get("train_config"),
+            "metrics": checkpoint.get("metrics"), "contract": checkpoint.get("contract")}
+
+
+def load_checkpoint(path: str | Path) -> tuple[CatFree3D, dict[str, Any]]:
+    """The model (eval mode) of a checkpoint file and its record; InputError for a missing/bad file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    try:
+        # weights_only=False: a catfree3d checkpoint also stores optimiser and RNG state (numpy arrays); only
+        # load checkpoints you trained or trust.
+        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+        model = CatFree3D.from_checkpoint(checkpoint)
+    except (OSError, RuntimeError, KeyError, TypeError, ValueError, EOFError, pickle.UnpicklingError) as exc:
+        raise InputError(f"{path}: not a catfree3d checkpoint ({type(exc).__name__}: {exc})") from None
+    return model, checkpoint_record(path, checkpoint)

@@ -1,0 +1,73 @@
+"""The contract a checkpoint carries from training to its bundle: what the runtime needs to reproduce training's input.
+
+At training time :func:`contract_record` stores, in every checkpoint (key ``"contract"``), the spec format, the
+image section the feature cache was built with (letterbox ``input_long_side``, ``stride``, ``pad_value``;
+normalisation ``normalize_mean``, ``normalize_std``), the named DDIM time-pair rule and the backbone's tap channels
+(the spec symbols ``C8``, ``C16``, ``C32``). At export :func:`filled_spec` writes the checkpoint's record, not the
+template of the day, into the bundle's ``spec.json``, so editing ``models_spec/spec.json`` later never changes how
+an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports with the template's
+values, and the export report says so (``contract: "template"``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from catfree3d.export.backbone import TAP_CHANNELS
+from catfree3d.models_spec import SPEC_FORMAT_VERSION, Spec, parse_spec, template_dict
+from catfree3d.runtime.errors import InputError
+
+if TYPE_CHECKING:
+    from catfree3d.export.model import CatFree3D
+
+#: Where a bundle's contract came from (the export report's ``contract``).
+FROM_CHECKPOINT, FROM_TEMPLATE = "checkpoint", "template"
+_KEYS = ("format_version", "image", "time_pairs", "dims")
+
+
+def tap_symbols(data: dict) -> list[str]:
+    """The channel symbols of the backbone's outputs in a spec dict, in output order (``["C8", "C16", "C32"]``)."""
+    return [t["shape"][1] for t in data["graphs"]["backbone"]["outputs"] if isinstance(t["shape"][1], str)]
+
+
+def contract_record() -> dict[str, Any]:
+    """The checkpoint's ``"contract"``: spec format, image section, time-pair rule and tap channels by symbol,
+    as training uses them now (the template spec and :data:`catfree3d.export.backbone.TAP_CHANNELS`)."""
+    data = template_dict()
+    return {"format_version": SPEC_FORMAT_VERSION, "image": data["image"],
+            "time_pairs": data["sampling"]["time_pairs"], "dims": dict(zip(tap_symbols(data), TAP_CHANNELS))}
+
+
+def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None) -> tuple[Spec, str]:
+    """The bundle spec of ``model``: the template with the checkpoint's ``contract`` (or the template's own values
+    when None) and the model's trained values (schedule table, T, objective, box normalisation, D).
+
+    Returns the validated spec and where its contract came from (:data:`FROM_CHECKPOINT` or
+    :data:`FROM_TEMPLATE`). InputError naming the field for a malformed record.
+    """
+    cfg = model.config
+    data = template_dict()
+    if contract is None:
+        source = FROM_TEMPLATE
+        data["dims"].update(zip(tap_symbols(data), TAP_CHANNELS))
+    else:
+        source = FROM_CHECKPOINT
+        missing = [k for k in _KEYS if k not in contract] if isinstance(contract, dict) else list(_KEYS)
+        if missing:
+            raise InputError(f"checkpoint: contract: missing {', '.join(missing)}")
+        if contract["format_version"] != SPEC_FORMAT_VERSION:
+            raise InputError(f"checkpoint: contract.format_version: this catfree3d writes spec format "
+                             f"{SPEC_FORMAT_VERSION}, the checkpoint recorded {contract['format_version']!r}")
+        data["image"] = dict(contract["image"])
+        data["sampling"]["time_pairs"] = contract["time_pairs"]
+        data["dims"].update(contract["dims"])
+    data["diffusion"].update(T=int(cfg.T), schedule=cfg.schedule, objective=cfg.objective,
+                             regress_t=int(cfg.regress_t),
+                             alphas_cumprod=[float(a) for a in np.asarray(model.alphas_cumprod, dtype=np.float64)])
+    max_dims = cfg.max_dims
+    data["box_params"].update(max_dims=float(max_dims) if np.isscalar(max_dims) else [float(v) for v in max_dims],
+                              scale=float(cfg.scale))
+    data["dims"]["D"] = int(cfg.d_model)
+    return parse_spec(data, source="spec.json", trained=True), source

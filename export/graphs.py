@@ -1,0 +1,166 @@
+"""The three graphs as torch modules and their ONNX export: one wrapper per spec graph, example inputs, dynamic axes.
+
+Each graph goes through a thin wrapper module whose forward takes exactly the spec's inputs, in order, and is
+exported with ``torch.onnx.export(dynamo=True, opset 18)``; input names come from one ordered dict of example
+inputs, dynamic axes only where the spec has dynamic symbols (H, W as multiples of the stride; N objects;
+P proposals). The graphs are saved un-optimised by onnxruntime (its saved optimised graphs are specific to the
+machine that made them).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import logging
+import sys
+import warnings
+from collections import OrderedDict
+from typing import Any, Iterator
+
+import numpy as np
+import onnx
+import torch
+from torch import nn
+from torch.export import Dim
+
+from catfree3d.export.model import CatFree3D
+from catfree3d.models_spec import GraphSpec, Spec
+from catfree3d.runtime.prompts import make_prompt
+
+#: ONNX opset of every graph (GridSample needs >= 16, the dynamo exporter >= 18).
+OPSET = 18
+#: Sizes of the export example (the parity checks run at other sizes).
+EXAMPLE_SIZES = {"H": 128, "W": 128, "N": 3, "P": 5}
+
+
+class BackboneGraph(nn.Module):
+    """backbone graph: image (1, 3, H, W) -> the three feature taps (1, C_s, H/s, W/s), s = 8, 16, 32."""
+
+    def __init__(self, model: CatFree3D) -> None:
+        super().__init__()
+        self.backbone = model.backbone
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.backbone(image)
+
+
+class PromptEncoderGraph(nn.Module):
+    """prompt_encoder graph: feat8, feat16, feat32 (one image), boxes (N, 4) input px, prompt (N, F) -> cond (N, D)."""
+
+    def __init__(self, model: CatFree3D) -> None:
+        super().__init__()
+        self.prompt_encoder = model.prompt_encoder
+
+    def forward(self, feat8: torch.Tensor, feat16: torch.Tensor, feat32: torch.Tensor, boxes: torch.Tensor,
+                prompt: torch.Tensor) -> torch.Tensor:
+        return self.prompt_encoder(feat8, feat16, feat32, boxes, prompt)
+
+
+class DenoiseStepGraph(nn.Module):
+    """denoise_step graph: x_t (N, P, B), t (N,), cond (N, D), prompt (N, F) -> x0 (N, P, B), mu (N, P)."""
+
+    def __init__(self, model: CatFree3D) -> None:
+        super().__init__()
+        self.denoiser = model.denoiser
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor,
+                prompt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.denoiser(x_t, t, cond, prompt)
+
+
+#: The wrapper of each spec graph (the keys are ``models_spec.GRAPH_NAMES``).
+WRAPPERS: dict[str, type[nn.Module]] = {
+    "backbone": BackboneGraph, "prompt_encoder": PromptEncoderGraph, "denoise_step": DenoiseStepGraph}
+
+
+def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torch.Tensor]:
+    """Plausible values for every graph input at the given sizes (H, W input px, N objects, P proposals), keyed by
+    the spec's names and shaped by the spec's shapes.
+
+    Boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m,
+    features are non-negative (ReLU6 maps), x_t is standard normal and t integer-valued in [0, T).
+    """
+    rng = np.random.default_rng(seed)
+    H, W, n = sizes["H"], sizes["W"], sizes["N"]
+    shapes = {t.name: t.resolve(spec.sizes(**sizes)) for g in spec.graphs.values() for t in g.inputs + g.outputs}
+    graphs = spec.graphs
+    xy = rng.uniform(0.0, 0.6, (n, 2)) * (W, H)
+    wh = rng.uniform(0.1, 0.4, (n, 2)) * (W, H)
+    boxes = np.concatenate([xy, xy + wh], axis=1)
+    K = np.array([[1.1 * W, 0.0, W / 2], [0.0, 1.1 * W, H / 2], [0.0, 0.0, 1.0]])
+    prompt = make_prompt(boxes, rng.uniform(1.0, 10.0, n), K, (W, H))
+    values = {graphs["backbone"].input_names[0]: rng.uniform(-1.0, 1.0, shapes[graphs["backbone"].input_names[0]])}
+    values.update({name: rng.uniform(0.0, 6.0, shapes[name]) for name in graphs["backbone"].output_names})
+    values.update(zip(graphs["prompt_encoder"].input_names[-2:], (boxes, prompt)))
+    x_name, t_name, cond_name = graphs["denoise_step"].input_names[:3]
+    values[x_name] = rng.standard_normal(shapes[x_name])
+    values[t_name] = rng.integers(0, spec.diffusion.T, shapes[t_name]).astype(np.float64)
+    values[cond_name] = rng.standard_normal(shapes[cond_name])
+    return {k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in values.items()}
+
+
+def example_inputs(graph: GraphSpec, scene: dict[str, torch.Tensor]) -> OrderedDict[str, torch.Tensor]:
+    """The ordered example inputs of one graph (names and order from the spec)."""
+    return OrderedDict((name, scene[name]) for name in graph.input_names)
+
+
+def dynamic_shapes(spec: Spec, graph: GraphSpec) -> dict[str, dict[int, Any]]:
+    """torch.export dynamic shapes for a graph: H and W as multiples of the stride (``H/8`` = stride/8 * base),
+    every other non-fixed symbol a plain dynamic size; ints and fixed symbols (D, C8 ...) static."""
+    stride = spec.image.stride
+    bases: dict[str, Any] = {}
+    out: dict[str, dict[int, Any]] = {}
+    for tensor in graph.inputs:
+        axes = {}
+        for axis, dim in enumerate(tensor.shape):
+            if isinstance(dim, int) or spec.dims.get(dim) is not None:
+                continue
+            name, _, div = dim.partition("/")
+            if name in ("H", "W"):
+                base = bases.setdefault(name, Dim(f"{name}_{stride}", min=1, max=4096 // stride))
+                axes[axis] = (stride // int(div or 1)) * base
+            else:
+                axes[axis] = bases.setdefault(name, Dim(name, min=1, max=1 << 16))
+        out[tensor.name] = axes
+    return out
+
+
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Silence the dynamo exporter's known, harmless chatter (torchvision ops it skips, a pytree deprecation, the
+    shared-axis rename note); its progress prints go to stderr, since stdout carries the command's JSON report."""
+    registration = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration.level
+    registration.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(sys.stderr):
+            warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated", category=FutureWarning)
+            warnings.filterwarnings("ignore", message=r"# The axis name: .* will not be used", category=UserWarning)
+            yield
+    finally:
+        registration.setLevel(level)
+
+
+def stamp(proto: onnx.ModelProto, metadata: dict[str, str]) -> None:
+    """Add ``metadata`` to ``proto``'s ``metadata_props``."""
+    for key, value in metadata.items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
+
+
+def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: OrderedDict[str, torch.Tensor],
+                 metadata: dict[str, str]) -> onnx.ModelProto:
+    """Export one wrapper with the dynamo exporter; return the ModelProto with ``metadata`` stamped in."""
+    params = list(inspect.signature(wrapper.forward).parameters)
+    if params != list(example):
+        raise ValueError(f"{type(wrapper).__name__}.forward takes {params}, the spec's {graph.name} inputs are "
+                         f"{list(example)}")
+    with _quiet_exporter():
+        program = torch.onnx.export(
+            wrapper.eval(), tuple(example.values()), input_names=list(example),
+            output_names=list(graph.output_names), opset_version=OPSET, dynamo=True,
+            dynamic_shapes=dynamic_shapes(spec, graph), external_data=False, verbose=False)
+    proto = program.model_proto
+    stamp(proto, metadata)
+    onnx.checker.check_model(proto)
+    return proto

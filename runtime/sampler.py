@@ -1,0 +1,276 @@
+"""The one sampler: image -> features -> per-object conditions -> DDIM proposals -> min-mu box, over any engine.
+
+:class:`Sampler` holds the numpy side of a prediction, written once: the letterbox, the prompt vectors, the noise
+order, the DDIM stepping (:func:`catfree3d.runtime.ddim.ddim_step`), the "regress" branch, the min-mu selection
+(:func:`select_min_mu`) and the decoding to camera-frame boxes. The three model calls go through an
+:class:`Engine`: :class:`catfree3d.runtime.pipeline.OrtEngine` (the bundle's onnxruntime sessions, used by the
+runtime :class:`~catfree3d.runtime.pipeline.Pipeline`) or ``catfree3d.export.torch_engine.TorchEngine`` (the
+checkpoint's torch modules: training validation, the export's parity check, the benchmark). Fed the same
+inputs and seed, two engines differ only by their graphs' arithmetic.
+
+Every stage runs inside ``clock(name)`` (a context-manager factory; the default does nothing), so a benchmark
+times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + normalise), ``backbone``,
+``prompt_vectors`` (prompt vectors + boxes mapped into the letterboxed frame), ``prompt_encoder``, ``ddim``
+(noise and the DDIM arithmetic of every step), ``denoise_1`` ... ``denoise_S`` (one per step), ``selection``
+(min-mu proposal) and ``decode`` (camera-frame boxes and corners).
+
+Sizes come from the spec: B = ``len(spec.box_params.names)`` box parameters, the graphs' tensor names and order
+from ``spec.graphs``. Results depend only on the inputs and the seed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, ContextManager, Protocol
+
+import numpy as np
+
+from catfree3d.models_spec import ImageSpec, Spec
+from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
+from catfree3d.runtime.errors import InputError
+from catfree3d.runtime.geometry import box_corners, decode_box
+from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
+from catfree3d.runtime.prompts import make_prompt
+
+#: A stage timer: ``with clock("backbone"): ...``.
+Clock = Callable[[str], ContextManager[None]]
+#: Stages that are numpy glue around the graphs (everything else is a model stage).
+GLUE_STAGES = ("preprocess", "prompt_vectors", "ddim", "selection", "decode")
+
+
+def no_clock(stage: str) -> ContextManager[None]:
+    """The default :data:`Clock`: times nothing."""
+    return contextlib.nullcontext()
+
+
+class Engine(Protocol):
+    """The model side of a prediction: the three graphs, called with the spec's inputs in the spec's order.
+
+    Features and ``cond`` stay in the engine's own array type (numpy for onnxruntime, torch tensors for torch);
+    the DDIM state crosses as numpy: ``x_t`` (N, P, B) float32, ``t`` (N,) float32, and ``denoise`` returns numpy
+    ``x0`` (N, P, B) and ``mu`` (N, P).
+    """
+
+    def encode_image(self, image: np.ndarray) -> tuple[Any, ...]:
+        """Backbone outputs (spec order) of the letterboxed, normalised image (1, 3, H, W) float32."""
+        ...
+
+    def encode_prompts(self, features: tuple[Any, ...], boxes: np.ndarray, prompt: np.ndarray) -> tuple[Any, Any]:
+        """(cond (N, D), prompt) in the engine's type, from the features, boxes (N, 4) float32 xyxy px of the
+        letterboxed input and prompt vectors (N, F) float32."""
+        ...
+
+    def denoise(self, x_t: np.ndarray, t: np.ndarray, cond: Any, prompt: Any) -> tuple[np.ndarray, np.ndarray]:
+        """One denoise step: (x0 (N, P, B), mu (N, P)) numpy for x_t (N, P, B) and t (N,) float32."""
+        ...
+
+
+@dataclass(frozen=True)
+class ImageFeatures:
+    """Backbone outputs of one image, in the spec's output order (engine's array type), and its letterbox."""
+
+    feats: tuple[Any, ...]
+    transform: LetterboxTransform
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """Per-object conditioning in the engine's type: ``cond`` (N, D) from the prompt encoder and ``prompt`` (N, F)."""
+
+    cond: Any
+    prompt: Any
+
+    @property
+    def count(self) -> int:
+        """N, the number of objects."""
+        return int(self.cond.shape[0])
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Sampled proposals: box parameters ``params`` (N, P, B) float64 and uncertainties ``mu`` (N, P) float64."""
+
+    params: np.ndarray
+    mu: np.ndarray
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
+    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, B). ``proposals`` (when asked for) holds
+    params (N, P, B), mu (N, P), confidence (N, P) and corners (N, P, 8, 3) of every proposal."""
+
+    center: np.ndarray
+    dims: np.ndarray
+    R: np.ndarray
+    corners: np.ndarray
+    confidence: np.ndarray
+    mu: np.ndarray
+    params: np.ndarray
+    proposals: dict[str, np.ndarray] | None = None
+
+
+def select_min_mu(params: np.ndarray, mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The spec's ``min_mu`` selection: each object's proposal with the smallest mu.
+
+    params (N, P, B), mu (N, P) -> (params (N, B), mu (N,)); ties go to the first proposal.
+    """
+    best, rows = np.argmin(mu, axis=1), np.arange(mu.shape[0])
+    return params[rows, best], mu[rows, best]
+
+
+class Sampler:
+    """Predictions of one model (``engine``) under its ``spec``.
+
+    ``alphas_cumprod`` (T,) overrides the spec's schedule table (training validates with the template spec,
+    whose table is None, and the model's own table).
+    """
+
+    def __init__(self, engine: Engine, spec: Spec, alphas_cumprod: np.ndarray | None = None) -> None:
+        self.engine = engine
+        self.spec = spec
+        table = spec.diffusion.alphas_cumprod if alphas_cumprod is None else alphas_cumprod
+        self._alphas = None if table is None else np.asarray(table, dtype=np.float64)
+
+    @property
+    def box_size(self) -> int:
+        """B, the number of box parameters (``len(spec.box_params.names)``)."""
+        return len(self.spec.box_params.names)
+
+    def encode_image(self, image_rgb: np.ndarray, clock: Clock = no_clock,
+                     image_spec: ImageSpec | None = None) -> ImageFeatures:
+        """Letterbox, normalise (``image_spec``, default the spec's) and run the backbone on an (H, W, 3) uint8
+        RGB image."""
+        with clock("preprocess"):
+            tensor, transform = preprocess(image_rgb, image_spec or self.spec.image)
+        with clock("backbone"):
+            feats = tuple(self.engine.encode_image(tensor))
+        return ImageFeatures(feats, transform)
+
+    def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
+                       clock: Clock = no_clock) -> Conditions:
+        """Conditions for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3)."""
+        boxes, depths, K = check_objects(boxes, depths, K)
+        with clock("prompt_vectors"):
+            prompt = make_prompt(boxes, depths, K, features.transform.original_size)
+            boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
+        with clock("prompt_encoder"):
+            cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
+        return Conditions(cond, prompt_native)
+
+    def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
+               seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock) -> Samples:
+        """DDIM sampling of ``samples`` proposals per object (spec defaults where None).
+
+        Noise: ``rng.standard_normal((N, P, B))`` for x_T, then one (N, P, B) array per step when eta > 0, with
+        ``rng = numpy.random.default_rng(seed)`` (or the Generator given). A "regress" model makes one pass on
+        x_t = 0 at t = regress_t and draws no noise.
+        """
+        sp, df = self.spec.sampling, self.spec.diffusion
+        samples = positive_int("samples", sp.samples if samples is None else samples)
+        steps = positive_int("steps", sp.steps if steps is None else steps)
+        if steps > df.T:
+            raise InputError(f"steps must be at most T={df.T}, got {steps}")
+        eta = sp.eta if eta is None else float(eta)
+        if not math.isfinite(eta) or eta < 0:
+            raise InputError(f"eta must be a finite number >= 0, got {eta}")
+        n = conditions.count
+
+        if df.objective == "regress":
+            with clock("ddim"):
+                x = np.zeros((n, samples, self.box_size), dtype=np.float32)
+            with clock("denoise_1"):
+                x0, mu = self._denoise(x, df.regress_t, conditions)
+            return Samples(np.asarray(x0, dtype=np.float64), np.asarray(mu, dtype=np.float64))
+
+        if self._alphas is None:
+            raise ValueError("DDIM sampling needs the trained alphas_cumprod table (spec or argument)")
+        with clock("ddim"):
+            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+            x, step_noise = draw_noise(rng, n, samples, steps, eta, self.box_size)
+        for i, (t_now, t_next) in enumerate(time_pairs(df.T, steps, sp.time_pairs)):
+            with clock(f"denoise_{i + 1}"):
+                x0, mu = self._denoise(x, t_now, conditions)
+            with clock("ddim"):
+                x = ddim_step(x, x0, t_now, t_next, self._alphas, eta, None if step_noise is None else step_noise[i])
+        return Samples(np.asarray(x, dtype=np.float64), np.asarray(mu, dtype=np.float64))
+
+    def _denoise(self, x: np.ndarray, t: int, conditions: Conditions) -> tuple[np.ndarray, np.ndarray]:
+        t_in = np.full((conditions.count,), float(t), dtype=np.float32)
+        return self.engine.denoise(np.ascontiguousarray(x, dtype=np.float32), t_in, conditions.cond,
+                                   conditions.prompt)
+
+    def decode(self, samples: Samples, depths: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
+               return_proposals: bool = False, clock: Clock = no_clock) -> Prediction:
+        """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame).
+
+        ``depths`` (N,) m, ``K`` (3, 3) and ``image_size`` (W, H) px of the original image.
+        """
+        bp = self.spec.box_params
+        depths = np.asarray(depths, dtype=np.float64)
+        with clock("selection"):
+            params, mu = select_min_mu(samples.params, samples.mu)
+        with clock("decode"):
+            center, dims, R = decode_box(params, depths, K, image_size, bp.max_dims, bp.scale, bp.min_dim)
+            corners = box_corners(center, dims, R)
+            proposals = None
+            if return_proposals:
+                pc, pd, pR = decode_box(samples.params, depths[:, None], K, image_size, bp.max_dims, bp.scale,
+                                        bp.min_dim)
+                proposals = {"params": samples.params, "mu": samples.mu, "confidence": np.exp(-samples.mu),
+                             "corners": box_corners(pc, pd, pR)}
+        return Prediction(center, dims, R, corners, np.exp(-mu), mu, params, proposals)
+
+    def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
+                samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,
+                eta: float | None = None, return_proposals: bool = False, clock: Clock = no_clock,
+                image_spec: ImageSpec | None = None) -> Prediction:
+        """3D boxes (camera frame, m) of the objects in boxes (N, 4) xyxy px of the image (H, W, 3) uint8 RGB.
+
+        ``depths`` (N,) m are the objects' centre depths, ``K`` (3, 3) the image's intrinsics. ``samples``,
+        ``steps``, ``eta`` default to the spec's sampling section; ``image_spec`` to the spec's letterbox.
+        """
+        image_rgb = check_image(image_rgb)
+        boxes, depths, K = check_objects(boxes, depths, K)
+        size = (image_rgb.shape[1], image_rgb.shape[0])
+        if boxes.shape[0] == 0:
+            p = positive_int("samples", self.spec.sampling.samples if samples is None else samples)
+            empty = Samples(np.zeros((0, p, self.box_size)), np.zeros((0, p)))
+            return self.decode(empty, depths, K, size, return_proposals)
+        features = self.encode_image(image_rgb, clock, image_spec)
+        conditions = self.encode_prompts(features, boxes, depths, K, clock)
+        drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
+        return self.decode(drawn, depths, K, size, return_proposals, clock)
+
+
+def check_objects(boxes: np.ndarray, depths: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated float64 boxes (N, 4) xyxy px, depths (N,) m > 0 and K (3, 3); InputError naming the problem."""
+    try:
+        boxes = np.asarray(boxes, dtype=np.float64)
+        depths = np.asarray(depths, dtype=np.float64)
+        K = np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"boxes, depths and K must be numeric arrays ({exc})") from None
+    if boxes.ndim != 2 or boxes.shape[1] != 4:
+        raise InputError(f"boxes must have shape (N, 4) xyxy, got {boxes.shape}")
+    if depths.shape != (boxes.shape[0],):
+        raise InputError(f"depths must have shape ({boxes.shape[0]},) (one per box), got {depths.shape}")
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K.tolist()}")
+    bad = np.flatnonzero(~np.all(np.isfinite(boxes), axis=1) | (boxes[:, 2] <= boxes[:, 0]) |
+                         (boxes[:, 3] <= boxes[:, 1]))
+    if bad.size:
+        raise InputError(f"boxes[{bad[0]}] = {boxes[bad[0]].tolist()}: need finite x1 < x2 and y1 < y2")
+    bad = np.flatnonzero(~np.isfinite(depths) | (depths <= 0))
+    if bad.size:
+        raise InputError(f"depths[{bad[0]}] = {depths[bad[0]]}: need a finite depth > 0 m")
+    return boxes, depths, K
+
+
+def positive_int(name: str, value: int) -> int:
+    """``value`` as an int; InputError naming ``name`` unless it is a positive integer (bools refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InputError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
