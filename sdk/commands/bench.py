@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from catfree3d.commands.progress import progress_bar
 from catfree3d.errors import InputError
 
 
@@ -62,17 +63,8 @@ def register(app: typer.Typer) -> None:
             providers=tuple(p.strip() for p in providers.split(",") if p.strip()) if providers else None,
             compare_torch=compare_torch, ckpt=ckpt, repeats=repeats, warmup=warmup,
             time_budget_s=time_budget or None, scaling=scaling, scaling_repeats=scaling_repeats, int8=int8)
-        if sys.stderr.isatty():
-            from rich.console import Console
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            with Progress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
-                          console=Console(stderr=True), transient=True) as bar:
-                task = bar.add_task("bench", total=None)
-                report = run_bench(options, lambda what, done, total: bar.update(
-                    task, description=what, completed=done, total=total))
-        else:
-            report = run_bench(options)
+        with progress_bar("bench") as bar:
+            report = run_bench(options, lambda what, done, total: bar.update(what, done, total))
         words = [display_path(Path(a)) if Path(a).is_absolute() else a for a in sys.argv[1:]]
         report = {"command": " ".join(["catfree3d", *(shlex.quote(w) for w in words)]), **report}
         if out is not None:

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import typer
 
+from catfree3d.commands.progress import progress_bar
 from catfree3d.errors import InputError
 
 
@@ -36,15 +36,7 @@ def register(app: typer.Typer) -> None:
 
         from catfree3d.export.onnx_export import export_checkpoint
 
-        if sys.stderr.isatty():
-            from rich.console import Console
-            from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
-            with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                          console=Console(stderr=True), transient=True) as bar:
-                task = bar.add_task("export", total=None)
-                report = export_checkpoint(ckpt, out, calib=calib, calib_images=calib_images,
-                                           progress=lambda message: bar.update(task, description=message))
-        else:
-            report = export_checkpoint(ckpt, out, calib=calib, calib_images=calib_images)
+        with progress_bar("export") as bar:
+            report = export_checkpoint(ckpt, out, calib=calib, calib_images=calib_images,
+                                       progress=lambda message: bar.update(message))
         typer.echo(json.dumps(report, indent=2))
