@@ -257,8 +257,8 @@ def nhd(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """Normalised Hungarian Distance (...): mean corner distance under the optimal one-to-one matching / d_gt.
 
     pred, gt: corners (..., 8, 3) in metres (any corner order); d_gt is the GT box's space diagonal (its largest
-    corner-to-corner distance). The mean, not the paper equation's sum (design card, section 2). NaN where an input
-    is not finite or the GT box has zero size.
+    corner-to-corner distance). The mean over the 8 matched corners, not their sum (so a [1, 2, 3] m box
+    shifted 0.1 m scores 0.1 / sqrt(14)). NaN where an input is not finite or the GT box has zero size.
     """
     from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 - scipy only for NHD (eval extra)
 

@@ -1,4 +1,4 @@
-"""`catfree3d bench`: the staged replay computes what Pipeline.predict computes, the report holds every stage,
+"""`catfree3d bench`: a stage-timed run computes what Pipeline.predict computes, the report holds every stage,
 engine, ratio and machine fact, and the command fails in one line on bad input. No absolute times are asserted.
 
 Uses the tiny random-weight bundle of test_export_parity.py (exported once per test session).
@@ -144,7 +144,7 @@ def test_report_has_every_stage_engine_and_configuration(report):
             assert all(v > 0 for v in run["ratios"].values())
             assert {"torch_over_onnxruntime", "onnxruntime_over_onnxruntime-int8"} <= set(run["ratios"])
     headline = result["workers"][0]["runs"][0]
-    assert "pipeline_predict" in headline  # the issue's 5 objects / 1 step are not in this grid: the first
+    assert "pipeline_predict" in headline  # the reference 5 objects / 1 step are not in this grid: the first
 
 
 def test_report_records_machine_compute_cold_start_and_budgets(report):

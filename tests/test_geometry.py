@@ -1,4 +1,4 @@
-"""catfree3d.runtime.geometry: the design card's check values, round trips and the near-plane-safe 2D box."""
+"""catfree3d.runtime.geometry: hand-computed check values, round trips and the near-plane-safe 2D box."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _ry(deg: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# DESIGN.md section 1 check values.
+# Check values computed by hand from the conventions (README, "Conventions").
 
 
 def test_corner_check_values_and_order() -> None:

@@ -54,8 +54,8 @@ def package_view(root: Path) -> Path:
 
 def test_every_package_folder_is_listed_in_pyproject():
     listed = {folder.as_posix() for folder in package_folders().values()}
-    found = {init.parent.relative_to(REPO).as_posix() for top in CODE_FOLDERS for init in (REPO / top).rglob("__init__.py")
-             if ".venv" not in init.parts}
+    found = {init.parent.relative_to(REPO).as_posix()
+             for top in CODE_FOLDERS for init in (REPO / top).rglob("__init__.py")}
     assert found - listed == set(), "package folders missing from pyproject's packages / package-dir"
     assert listed - found == set(), "pyproject lists folders that are not packages"
 

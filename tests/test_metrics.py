@@ -224,7 +224,7 @@ def test_iou_symmetric(pair) -> None:
 
 
 def test_nhd_check_value_is_the_mean() -> None:
-    """DESIGN.md section 2: a [1,2,3] box shifted 0.1 m along x has NHD 0.1 / sqrt(14) = 0.02673."""
+    """A [1,2,3] box shifted 0.1 m along x has NHD 0.1 / sqrt(14) = 0.02673 (every corner moves 0.1 m)."""
     value = nhd(BOX + np.array([0.1, 0.0, 0.0]), BOX)
     assert value == pytest.approx(0.1 / np.sqrt(14.0), rel=1e-12)
     assert round(float(value), 5) == 0.02673

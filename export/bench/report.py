@@ -1,8 +1,9 @@
-"""The benchmark report as Markdown, the issue's latency budgets checked against it, and the output files.
+"""The benchmark report as Markdown, the project's latency targets checked against it, and the output files.
 
 :func:`acceptance` compares the reference configuration (2 threads, 512 x 512 image, 5 objects, 10 proposals,
-1 step) with the issue's budgets; every figure is reported measured or "not run", met or not. :func:`write_outputs`
-writes ``report.json``, ``report.md`` and the scaling plot ``bench_scaling.png`` into a folder, atomically.
+1 step) with the latency targets :data:`BUDGETS` (docs/BENCH.md); every figure is reported measured or
+"not run", met or not. :func:`write_outputs` writes ``report.json``, ``report.md`` and the scaling plot
+``bench_scaling.png`` into a folder, atomically.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 from catfree3d.atomic import write_text_atomic
 from catfree3d.export.bench.run import HEADLINE
 
-#: The issue's budgets (acceptance of issue 5).
+#: The project's latency targets at the reference configuration (docs/BENCH.md, "Latency targets").
 BUDGETS = {"fp32_total_ms": 30.0, "int8_total_ms": 20.0, "torch_over_ort": 3.0, "glue_share": 0.10,
            "cold_start_s": 1.5}
 #: Engine columns in tables, in this order when present.
@@ -33,7 +34,7 @@ def _find_run(report: dict[str, Any], threads: int, objects: int, steps: int) ->
 
 
 def acceptance(report: dict[str, Any]) -> list[dict[str, Any]]:
-    """Rows {criterion, target, measured, met} for the issue's budgets; ``measured``/``met`` are None when the
+    """Rows {criterion, target, measured, met} for the latency targets; ``measured``/``met`` are None when the
     reference configuration (or the int8 variant, or torch) was not part of the run."""
     s = report["settings"]
     run = (_find_run(report, HEADLINE["threads"], HEADLINE["objects"], HEADLINE["steps"])
@@ -116,7 +117,8 @@ def to_markdown(report: dict[str, Any]) -> str:
                      for e in engines]
             lines.append(f"| {stage} | " + " | ".join(cells) + " |")
         if "pipeline_predict" in run:
-            lines += ["", f"`Pipeline.predict` measured beside the staged replay: {_ms(run['pipeline_predict'])} ms."]
+            lines += ["", "`Pipeline.predict` (no stage clock) measured beside the timed runs: "
+                      f"{_ms(run['pipeline_predict'])} ms."]
     ratio_keys = sorted({k for w in report["workers"] for r in w["runs"] for k in r["ratios"]})
     if ratio_keys:
         labels = [_ratio_label(k) for k in ratio_keys]
@@ -148,7 +150,7 @@ def to_markdown(report: dict[str, Any]) -> str:
               f"{cold['import_s']:.2f} s + bundle load {cold['load_s']:.2f} s + first prediction "
               f"{cold['first_predict_s']:.2f} s = {cold['total_s']:.2f} s; whole process with interpreter start-up "
               f"{cold['process_wall_s']:.2f} s; peak RSS of that runtime-only process {cold['peak_rss_mb']:.0f} MiB."]
-    lines += ["", f"Budgets (issue 5; {HEADLINE['threads']} threads, {HEADLINE['image_size']}x"
+    lines += ["", f"Latency targets ({HEADLINE['threads']} threads, {HEADLINE['image_size']}x"
               f"{HEADLINE['image_size']} image, {HEADLINE['objects']} objects, {HEADLINE['samples']} proposals, "
               f"{HEADLINE['steps']} step):", "", "| criterion | target | measured | met |", "|---|---|---|---|"]
     for row in report["acceptance"]:

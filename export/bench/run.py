@@ -3,7 +3,7 @@
 This process never creates an onnxruntime session or imports torch: every measurement runs in a fresh child
 (:mod:`catfree3d.export.bench.worker`, :mod:`catfree3d.export.bench.coldstart`) whose environment fixes the thread counts and
 OMP_WAIT_POLICY=PASSIVE before anything is imported. The report is a JSON-serialisable dict (milliseconds unless
-a key says otherwise); :mod:`catfree3d.export.bench.report` renders it as Markdown and checks the issue's budgets.
+a key says otherwise); :mod:`catfree3d.export.bench.report` renders it as Markdown and checks the latency targets.
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ from catfree3d.runtime.preprocess import LetterboxTransform
 
 #: Fresh processes measured for the cold start (the report gives their median).
 COLD_STARTS = 3
-#: The issue's reference configuration: 5 objects, 1 DDIM step (10 proposals, 2 threads, 512 x 512 image).
+#: The reference configuration of the latency targets: 5 objects, 1 DDIM step (10 proposals, 2 threads,
+#: 512 x 512 image).
 HEADLINE = {"objects": 5, "steps": 1, "samples": 10, "threads": 2, "image_size": 512}
 
 

@@ -6,9 +6,10 @@ OMP_WAIT_POLICY=PASSIVE (torch's spinning OpenMP threads slow onnxruntime by ~40
 in its environment before anything is imported.
 
 For every (objects, steps) configuration the engines (onnxruntime fp32, the int8 variant, torch eager) run
-:meth:`catfree3d.runtime.sampler.Sampler.predict` (stage-timed) in turn within each repeat, the order rotating from one repeat to
-the next, so machine drift reaches all of them alike; ratios are medians of the per-repeat ratios. Progress
-lines ``progress DONE TOTAL`` go to stdout; the result is written to RESULT.json. Times are milliseconds.
+:meth:`catfree3d.runtime.sampler.Sampler.predict` (stage-timed) in turn within each repeat, the order rotating
+from one repeat to the next, so machine drift reaches all of them alike; ratios are medians of the per-repeat
+ratios. Progress lines ``progress DONE TOTAL`` go to stdout; the result is written to RESULT.json. Times are
+milliseconds.
 """
 
 from __future__ import annotations
