@@ -78,11 +78,13 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     the spec's names and shaped by the spec's shapes.
 
     Boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m,
-    features are non-negative (ReLU6 maps), x_t is standard normal and t integer-valued in [0, T).
+    features are non-negative (ReLU6 maps), x_t is standard normal and t integer-valued in [0, T); any other input
+    (a graph added to the spec) is standard normal.
     """
     rng = np.random.default_rng(seed)
     H, W, n = sizes["H"], sizes["W"], sizes["N"]
     shapes = {t.name: t.resolve(spec.sizes(**sizes)) for g in spec.graphs.values() for t in g.inputs + g.outputs}
+    inputs = [t.name for g in spec.graphs.values() for t in g.inputs]
     graphs = spec.graphs
     xy = rng.uniform(0.0, 0.6, (n, 2)) * (W, H)
     wh = rng.uniform(0.1, 0.4, (n, 2)) * (W, H)
@@ -96,6 +98,9 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     values[x_name] = rng.standard_normal(shapes[x_name])
     values[t_name] = rng.integers(0, spec.diffusion.T, shapes[t_name]).astype(np.float64)
     values[cond_name] = rng.standard_normal(shapes[cond_name])
+    for name in inputs:
+        if name not in values:
+            values[name] = rng.standard_normal(shapes[name])
     return {k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in values.items()}
 
 

@@ -14,11 +14,16 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
+
+from catfree3d.models_spec.fields import FieldReader, SpecError
+
+__all__ = ["DTYPES", "GRAPH_NAMES", "READABLE_FORMAT_VERSIONS", "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
+           "TIME_PAIR_RULES", "BoxParamSpec", "DiffusionSpec", "GraphSpec", "ImageSpec", "ParitySpec", "SamplingSpec",
+           "Spec", "SpecError", "TensorSpec", "load_spec", "parse_spec", "template_dict"]
 
 #: The spec format this code writes. Format 1 (the first bundles) is still read: its ``sampling.time_pairs`` was a
 #: prose sentence describing the one rule there was, read as ``"linspace_floor"``.
@@ -36,10 +41,6 @@ GRAPH_NAMES = ("backbone", "prompt_encoder", "denoise_step")
 #: Element types a graph tensor may have (numpy names).
 DTYPES = ("float32",)
 _SYMBOL = re.compile(r"^(?P<name>[A-Z][A-Za-z0-9_]*)(?:/(?P<div>[1-9][0-9]*))?$")
-
-
-class SpecError(ValueError):
-    """An invalid spec; the message names the file and the field (``spec.json: diffusion.T: ...``)."""
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,7 @@ def load_spec(path: str | Path | None = None, *, trained: bool = False) -> Spec:
 
 def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -> Spec:
     """Validate a spec dict and return it as a :class:`Spec` (``source`` names it in error messages)."""
-    r = _Reader(source)
+    r = FieldReader(source)
     if not isinstance(data, dict):
         r.fail("", "expected a JSON object")
     version = r.integer(data, "format_version", minimum=1)
@@ -298,7 +299,7 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
                 dims=dims)
 
 
-def _alphas_cumprod(r: "_Reader", table: Any, T: int) -> tuple[float, ...]:
+def _alphas_cumprod(r: FieldReader, table: Any, T: int) -> tuple[float, ...]:
     field = "diffusion.alphas_cumprod"
     if not isinstance(table, list) or len(table) != T:
         got = len(table) if isinstance(table, list) else type(table).__name__
@@ -311,7 +312,7 @@ def _alphas_cumprod(r: "_Reader", table: Any, T: int) -> tuple[float, ...]:
     return values
 
 
-def _graph(r: "_Reader", raw: Any, name: str) -> GraphSpec:
+def _graph(r: FieldReader, raw: Any, name: str) -> GraphSpec:
     where = f"graphs.{name}"
     if not isinstance(raw, dict):
         r.fail(where, "expected an object")
@@ -345,7 +346,7 @@ def _graph(r: "_Reader", raw: Any, name: str) -> GraphSpec:
     return GraphSpec(name=name, file=file, inputs=tensors["inputs"], outputs=tensors["outputs"])
 
 
-def _check_graphs(r: "_Reader", graphs: dict[str, GraphSpec], dims: Mapping[str, int | None],
+def _check_graphs(r: FieldReader, graphs: dict[str, GraphSpec], dims: Mapping[str, int | None],
                   n_prompt: int, n_params: int) -> None:
     """Cross-field rules: distinct files, every fixed symbol declared, a tensor shared by two graphs agrees."""
     files = [g.file for g in graphs.values()]
@@ -365,71 +366,3 @@ def _check_graphs(r: "_Reader", graphs: dict[str, GraphSpec], dims: Mapping[str,
         r.fail("graphs.denoise_step", f"{x_t.name}'s last axis {x_t.shape[-1]} != len(box_params.names) {n_params}")
     if "D" not in dims:
         r.fail("dims", "must declare D (the conditioning width)")
-
-
-class _Reader:
-    """Typed field access that fails with ``<source>: <field>: <problem>``."""
-
-    _MISSING = object()
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, field: str, problem: str) -> None:
-        raise SpecError(f"{self.source}: {field or '(top level)'}: {problem}")
-
-    def get(self, obj: dict, field: str, key: str | None = None, required: bool = True) -> Any:
-        value = obj.get(key or field.rsplit(".", 1)[-1], self._MISSING)
-        if value is self._MISSING:
-            if required:
-                self.fail(field, "missing")
-            return None
-        return value
-
-    def section(self, obj: dict, field: str) -> dict:
-        value = self.get(obj, field)
-        if not isinstance(value, dict):
-            self.fail(field, "expected an object")
-        return value
-
-    def integer(self, obj: dict, field: str, key: str | None = None, minimum: int | None = None,
-                maximum: int | None = None) -> int:
-        value = self.get(obj, field, key)
-        if not isinstance(value, int) or isinstance(value, bool):
-            self.fail(field, f"expected an integer, got {value!r}")
-        if minimum is not None and value < minimum:
-            self.fail(field, f"must be >= {minimum}, got {value}")
-        if maximum is not None and value > maximum:
-            self.fail(field, f"must be <= {maximum}, got {value}")
-        return value
-
-    def number(self, obj: dict, field: str, key: str | None = None, positive: bool = False,
-               minimum: float | None = None) -> float:
-        value = self.get(obj, field, key)
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            self.fail(field, f"expected a finite number, got {value!r}")
-        if positive and value <= 0:
-            self.fail(field, f"must be > 0, got {value}")
-        if minimum is not None and value < minimum:
-            self.fail(field, f"must be >= {minimum}, got {value}")
-        return float(value)
-
-    def string(self, obj: dict, field: str) -> str:
-        value = self.get(obj, field)
-        if not isinstance(value, str) or not value:
-            self.fail(field, f"expected a non-empty string, got {value!r}")
-        return value
-
-    def choice(self, obj: dict, field: str, allowed: tuple[str, ...]) -> str:
-        value = self.string(obj, field)
-        if value not in allowed:
-            self.fail(field, f"expected one of {', '.join(allowed)}, got {value!r}")
-        return value
-
-    def names(self, obj: dict, field: str) -> tuple[str, ...]:
-        value = self.get(obj, field)
-        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-            self.fail(field, "expected a list of names")
-        if len(set(value)) != len(value):
-            self.fail(field, f"duplicate names in {value}")
-        return tuple(value)
