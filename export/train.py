@@ -32,6 +32,7 @@ from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners, make_batch, training_ranges
 from catfree3d.export.config import TrainConfig
+from catfree3d.export.contract import contract_record
 from catfree3d.export.curves import plot_curves
 from catfree3d.export.diffusion import q_sample, training_loss
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
@@ -105,7 +106,7 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
              "training_ranges": ranges,
              "alphas_cumprod": net.alphas_cumprod.tolist(), "optimizer": opt.state_dict(),
              "scheduler": sched.state_dict(), "rng": torch.get_rng_state(), "step": step, "metrics": metrics,
-             "elapsed_s": elapsed}
+             "elapsed_s": elapsed, "contract": contract_record()}
     buf = io.BytesIO()
     torch.save(state, buf)
     write_bytes_atomic(path, buf.getvalue())

@@ -7,11 +7,13 @@ import torch
 
 from catfree3d.export.batches import ObjectTable, make_batch
 from catfree3d.export.config import TrainConfig, spec
-from catfree3d.export.diffusion import sample
+from catfree3d.export.contract import filled_spec
 from catfree3d.export.features import FeatureCache
 from catfree3d.export.model import CatFree3D
+from catfree3d.export.torch_engine import TorchEngine
 from catfree3d.runtime import box_params
 from catfree3d.runtime.geometry import box_corners
+from catfree3d.runtime.sampler import Conditions, Sampler, select_min_mu
 
 
 @torch.no_grad()
@@ -33,16 +35,17 @@ def validate(net: CatFree3D, table: ObjectTable, cache: FeatureCache, tcfg: Trai
         by_bucket.setdefault(cache.locate(i, False)[0], []).append(i)
     preds, gts, groups = [], [], []
     steps = spec().sampling.steps
+    box_sampler = Sampler(TorchEngine(net), filled_spec(net)[0])
     for bucket in sorted(by_bucket):
         ids = by_bucket[bucket]
         for start in range(0, len(ids), chunk):
             part = ids[start:start + chunk]
             batch = make_batch(table, cache, part, [False] * len(part), [table.objects[i] for i in part], mcfg)
             cond = net.prompt_encoder(*batch.feats, batch.boxes_in, batch.prompt, batch.image_index)
-            rng = np.random.default_rng(start)
-            x_T = torch.from_numpy(rng.standard_normal((len(batch.x0), tcfg.val_samples, mcfg.n_params))).float()
-            out = sample(net, cond, batch.prompt, x_T, steps=steps)
-            c, d, R = box_params.decode(spec().box_params, out["params"].double().numpy(), batch.boxes.double().numpy(),
+            out = box_sampler.sample(Conditions(cond, batch.prompt), samples=tcfg.val_samples, steps=steps,
+                                     seed=np.random.default_rng(start))
+            params, _ = select_min_mu(out.params, out.mu)
+            c, d, R = box_params.decode(box_sampler.spec.box_params, params, batch.boxes.double().numpy(),
                                         batch.depth.double().numpy(), batch.surface.numpy() > 0,
                                         batch.K.double().numpy(), batch.size.double().numpy())
             preds.append(box_corners(c, d, R))

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from catfree3d.models_spec import ImageSpec
 from catfree3d.runtime.errors import InputError
 

@@ -12,7 +12,8 @@ import sys
 import typer
 
 from catfree3d import __version__
-from catfree3d.commands import bench, data, eval as eval_cmd, export, predict, synth, train
+from catfree3d.commands import bench, data, export, predict, synth, train
+from catfree3d.commands import eval as eval_cmd
 from catfree3d.errors import BundleError, InputError
 
 app = typer.Typer(

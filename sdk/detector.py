@@ -25,7 +25,13 @@ import numpy as np
 
 from catfree3d.errors import InputError
 from catfree3d.inputs import (
-    check_boxes, check_depths, check_K, default_intrinsics, depths_from_map, load_image, map_in_metres,
+    check_boxes,
+    check_depths,
+    check_K,
+    default_intrinsics,
+    depths_from_map,
+    load_image,
+    map_in_metres,
 )
 from catfree3d.runtime.geometry import box_to_2d
 

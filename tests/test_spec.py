@@ -13,7 +13,7 @@ def _trained() -> dict:
     data = template_dict()
     T = data["diffusion"]["T"]
     data["diffusion"]["alphas_cumprod"] = [1.0 - (t + 1) / (T + 1) for t in range(T)]
-    data["dims"]["D"] = 64
+    data["dims"].update(D=64, C8=40, C16=112, C32=320)
     return data
 
 
@@ -25,7 +25,8 @@ def test_template_loads_with_the_documented_contract():
     assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 12
     assert spec.format_version == 2 and spec.box_params.encoding == "relative" and spec.training_ranges is None
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
-    assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None}
+    assert spec.sampling.time_pairs == "linspace_floor"
+    assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None, "C8": None, "C16": None, "C32": None}
 
 
 def test_template_is_not_a_bundle_spec():
@@ -38,7 +39,7 @@ def test_trained_spec_round_trips_through_json(tmp_path):
     path = tmp_path / "spec.json"
     path.write_text(spec.to_json())
     again = load_spec(path, trained=True)
-    assert again.dims == {"D": 64}
+    assert again.dims == {"D": 64, "C8": 40, "C16": 112, "C32": 320}
     assert again.diffusion.alphas_cumprod == spec.diffusion.alphas_cumprod
 
 
@@ -64,13 +65,15 @@ def _set(data: dict, path: str, value) -> dict:
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        ("format_version", 3, r"format_version: this catfree3d reads formats \(1, 2\), the file has 3"),
+        ("format_version", 3, r"format_version: this catfree3d reads formats 1, 2, the file has 3"),
         ("box_params.encoding", "polar", r"box_params.encoding: expected one of absolute, relative"),
         ("box_params.names", list("abcdefghijk"), r"box_params.names: the relative encoding has 12 names, got 11"),
         ("box_params.log_dims_range", 0, r"box_params.log_dims_range: must be > 0"),
         ("image.input_pixels", 10, r"image.input_pixels: must be >= 1024"),
         ("training_ranges", {"depth_m": [1, 0.5], "box_px": [1, 2], "dims_m": [1, 2]},
          r"training_ranges.depth_m: expected low < high"),
+        ("sampling.time_pairs", "linspace", r"sampling.time_pairs: expected one of linspace_floor, got 'linspace'"),
+        ("dims.C8", None, r"dims.C8: missing"),
         ("image.stride", 0, r"image.stride: must be >= 1"),
         ("image.normalize_std", 0.0, r"image.normalize_std: must be > 0"),
         ("box_params.scale", "2", r"box_params.scale: expected a finite number"),
@@ -91,12 +94,20 @@ def test_format1_bundle_spec_still_loads():
     from pathlib import Path
 
     old = json.loads((Path(__file__).parent / "data" / "spec_format1.json").read_text())  # the first release
-    old["format_version"] = 1
     spec = parse_spec(old, trained=True)
-    assert spec.box_params.encoding == "absolute" and spec.image.input_pixels is None
+    assert spec.format_version == 1 and spec.box_params.encoding == "absolute" and spec.image.input_pixels is None
+    assert spec.sampling.time_pairs == "linspace_floor"  # the prose sentence of format 1 names the one rule
+    assert spec.graphs["backbone"].outputs[2].resolve(spec.sizes(H=64, W=96)) == (1, 320, 2, 3)
     old["box_params"]["max_dims"] = [1.0, 2.0]
     with pytest.raises(SpecError, match=r"box_params.max_dims: expected a number or 3 numbers"):
         parse_spec(old, trained=True)
+
+
+def test_the_shipped_bundle_spec_is_read():
+    from pathlib import Path
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "sdk" / "models" / "default" / "spec.json", trained=True)
+    assert spec.sampling.time_pairs == "linspace_floor" and spec.image.input_long_side > 0
 
 
 def test_schedule_table_must_not_increase():

@@ -54,5 +54,5 @@ class ModelMethod:
         depths = np.ascontiguousarray(depths, dtype=np.float64)
         conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool))
         drawn = self.pipeline.sample(conditions, samples=self.samples, steps=self.steps, seed=seed)
-        pred = self.pipeline.decode(drawn, conditions)
+        pred = self.pipeline.decode(drawn, conditions.prompts)
         return MethodOutput(pred.corners, pred.confidence)

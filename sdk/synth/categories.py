@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from catfree3d.synth.materials import color, pattern, shade_of
 from catfree3d.synth.shapes import BOX, FRUSTUM, SPHERE, STRIPES, Parts, rot_x, rot_z
 
