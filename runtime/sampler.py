@@ -284,7 +284,7 @@ def range_flags(spec: Spec, prompts: ObjectPrompts, dims: np.ndarray) -> tuple[t
     dimension, m). Empty tuples for a bundle without recorded ranges."""
     ranges = spec.training_ranges
     n = len(prompts.depths)
-    if ranges is None:
+    if ranges is None or n == 0:
         return ((),) * n
     tf = LetterboxTransform.for_spec(*prompts.image_size, spec.image)
     boxes = prompts.boxes

@@ -47,6 +47,11 @@ def eval_command(
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N images."),
     image_root: Optional[Path] = typer.Option(None, "--image-root", help="Folder relative image paths resolve to."),
     threads: Optional[int] = typer.Option(None, "--threads", help="onnxruntime threads (default: its choice)."),
+    input_pixels: Optional[int] = typer.Option(
+        None, "--input-pixels", help="Input-size study: letterbox to about N backbone pixels (default: the bundle's)."),
+    input_long_side: Optional[int] = typer.Option(
+        None, "--input-long-side", help="Input-size study: the long side (a cap with --input-pixels; alone, a fixed "
+        "long side as in format-1 bundles)."),
     suite: Optional[str] = typer.Option(None, "--suite", help="paper: regenerate the paper's tables."),
     regress_bundle: Optional[Path] = typer.Option(
         None, "--regress-bundle", help="--suite: a direct-regression bundle to compare as an extra row."
@@ -70,7 +75,8 @@ def eval_command(
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
-               "--variant": variant is not None}
+               "--variant": variant is not None, "--input-pixels": input_pixels is not None,
+               "--input-long-side": input_long_side is not None}
         if any(own.values()):
             raise InputError(f"--suite {suite} runs its own settings; drop {', '.join(k for k, v in own.items() if v)}")
         from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
@@ -84,7 +90,8 @@ def eval_command(
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
             box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
-            limit=limit, image_root=image_root, threads=threads,
+            limit=limit, image_root=image_root, threads=threads, input_pixels=input_pixels,
+            input_long_side=input_long_side,
         )
         full = run_eval(config)
         result = {k: full[k] for k in ("setting", "n_images", "n_objects", "average", "randomness", "ap3d")}

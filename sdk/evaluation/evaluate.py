@@ -9,7 +9,7 @@ evaluated; the report counts them.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
@@ -21,6 +21,7 @@ from catfree3d.evaluation.noise import BoxNoise
 from catfree3d.evaluation.report import eval_report, write_json
 from catfree3d.evaluation.runner import Setting, run_settings
 from catfree3d.evaluation.scores import score, summarize
+from catfree3d.models_spec import ImageSpec
 
 DEPTH_SOURCES = ("gt", "noisy", "map")
 
@@ -45,6 +46,8 @@ class EvalConfig:
     image_root: Path | None = None
     threads: int | None = None
     gallery: int = 5
+    input_pixels: int | None = None
+    input_long_side: int | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -57,6 +60,10 @@ class EvalConfig:
             raise InputError(f"--limit: must be >= 1, got {self.limit}")
         if self.depth_noise < 0:
             raise InputError(f"--depth-noise: must be >= 0, got {self.depth_noise}")
+        if self.input_pixels is not None and not 1024 <= self.input_pixels <= 16_000_000:
+            raise InputError(f"--input-pixels: must be between 1024 and 16000000, got {self.input_pixels}")
+        if self.input_long_side is not None and not 32 <= self.input_long_side <= 8192:
+            raise InputError(f"--input-long-side: must be between 32 and 8192, got {self.input_long_side}")
 
 
 def display_path(path: Path) -> str:
@@ -80,8 +87,26 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
     from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 
     pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant)
-    method = ModelMethod(pipeline, samples=config.samples, steps=config.steps)
-    return method, f"model bundle `{bundle_name}`, {method.samples} proposals, {method.steps} DDIM step(s)"
+    image_spec = letterbox_override(pipeline.spec.image, config.input_pixels, config.input_long_side)
+    method = ModelMethod(pipeline, samples=config.samples, steps=config.steps, image_spec=image_spec)
+    letterbox = "" if image_spec is None else (
+        f", backbone input {'about ' + str(image_spec.input_pixels) + ' px' if image_spec.input_pixels else ''}"
+        f"{' long side at most ' if image_spec.input_pixels else ' long side '}{image_spec.input_long_side}")
+    return method, (f"model bundle `{bundle_name}`, {method.samples} proposals, {method.steps} DDIM step(s)"
+                    f"{letterbox}")
+
+
+def letterbox_override(image: ImageSpec, input_pixels: int | None, input_long_side: int | None) -> ImageSpec | None:
+    """The bundle's letterbox with another input size (None when neither is given): ``input_pixels`` a pixel
+    budget (its long-side cap scaled with it), or ``input_long_side`` alone a fixed long side (format 1's rule)."""
+    if input_pixels is None and input_long_side is None:
+        return None
+    if input_pixels is None:
+        return replace(image, input_pixels=None, input_long_side=int(input_long_side))
+    base_pixels = image.input_pixels or image.input_long_side ** 2
+    cap = input_long_side or int(round(image.input_long_side * (input_pixels / base_pixels) ** 0.5 / image.stride)
+                                 * image.stride)
+    return replace(image, input_pixels=int(input_pixels), input_long_side=max(cap, image.stride))
 
 
 def run_eval(config: EvalConfig) -> dict:

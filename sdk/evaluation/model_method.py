@@ -14,6 +14,7 @@ import numpy as np
 
 from catfree3d.evaluation.methods import MethodOutput
 from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.models_spec import ImageSpec
 from catfree3d.runtime.bundle import Bundle, default_bundle_path
 from catfree3d.runtime.pipeline import Pipeline
 
@@ -27,11 +28,13 @@ def load_pipeline(bundle: Path | None, threads: int | None, variant: str | None 
 
 
 class ModelMethod:
-    """Boxes from a bundle's pipeline with ``samples`` proposals and ``steps`` DDIM steps (None: spec defaults)."""
+    """Boxes from a bundle's pipeline with ``samples`` proposals and ``steps`` DDIM steps (None: spec defaults);
+    ``image_spec`` replaces the bundle's letterbox (an input-size study; None: the bundle's)."""
 
     def __init__(self, pipeline: Pipeline, samples: int | None = None, steps: int | None = None,
-                 name: str = "model") -> None:
+                 name: str = "model", image_spec: ImageSpec | None = None) -> None:
         self.pipeline = pipeline
+        self.image_spec = image_spec
         self.samples = pipeline.spec.sampling.samples if samples is None else samples
         self.steps = pipeline.spec.sampling.steps if steps is None else steps
         self.name = name
@@ -41,7 +44,7 @@ class ModelMethod:
     def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray):
         key_f = ("features", id(self.pipeline))
         if key_f not in ctx.cache:
-            ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb)
+            ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
         key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes())
         if key_c not in ctx.cache:
             ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface)
