@@ -4,11 +4,17 @@ Each writer puts the bytes into a temporary file in the destination's folder (sa
 disk, then renames it over the destination with ``os.replace`` (atomic on POSIX and Windows). The temporary file
 is removed if anything fails. Missing parent folders are created. The new file gets the usual permissions
 (0o666 less the umask), not the private ones of ``tempfile``.
+
+Temporary files are named ``.<name>.<pid>-<random>.tmp``: a process killed inside the write window leaves one
+behind, and :func:`remove_stale_temps` (run by the next run on its output folders) deletes those whose process is
+gone. A failure to write raises InputError naming the destination (not the temporary file) and the reason, e.g.
+``preds/a.json: cannot write (No space left on device)``.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import secrets
 from pathlib import Path
 
@@ -17,15 +23,49 @@ import numpy as np
 from catfree3d.errors import InputError
 
 
+#: Names of this module's temporary files; group 1 is the writing process's id.
+_TEMP_NAME = re.compile(r"^\..+\.(\d+)-[0-9a-f]{12}\.tmp$")
+
+
+def process_alive(pid: int) -> bool:
+    """Whether a process with this id exists (POSIX signal 0; a process we may not signal still exists)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def remove_stale_temps(folder: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files of this module in ``folder`` whose writing process no longer runs (left by a
+    killed run); returns them. Files of running processes, and every other file, are left alone."""
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _TEMP_NAME.match(entry.name)
+        if match and not process_alive(int(match.group(1))) and entry.is_file():
+            entry.unlink(missing_ok=True)
+            removed.append(entry)
+    return removed
+
+
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes, fsync: bool = True) -> None:
     """Write ``data`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``).
 
     ``fsync=False`` skips flushing to disk before the rename (bulk writers: still never half-written after a process
     failure, but not durable across a power cut; ~5 ms saved per file)."""
     dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.name}.{secrets.token_hex(6)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    tmp = dest.with_name(f".{dest.name}.{os.getpid()}-{secrets.token_hex(6)}.tmp")
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    except OSError as exc:
+        raise InputError(f"{dest}: cannot write ({exc.strerror or exc})") from None
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
@@ -33,6 +73,9 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes, fsync: bool = 
             if fsync:
                 os.fsync(handle.fileno())
         os.replace(tmp, dest)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"{dest}: cannot write ({exc.strerror or exc})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

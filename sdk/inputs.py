@@ -24,6 +24,19 @@ over the pixels whose centres lie in the central 50% x 50% of the box after clip
 edges mostly show background). It is the depth of the visible surface, so it sits slightly in front of the
 object's centre.
 
+Limits (the README's input table lists them): every one is checked before the allocation it bounds, so a small
+hostile file cannot make the process allocate gigabytes: file bytes (``MAX_JSON_BYTES``, ``MAX_IMAGE_BYTES``,
+``MAX_DEPTH_MAP_BYTES``; only regular files are read), JSON nesting (``MAX_JSON_DEPTH``), image pixels from the
+header before decoding (``MAX_IMAGE_PIXELS``), ``.npy`` shapes and depth-map sizes from their headers, boxes per
+image (``MAX_BOXES``), proposals and DDIM steps (``MAX_SAMPLES``, ``MAX_STEPS``) and boxes x proposals
+(``MAX_PROPOSALS``). Plausibility: depths lie in ``DEPTH_RANGE_M``, focal lengths in ``FOCAL_RANGE`` times the
+image's long side, the principal point within ``PRINCIPAL_RANGE`` times the image's width / height; JSON booleans,
+strings and complex numbers are never read as numbers.
+
+EXIF orientation: images are used in their **stored pixel frame** by default (``exif_orientation="ignore"``), the
+frame a detector that reads the raw pixels reports its boxes in; ``"apply"`` turns them upright first, as photo
+viewers display them (then boxes and K must be in the upright frame).
+
 Intrinsics: ``fx,fy,cx,cy`` text, a JSON file (3x3 list, ``{"K": 3x3}`` or ``{"fx":, "fy":, "cx":, "cy":}``), a
 field of view, or none at all: then :func:`default_intrinsics` (horizontal field of view ``DEFAULT_FOV_DEG``,
 square pixels, principal point at the image centre).
@@ -34,6 +47,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +66,28 @@ DEPTH_REGION_FRACTION = 0.5
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 #: Box fields of an Omni3D annotation, in the order they are tried.
 OMNI3D_BOX_FIELDS = ("bbox2D_tight", "bbox2D_trunc", "bbox2D_proj")
+
+#: Largest accepted files, bytes: JSON (boxes, K), images, depth maps.
+MAX_JSON_BYTES = 64 << 20
+MAX_IMAGE_BYTES = 128 << 20
+MAX_DEPTH_MAP_BYTES = 512 << 20
+#: Deepest accepted JSON nesting (an Omni3D file needs 5 levels; labels may nest further).
+MAX_JSON_DEPTH = 32
+#: Largest accepted image, pixels (W x H), read from the file's header before decoding.
+MAX_IMAGE_PIXELS = 50_000_000
+#: Most boxes per image, proposals per box, DDIM steps, and boxes x proposals per image (about 1 GB at the limit).
+MAX_BOXES = 1000
+MAX_SAMPLES = 256
+MAX_STEPS = 50
+MAX_PROPOSALS = 20_000
+#: Accepted depths, metres (open interval).
+DEPTH_RANGE_M = (1e-3, 1e4)
+#: Accepted focal lengths fx, fy as multiples of the image's long side (about 179 deg down to 0.6 deg of view).
+FOCAL_RANGE = (0.01, 100.0)
+#: Accepted principal point: cx within these multiples of the width, cy of the height.
+PRINCIPAL_RANGE = (-1.0, 2.0)
+#: EXIF orientation modes: use the stored pixels, or turn them upright as viewers display them.
+EXIF_MODES = ("ignore", "apply")
 
 PathLike = str | os.PathLike[str]
 
@@ -83,27 +120,149 @@ class BoxPrompts:
 # ----------------------------------------------------------------------------------------------------- images
 
 
-def load_image(image: PathLike | np.ndarray, source: str = "image") -> np.ndarray:
-    """The (H, W, 3) uint8 RGB image at a path, or the given array checked to be one."""
+def _size_text(n: int) -> str:
+    return f"{n / (1 << 20):.0f} MiB" if n >= 1 << 20 else f"{n} bytes"
+
+
+def check_regular_file(path: PathLike, limit: int, what: str) -> int:
+    """The size in bytes of the regular file ``path``, or InputError: missing, a folder, not a regular file (a
+    device like /dev/zero, a pipe), or larger than ``limit`` bytes. ``what`` names the kind in messages."""
+    p = Path(path)
+    try:
+        info = p.stat()
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such {what} file") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise InputError(f"{p}: is a folder, not {'an' if what[0] in 'aeiou' else 'a'} {what} file")
+    if not stat.S_ISREG(info.st_mode):
+        raise InputError(f"{p}: not a regular file (a device, pipe or socket), cannot be read as {what}")
+    if info.st_size > limit:
+        raise InputError(f"{p}: {_size_text(info.st_size)}, more than the {_size_text(limit)} limit for {what} files")
+    return info.st_size
+
+
+def read_file_bytes(path: PathLike, limit: int, what: str) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes (see :func:`check_regular_file`)."""
+    p = Path(path)
+    check_regular_file(p, limit, what)
+    try:
+        with p.open("rb") as handle:
+            data = handle.read(limit + 1)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    if len(data) > limit:
+        raise InputError(f"{p}: more than the {_size_text(limit)} limit for {what} files")
+    return data
+
+
+def check_pixels(width: int, height: int, source: str) -> None:
+    """InputError when a ``width`` x ``height`` image exceeds ``MAX_IMAGE_PIXELS`` (or is empty)."""
+    if width < 1 or height < 1:
+        raise InputError(f"{source}: the image is {width}x{height} pixels (empty)")
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(f"{source}: {width}x{height} = {width * height:,} pixels, more than the "
+                         f"{MAX_IMAGE_PIXELS:,}-pixel limit")
+
+
+@dataclass(frozen=True)
+class ImageHeader:
+    """What an image file's header says: its stored size (W, H) pixels and its EXIF orientation (1 = none, 1..8)."""
+
+    path: Path
+    stored_size: tuple[int, int]
+    orientation: int
+
+    def size(self, exif_orientation: str = "ignore") -> tuple[int, int]:
+        """(W, H) of the pixels as used: stored, or upright (W and H swapped for orientations 5..8) with "apply"."""
+        w, h = self.stored_size
+        return (h, w) if exif_orientation == "apply" and self.orientation >= 5 else (w, h)
+
+
+def _check_exif_mode(mode: str) -> str:
+    if mode not in EXIF_MODES:
+        raise InputError(f"exif_orientation: expected one of {', '.join(EXIF_MODES)}, got {mode!r}")
+    return mode
+
+
+def _pil_header(path: Path, what: str) -> tuple[tuple[int, int], int]:
+    """(stored (W, H), EXIF orientation) from the file's header via Pillow, reading no pixel data."""
+    from PIL import Image
+
+    try:
+        handle = path.open("rb")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    with handle, warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Pillow's DecompressionBombWarning: MAX_IMAGE_PIXELS is checked below
+        try:
+            with Image.open(handle) as im:
+                size = (int(im.size[0]), int(im.size[1]))
+                orientation = im.getexif().get(0x0112, 1)
+        except Image.DecompressionBombError:
+            raise InputError(f"{path}: more than the {MAX_IMAGE_PIXELS:,}-pixel limit (from its header)") from None
+        except Exception:  # noqa: BLE001 - Pillow raises many types on hostile headers; all mean "unreadable"
+            raise InputError(f"{path}: not a decodable {what} (corrupt or unsupported format)") from None
+    check_pixels(*size, str(path))
+    return size, orientation if isinstance(orientation, int) and 1 <= orientation <= 8 else 1
+
+
+def read_image_header(image: PathLike) -> ImageHeader:
+    """The header of an image file (size and EXIF orientation), checked against the file and pixel limits."""
+    path = Path(image)
+    check_regular_file(path, MAX_IMAGE_BYTES, "image")
+    size, orientation = _pil_header(path, "image")
+    return ImageHeader(path, size, orientation)
+
+
+def orient(rgb: np.ndarray, orientation: int) -> np.ndarray:
+    """Stored pixels (H, W, C) turned upright for EXIF orientation 1..8 (as viewers show them; a view, no copy)."""
+    turns = {
+        1: lambda a: a,
+        2: lambda a: a[:, ::-1],
+        3: lambda a: a[::-1, ::-1],
+        4: lambda a: a[::-1],
+        5: lambda a: a.transpose(1, 0, 2),
+        6: lambda a: np.rot90(a, -1),
+        7: lambda a: np.rot90(a, 2).transpose(1, 0, 2),
+        8: lambda a: np.rot90(a, 1),
+    }
+    return turns[orientation](rgb)
+
+
+def load_image(
+    image: PathLike | np.ndarray, source: str = "image", exif_orientation: str = "ignore"
+) -> np.ndarray:
+    """The (H, W, 3) uint8 RGB image at a path, or the given array checked to be one.
+
+    Files: the header is checked first (``MAX_IMAGE_BYTES``, ``MAX_IMAGE_PIXELS``), then the pixels are decoded
+    in their stored frame, turned upright only with ``exif_orientation="apply"`` (see the module docstring).
+    """
+    _check_exif_mode(exif_orientation)
     if isinstance(image, np.ndarray):
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
             raise InputError(f"{source}: expected an (H, W, 3) uint8 RGB array, got {image.dtype} {image.shape}")
+        check_pixels(image.shape[1], image.shape[0], source)
         return image
+    if not isinstance(image, (str, os.PathLike)):
+        raise TypeError(f"{source}: expected a file path (str or os.PathLike) or an (H, W, 3) uint8 numpy array, "
+                        f"got {type(image).__name__}")
     import cv2
 
-    path = Path(image)
-    if not path.exists():
-        raise InputError(f"{path}: no such image file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not an image file")
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the image ({exc.strerror or exc})") from None
-    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR) if data else None
+    header = read_image_header(image)
+    data = read_file_bytes(header.path, MAX_IMAGE_BYTES, "image")
+    flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags) if data else None
     if bgr is None:
-        raise InputError(f"{path}: not a decodable image (corrupt or unsupported format)")
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+        raise InputError(f"{header.path}: not a decodable image (corrupt or unsupported format)")
+    if (bgr.shape[1], bgr.shape[0]) != header.stored_size:
+        raise InputError(f"{header.path}: decodes to {bgr.shape[1]}x{bgr.shape[0]} pixels, its header says "
+                         f"{header.stored_size[0]}x{header.stored_size[1]}")
+    rgb = bgr[:, :, ::-1]
+    if exif_orientation == "apply":
+        rgb = orient(rgb, header.orientation)
+    return np.ascontiguousarray(rgb)
 
 
 def list_images(patterns: Sequence[PathLike]) -> list[Path]:
@@ -133,15 +292,73 @@ def list_images(patterns: Sequence[PathLike]) -> list[Path]:
 # ------------------------------------------------------------------------------------------------------- boxes
 
 
+def real_number(value: object, where: str) -> float:
+    """A Python or numpy real number as a float; InputError for booleans, strings, complex numbers, None and
+    integers too large for a float."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        shown = json.dumps(value)[:40] if isinstance(value, (str, type(None))) else type(value).__name__
+        raise InputError(f"{where}: expected a number, got {shown}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise InputError(f"{where}: the number {str(value)[:20]}... is too large") from None
+
+
+def real_array(value: object, where: str, max_ndim: int) -> np.ndarray:
+    """Numbers nested at most ``max_ndim`` deep (lists, tuples, numpy arrays) as a float64 array; InputError for any
+    boolean, string, complex, object or ragged entry (numpy would silently convert most of them)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf":
+            raise InputError(f"{where}: expected real numbers, got an array of dtype {value.dtype}")
+        if value.ndim > max_ndim:
+            raise InputError(f"{where}: expected at most {max_ndim} dimensions, got shape {value.shape}")
+        return value.astype(np.float64)
+    if isinstance(value, (list, tuple)):
+        if max_ndim == 0:
+            raise InputError(f"{where}: expected a number, got a list")
+        items = [real_array(v, where, max_ndim - 1) for v in value]
+        if len({item.shape for item in items}) > 1:
+            raise InputError(f"{where}: rows of different lengths")
+        return np.array(items, dtype=np.float64) if items else np.zeros(0)
+    return np.float64(real_number(value, where))
+
+
+def check_count(n: int, source: str) -> None:
+    """InputError when an image has more than ``MAX_BOXES`` boxes."""
+    if n > MAX_BOXES:
+        raise InputError(f"{source}: {n} boxes, more than the limit of {MAX_BOXES} per image")
+
+
+def check_sampling(samples: object, steps: object, seed: object = 0) -> tuple[int, int, int]:
+    """(samples, steps, seed) as ints: 1 <= samples <= MAX_SAMPLES, 1 <= steps <= MAX_STEPS, seed >= 0."""
+    out = []
+    for name, value, top in (("samples", samples, MAX_SAMPLES), ("steps", steps, MAX_STEPS), ("seed", seed, None)):
+        low = 0 if name == "seed" else 1
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise InputError(f"{name}: must be an integer, got {value!r}")
+        if value < low or (top is not None and value > top):
+            allowed = f">= {low}" if top is None else f"in {low}..{top}"
+            raise InputError(f"{name}: must be {allowed}, got {value}")
+        out.append(int(value))
+    return out[0], out[1], out[2]
+
+
+def check_proposals(n_boxes: int, samples: int, source: str) -> None:
+    """InputError when boxes x proposals of one image exceed ``MAX_PROPOSALS`` (the sampler's memory)."""
+    if n_boxes * samples > MAX_PROPOSALS:
+        raise InputError(f"{source}: {n_boxes} boxes x {samples} samples = {n_boxes * samples} proposals, more than "
+                         f"the limit of {MAX_PROPOSALS} per image (use fewer --samples or split the boxes)")
+
+
 def check_boxes(boxes: object, image_size: tuple[int, int], source: str = "boxes") -> np.ndarray:
     """Validate 2D boxes against an image of ``image_size`` = (W, H) pixels; returns (N, 4) float64 xyxy.
 
-    Each box must have 4 finite numbers, x2 > x1, y2 > y1 and overlap the image [-0.5, W-0.5] x [-0.5, H-0.5].
+    At most ``MAX_BOXES`` boxes; each must have 4 finite real numbers, x2 > x1, y2 > y1 and overlap the image
+    [-0.5, W-0.5] x [-0.5, H-0.5].
     """
-    try:
-        arr = np.asarray(boxes, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: boxes must be numbers shaped (N, 4) as [x1, y1, x2, y2]") from None
+    if isinstance(boxes, (np.ndarray, list, tuple)):
+        check_count(len(boxes), source)
+    arr = real_array(boxes, source, max_ndim=2)
     if arr.ndim == 1 and arr.size == 0:
         arr = arr.reshape(0, 4)
     if arr.ndim != 2 or arr.shape[1] != 4:
@@ -161,22 +378,29 @@ def check_boxes(boxes: object, image_size: tuple[int, int], source: str = "boxes
     return arr
 
 
+def depth_problem(z: float) -> str | None:
+    """Why ``z`` metres is not an accepted depth (not finite, or outside ``DEPTH_RANGE_M``), or None."""
+    low, high = DEPTH_RANGE_M
+    if math.isfinite(z) and low < z < high:
+        return None
+    return f"depth must be finite and in ({low:g}, {high:g}) metres, got {z}"
+
+
 def check_depths(depth: object, n: int, source: str = "depth") -> np.ndarray:
-    """Validate depths (metres, camera z of each object's centre): a scalar or (N,) -> (N,) float64, finite, > 0."""
-    try:
-        arr = np.asarray(depth, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: depth must be a number or one number per box") from None
+    """Validate depths (metres, camera z of each object's centre): a scalar or (N,) -> (N,) float64, each in
+    ``DEPTH_RANGE_M``."""
+    arr = real_array(depth, source, max_ndim=1)
     if arr.ndim == 0:
-        z = float(arr)
-        if not math.isfinite(z) or z <= 0:
-            raise InputError(f"{source}: depth must be finite and > 0 metres, got {z}")
-        arr = np.full(n, z)
+        problem = depth_problem(float(arr))
+        if problem:
+            raise InputError(f"{source}: {problem}")
+        arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise InputError(f"{source}: expected one depth per box ({n}), got shape {arr.shape}")
     for i, z in enumerate(arr):
-        if not math.isfinite(z) or z <= 0:
-            raise InputError(f"{source}: box {i}: depth must be finite and > 0 metres, got {z}")
+        problem = depth_problem(float(z))
+        if problem:
+            raise InputError(f"{source}: box {i}: {problem}")
     return arr
 
 
@@ -184,11 +408,8 @@ def check_depths(depth: object, n: int, source: str = "depth") -> np.ndarray:
 
 
 def check_K(K: object, source: str = "K") -> np.ndarray:
-    """Validate a pinhole matrix: (3, 3) finite, last row (0, 0, 1), fx > 0, fy > 0 (so invertible)."""
-    try:
-        arr = np.asarray(K, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: intrinsics must be a 3x3 matrix of numbers") from None
+    """Validate a pinhole matrix: (3, 3) finite real numbers, last row (0, 0, 1), fx > 0, fy > 0 (so invertible)."""
+    arr = real_array(K, source, max_ndim=2)
     if arr.shape != (3, 3):
         raise InputError(f"{source}: intrinsics must be 3x3, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -201,6 +422,26 @@ def check_K(K: object, source: str = "K") -> np.ndarray:
     if arr[0, 0] <= 0 or arr[1, 1] <= 0:
         raise InputError(f"{source}: focal lengths must be > 0, got fx={arr[0, 0]:g}, fy={arr[1, 1]:g}")
     return arr
+
+
+def check_K_for_image(K: np.ndarray, image_size: tuple[int, int], source: str = "K") -> np.ndarray:
+    """A checked K (:func:`check_K`) that is plausible for an image of ``image_size`` = (W, H) pixels: fx and fy
+    within ``FOCAL_RANGE`` x max(W, H), |skew| <= fx, cx and cy within ``PRINCIPAL_RANGE`` x W and x H."""
+    width, height = image_size
+    long_side = max(width, height)
+    low, high = FOCAL_RANGE
+    for name, f in (("fx", K[0, 0]), ("fy", K[1, 1])):
+        if not low * long_side <= f <= high * long_side:
+            raise InputError(f"{source}: {name}={f:g} px is implausible for a {width}x{height} image (accepted "
+                             f"{low:g}..{high:g} x the long side: {low * long_side:g}..{high * long_side:g} px)")
+    if abs(K[0, 1]) > K[0, 0]:
+        raise InputError(f"{source}: skew K[0][1]={K[0, 1]:g} exceeds fx={K[0, 0]:g}")
+    low, high = PRINCIPAL_RANGE
+    for name, c, side in (("cx", K[0, 2], width), ("cy", K[1, 2], height)):
+        if not low * side <= c <= high * side:
+            raise InputError(f"{source}: {name}={c:g} px is implausible for a {width}x{height} image (accepted "
+                             f"{low * side:g}..{high * side:g} px)")
+    return K
 
 
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -238,10 +479,7 @@ def load_K(path: PathLike) -> np.ndarray:
         if "K" in data:
             data = data["K"]
         elif all(k in data for k in ("fx", "fy", "cx", "cy")):
-            try:
-                data = intrinsics_matrix(*(float(data[k]) for k in ("fx", "fy", "cx", "cy")))
-            except (TypeError, ValueError):
-                raise InputError(f"{source}: fx, fy, cx, cy must be numbers") from None
+            data = intrinsics_matrix(*(real_number(data[k], f"{source}: {k}") for k in ("fx", "fy", "cx", "cy")))
         else:
             raise InputError(f'{source}: expected a 3x3 list, {{"K": ...}} or {{"fx", "fy", "cx", "cy"}}')
     return check_K(data, source)
@@ -250,21 +488,44 @@ def load_K(path: PathLike) -> np.ndarray:
 # -------------------------------------------------------------------------------------------------- box files
 
 
-def read_json(path: PathLike) -> Any:
-    """The parsed content of a JSON file (InputError if missing, unreadable or malformed)."""
-    p = Path(path)
+def json_depth(data: Any) -> int:
+    """Nesting depth of parsed JSON (a scalar is 0, ``[1]`` is 1), without recursion."""
+    deepest, stack = 0, [(data, 0)]
+    while stack:
+        value, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if isinstance(value, dict):
+            stack.extend((v, depth + 1) for v in value.values())
+        elif isinstance(value, list):
+            stack.extend((v, depth + 1) for v in value)
+    return deepest
+
+
+def parse_json_text(data: bytes, source: str) -> Any:
+    """Parsed JSON of UTF-8 bytes, at most ``MAX_JSON_DEPTH`` levels deep (InputError otherwise, one line)."""
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a folder, not a JSON file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    too_deep = f"{source}: JSON nested deeper than the limit of {MAX_JSON_DEPTH} levels"
     try:
-        return json.loads(text)
+        parsed = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{p}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+        raise InputError(f"{source}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except RecursionError:
+        raise InputError(too_deep) from None
+    except ValueError as exc:  # e.g. an integer of more than sys.get_int_max_str_digits() digits
+        raise InputError(f"{source}: malformed JSON: {str(exc).splitlines()[0]}") from None
+    if json_depth(parsed) > MAX_JSON_DEPTH:
+        raise InputError(too_deep)
+    return parsed
+
+
+def read_json(path: PathLike) -> Any:
+    """The parsed content of a JSON file (InputError if missing, not a regular file, over ``MAX_JSON_BYTES``,
+    unreadable, malformed or nested deeper than ``MAX_JSON_DEPTH``)."""
+    p = Path(path)
+    return parse_json_text(read_file_bytes(p, MAX_JSON_BYTES, "JSON"), str(p))
 
 
 def _box_of(item: object, where: str) -> list[float]:
@@ -272,7 +533,7 @@ def _box_of(item: object, where: str) -> list[float]:
         raise InputError(f"{where}: expected [x1, y1, x2, y2], got {json.dumps(item)[:60]}")
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in item):
         raise InputError(f"{where}: box coordinates must be numbers, got {json.dumps(item)[:60]}")
-    return [float(v) for v in item]
+    return [real_number(v, where) for v in item]
 
 
 def _depth_of(value: object, where: str) -> float:
@@ -280,9 +541,10 @@ def _depth_of(value: object, where: str) -> float:
         return math.nan
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         raise InputError(f"{where}: depth must be a number (metres), got {json.dumps(value)[:40]}")
-    z = float(value)
-    if not math.isfinite(z) or z <= 0:
-        raise InputError(f"{where}: depth must be finite and > 0 metres, got {z}")
+    z = real_number(value, where)
+    problem = depth_problem(z)
+    if problem:
+        raise InputError(f"{where}: {problem}")
     return z
 
 
@@ -290,6 +552,7 @@ def parse_box_list(data: object, source: str) -> BoxPrompts:
     """BoxPrompts from a list of [x1, y1, x2, y2] or of {"bbox": [...], "depth": z, "label": ...} objects."""
     if not isinstance(data, list):
         raise InputError(f"{source}: expected a list of boxes, got a JSON {type(data).__name__}")
+    check_count(len(data), source)
     boxes, depths, labels = [], [], []
     for i, item in enumerate(data):
         where = f"{source}: box {i}"
@@ -342,6 +605,7 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
             raise InputError(f'{source}: image {j}: expected an object with a "file_path"')
         where = f"{source}: image {img.get('id', j)}"
         items = by_image.get(img.get("id"), [])
+        check_count(len(items), where)
         K = check_K(img["K"], f"{where}: K") if img.get("K") is not None else None
         size = (img.get("width"), img.get("height"))
         out[img["file_path"]] = BoxPrompts(
@@ -350,7 +614,7 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
             labels=tuple(label for _, _, label in items),
             K=K,
             source=where,
-            image_size=size if all(isinstance(v, int) for v in size) else None,
+            image_size=size if all(isinstance(v, int) and not isinstance(v, bool) for v in size) else None,
         )
     return out
 
@@ -390,6 +654,10 @@ class BoxSource:
         else:
             raise InputError(f"{source}: expected a list of boxes, a mapping of image names or an Omni3D file")
 
+    def file_for(self, image: PathLike) -> Path:
+        """The JSON file that holds the boxes of the image at path ``image``."""
+        return self.path / f"{Path(image).stem}.json" if self.path.is_dir() else self.path
+
     def for_image(self, image: PathLike) -> BoxPrompts:
         """The prompts of the image at path ``image``."""
         image = Path(image)
@@ -413,42 +681,78 @@ class BoxSource:
 # -------------------------------------------------------------------------------------------------- depth maps
 
 
+def _npy_header(p: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) from a ``.npy`` file's header, checked against the file's length (nothing else is read)."""
+    size = check_regular_file(p, MAX_DEPTH_MAP_BYTES, "depth map")
+    fmt = np.lib.format
+    try:
+        with p.open("rb") as handle:
+            version = fmt.read_magic(handle)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(handle)
+            offset = handle.tell()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the depth map ({exc.strerror or exc})") from None
+    except Exception as exc:  # noqa: BLE001 - numpy raises ValueError, SyntaxError, ... on hostile headers
+        raise InputError(f"{p}: not a readable .npy array ({str(exc).splitlines()[0] if str(exc) else exc})") from None
+    if dtype.kind not in "iuf" or dtype.hasobject:
+        raise InputError(f"{p}: a depth .npy must hold numbers (metres), got dtype {dtype}")
+    if offset + math.prod(shape) * dtype.itemsize != size:
+        raise InputError(f"{p}: the file's length does not match its header's shape {shape} (truncated?)")
+    return tuple(shape), dtype
+
+
+def check_depth_map_header(path: PathLike, image_size: tuple[int, int]) -> None:
+    """Check a depth map's file and header against the image size (W, H) without decoding it (see
+    :func:`load_depth_map`): the suffix, the byte limit, the dtype of a ``.npy`` and the size."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".png":
+        check_regular_file(p, MAX_DEPTH_MAP_BYTES, "depth map")
+        size, _ = _pil_header(p, "PNG")
+    elif suffix == ".npy":
+        shape, _ = _npy_header(p)
+        if len(shape) == 3 and shape[2] == 1:
+            shape = shape[:2]
+        if len(shape) != 2:
+            raise InputError(f"{p}: a depth .npy must be an (H, W) array of metres, got shape {shape}")
+        size = (shape[1], shape[0])
+    elif not p.exists():
+        raise InputError(f"{p}: no such depth map file")
+    else:
+        raise InputError(f"{p}: depth maps must be .png (16-bit, mm) or .npy (metres)")
+    width, height = image_size
+    if tuple(size) != (width, height):
+        raise InputError(f"{p}: depth map is {size[0]}x{size[1]}, the image is {width}x{height}")
+
+
 def load_depth_map(path: PathLike, image_size: tuple[int, int]) -> np.ndarray:
     """A metric depth map (H, W) float64 in metres, NaN where there is no depth.
 
     ``.png``: 16-bit single channel, millimetres, 0 = no depth. ``.npy``: (H, W) numbers in metres (non-finite or
-    <= 0 = no depth). It must have the image's size ``image_size`` = (W, H).
+    <= 0 = no depth). It must have the image's size ``image_size`` = (W, H), checked from the header first
+    (:func:`check_depth_map_header`), so a wrong or hostile file is refused before any large allocation.
     """
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such depth map file")
-    suffix = p.suffix.lower()
-    if suffix == ".png":
+    check_depth_map_header(p, image_size)
+    if p.suffix.lower() == ".png":
         import cv2
 
-        try:
-            raw = cv2.imdecode(np.fromfile(p, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-        except OSError as exc:
-            raise InputError(f"{p}: cannot read the depth map ({exc.strerror or exc})") from None
+        data = read_file_bytes(p, MAX_DEPTH_MAP_BYTES, "depth map")
+        raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise InputError(f"{p}: not a decodable PNG")
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
                 f"{p}: a depth PNG must be 16-bit single-channel (millimetres), got {raw.dtype} {raw.shape}"
             )
-        depth = raw.astype(np.float64) / 1000.0
-    elif suffix == ".npy":
+        depth = raw / 1000.0
+    else:
         try:
             raw = np.load(p, allow_pickle=False)
         except (ValueError, OSError) as exc:
             raise InputError(f"{p}: not a readable .npy array ({exc})") from None
-        if raw.ndim == 3 and raw.shape[2] == 1:
-            raw = raw[:, :, 0]
-        if raw.ndim != 2 or not (np.issubdtype(raw.dtype, np.floating) or np.issubdtype(raw.dtype, np.integer)):
-            raise InputError(f"{p}: a depth .npy must be an (H, W) array of metres, got {raw.dtype} {raw.shape}")
-        depth = raw.astype(np.float64)
-    else:
-        raise InputError(f"{p}: depth maps must be .png (16-bit, mm) or .npy (metres)")
+        depth = raw.reshape(raw.shape[:2]).astype(np.float64)
     width, height = image_size
     if depth.shape != (height, width):
         raise InputError(f"{p}: depth map is {depth.shape[1]}x{depth.shape[0]}, the image is {width}x{height}")

@@ -17,6 +17,7 @@ import pytest
 import catfree3d.detector
 from catfree3d.atomic import write_text_atomic
 from catfree3d.cli import main
+from catfree3d.errors import InputError
 from catfree3d.inputs import default_intrinsics, depth_region
 
 
@@ -196,7 +197,7 @@ def test_same_seed_same_bytes_across_runs_and_threads(scene: Path, tiny_bundle: 
     assert runs[0].stdout == runs[1].stdout == runs[2].stdout
     bad = subprocess.run(base + ["--depth", "-1"], capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and bad.stdout == ""
-    assert bad.stderr == "error: --depth: depth must be finite and > 0 metres, got -1.0\n"
+    assert bad.stderr == "error: --depth: depth must be finite and in (0.001, 10000) metres, got -1.0\n"
 
 
 # -------------------------------------------------------------------------------------------------- errors
@@ -229,10 +230,10 @@ def _bad_inputs(scene: Path, tiny_bundle: Path) -> dict[str, tuple[list[object],
                      f"{scene / 'x' / 'boxes.json'}: box 3: x2 (10.0) <= x1 (12.0)"),
         "outside": (["--boxes", write("o.json", "[[0,0,5,5],[400,10,420,30]]")],
                     "o.json: box 1: [400.0, 10.0, 420.0, 30.0] lies entirely outside the 320x240 image"),
-        "depth <= 0": (["--depth", "0"], "--depth: depth must be finite and > 0 metres, got 0.0"),
-        "depth nan": (["--depth", "nan"], "--depth: depth must be finite and > 0 metres, got nan"),
+        "depth <= 0": (["--depth", "0"], "--depth: depth must be finite and in (0.001, 10000) metres, got 0.0"),
+        "depth nan": (["--depth", "nan"], "--depth: depth must be finite and in (0.001, 10000) metres, got nan"),
         "depth inf": (["--boxes", write("z.json", '[{"bbox": [1, 2, 30, 40], "depth": Infinity}]')],
-                      "z.json: box 0: depth must be finite and > 0 metres, got inf"),
+                      "z.json: box 0: depth must be finite and in (0.001, 10000) metres, got inf"),
         "no depth": (["--depth", None], "boxes.json: box 2: no depth"),
         "depth map size": (["--depth", None, "--depth-map", scene / "small.npy"],
                            "small.npy: depth map is 160x120, the image is 320x240"),
@@ -278,14 +279,14 @@ def test_bad_input_exits_2_with_one_line_and_no_output(case: str, scene: Path, t
 
 
 def test_unreadable_image(scene: Path, tiny_bundle: Path, cli, monkeypatch: pytest.MonkeyPatch) -> None:
-    real = Path.read_bytes
+    real = Path.open
 
-    def deny(self: Path) -> bytes:
+    def deny(self: Path, *args: object, **kwargs: object) -> object:
         if self.name == "im.png":
             raise PermissionError(13, "Permission denied", str(self))
-        return real(self)
+        return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(Path, "read_bytes", deny)
+    monkeypatch.setattr(Path, "open", deny)
     code, _, stderr = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json",
                               "--depth", 2, "--bundle", tiny_bundle)
     assert code == 2 and stderr == f"error: {scene / 'im.png'}: cannot read the image (Permission denied)\n"
@@ -314,7 +315,7 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path: Path, monkeypatch:
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "replace", fail)
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(InputError, match=r"sub/out\.json: cannot write \(No space left on device\)$"):
         write_text_atomic(target, "new\n")
     assert target.read_text() == "old\n"
     assert [p.name for p in target.parent.iterdir()] == ["out.json"]

@@ -138,7 +138,7 @@ def test_threads_give_the_sequential_results(detector: Detector3D, image: np.nda
     ("kwargs", "message"),
     [
         (dict(boxes=[[10, 10, 5, 20]]), r"boxes: box 0: x2 \(5\.0\) <= x1 \(10\.0\)"),
-        (dict(depth=[1.0, 0.0, 2.0]), r"depth: box 1: depth must be finite and > 0"),
+        (dict(depth=[1.0, 0.0, 2.0]), r"depth: box 1: depth must be finite and in \(0\.001, 10000\)"),
         (dict(K=[[0, 0, 160], [0, 400, 120], [0, 0, 1]]), r"K: singular intrinsics matrix"),
         (dict(labels=["a"]), r"labels: expected one label per box \(3\)"),
         (dict(samples=0), r"samples: must be an integer >= 1"),

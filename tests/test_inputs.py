@@ -106,7 +106,7 @@ def test_check_boxes_accepts_valid_and_partly_outside() -> None:
         ([[0, 0, 5, float("nan")]], r"box 0: coordinates must be finite"),
         ([[0, 0, 5, 5], [70, 0, 80, 10]], r"box 1: .* entirely outside the 64x48 image"),
         ([[-20, -20, -1, -1]], r"box 0: .* entirely outside"),
-        ([["a", 0, 1, 1]], r"boxes must be numbers"),
+        ([["a", 0, 1, 1]], r"boxes\.json: expected a number, got \"a\""),
     ],
 )
 def test_check_boxes_rejects(boxes: object, message: str) -> None:
@@ -118,9 +118,9 @@ def test_check_depths() -> None:
     assert check_depths(2.5, 3).tolist() == [2.5, 2.5, 2.5]
     assert check_depths([1, 2], 2).tolist() == [1.0, 2.0]
     for bad in (0.0, -1.0, math.nan, math.inf):
-        with pytest.raises(InputError, match=r"box 1: depth must be finite and > 0"):
+        with pytest.raises(InputError, match=r"box 1: depth must be finite and in \(0\.001, 10000\)"):
             check_depths([1.0, bad], 2)
-    with pytest.raises(InputError, match=r"^--depth: depth must be finite and > 0 metres, got -2\.0$"):
+    with pytest.raises(InputError, match=r"^--depth: depth must be finite and in \(0\.001, 10000\) metres, got -2\.0$"):
         check_depths(-2.0, 3, "--depth")
     with pytest.raises(InputError, match="one depth per box"):
         check_depths([1.0, 2.0], 3)
@@ -162,7 +162,7 @@ def test_parse_intrinsics_and_K_files(tmp_path: Path) -> None:
     (tmp_path / "bad.json").write_text("[[500, 0, 320], [0, 500")
     with pytest.raises(InputError, match=r"bad\.json: malformed JSON"):
         load_K(tmp_path / "bad.json")
-    with pytest.raises(InputError, match=r"K\.json: no such file"):
+    with pytest.raises(InputError, match=r"K\.json: no such JSON file"):
         load_K(tmp_path / "K.json")
 
 
@@ -187,7 +187,7 @@ def test_box_file_objects_pass_labels_through(tmp_path: Path) -> None:
     [
         ([[1, 2, 3, 4], [1, 2, 3]], r"b\.json: box 1: expected \[x1, y1, x2, y2\]"),
         ([{"box": [1, 2, 3, 4]}], r'b\.json: box 0: object without a "bbox"'),
-        ([{"bbox": [1, 2, 3, 4], "depth": -2}], r"b\.json: box 0: depth must be finite and > 0"),
+        ([{"bbox": [1, 2, 3, 4], "depth": -2}], r"b\.json: box 0: depth must be finite and in \(0\.001, 10000\)"),
         ([{"bbox": [1, 2, 3, 4], "depth": "far"}], r"b\.json: box 0: depth must be a number"),
         ("boxes", r"b\.json: expected a list of boxes"),
     ],
@@ -201,7 +201,7 @@ def test_box_file_rejects(tmp_path: Path, data: object, message: str) -> None:
 
 def test_box_file_nan_depth_named(tmp_path: Path) -> None:
     (tmp_path / "b.json").write_text('[{"bbox": [1, 2, 3, 4], "depth": NaN}]')
-    with pytest.raises(InputError, match=r"box 0: depth must be finite and > 0 metres, got nan"):
+    with pytest.raises(InputError, match=r"box 0: depth must be finite and in \(0\.001, 10000\) metres, got nan"):
         BoxSource(tmp_path / "b.json").for_image("x.jpg")
 
 
@@ -260,7 +260,7 @@ def test_box_mapping_and_folder(tmp_path: Path) -> None:
     folder.mkdir()
     _write_json(folder / "a.json", [[1, 1, 5, 5]])
     assert BoxSource(folder).for_image("x/a.jpg").boxes.tolist() == [[1, 1, 5, 5]]
-    with pytest.raises(InputError, match=r"b\.json: no such file"):
+    with pytest.raises(InputError, match=r"b\.json: no such JSON file"):
         BoxSource(folder).for_image("x/b.jpg")
 
 

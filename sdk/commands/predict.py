@@ -6,29 +6,35 @@ Output (one JSON document per image): ``image`` (the path as given), ``image_siz
 in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
 same inputs and seed give byte-identical output across runs and thread counts.
 
-Every input is validated before the model loads (for many images: every image's boxes and depth map before the
-first image runs); files are written atomically. With many images the model is loaded once; an image that fails
-stops the run, and the outputs already written for earlier images stay (each one complete).
+Every input is validated before the model loads: for many images, every image's header (size, pixel limit), boxes,
+depths, depth-map header and intrinsics before the first image runs. Every output path is checked against every
+input path (and the other outputs) and for writability first (:mod:`catfree3d.outputs`): an input is never
+overwritten. Files are written atomically; an output folder is locked against a second process, and stale
+temporary files of a killed run are removed. With many images the model is loaded once; an image that still fails
+while decoding stops the run, the outputs of the images before it stay (each one complete; with ``--jsonl --out``
+their lines are written), and ``--resume`` skips the images whose outputs exist and are complete.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, Optional
 
 import typer
 
+from catfree3d.atomic import remove_stale_temps
 from catfree3d.errors import InputError
 
 if TYPE_CHECKING:
     import numpy as np
 
     from catfree3d.detector import Box3D, Detector3D
-    from catfree3d.inputs import BoxSource
+    from catfree3d.inputs import BoxPrompts, BoxSource, ImageHeader
 
 #: Suffixes --viz may write.
 VIZ_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -43,21 +49,23 @@ def _is_batch(images: list[str]) -> bool:
 
 
 def _resolve_K(
-    rgb: np.ndarray, file_K: np.ndarray | None, intrinsics: str | None, K_file: Path | None, fov: float | None
-) -> tuple[np.ndarray, str]:
-    """K (3, 3) for an image and where it came from (an explicit option, the boxes file, or the default)."""
-    from catfree3d.inputs import DEFAULT_FOV_DEG, default_intrinsics, load_K, parse_intrinsics
+    size: tuple[int, int], file_K: np.ndarray | None, file_K_source: str, given: tuple[np.ndarray, str, str] | None,
+    fov: float | None,
+) -> tuple[np.ndarray, str, str]:
+    """K (3, 3) for an image of ``size`` (W, H), where it came from (an explicit option, the boxes file, or the
+    default) and the name its messages use; checked to be plausible for the image. ``given``: (K, source, name)
+    from --intrinsics or --K."""
+    from catfree3d.inputs import DEFAULT_FOV_DEG, check_K_for_image, default_intrinsics
 
-    size = (rgb.shape[1], rgb.shape[0])
-    if intrinsics is not None:
-        return parse_intrinsics(intrinsics), "--intrinsics"
-    if K_file is not None:
-        return load_K(K_file), "--K"
-    if fov is not None:
-        return default_intrinsics(size, fov), "--fov"
-    if file_K is not None:
-        return file_K, "boxes file"
-    return default_intrinsics(size, DEFAULT_FOV_DEG), "assumed"
+    if given is not None:
+        K, K_source, name = given
+    elif fov is not None:
+        K, K_source, name = default_intrinsics(size, fov), "--fov", "--fov"
+    elif file_K is not None:
+        K, K_source, name = file_K, "boxes file", f"{file_K_source}: K"
+    else:
+        K, K_source, name = default_intrinsics(size, DEFAULT_FOV_DEG), "assumed", "assumed K"
+    return check_K_for_image(K, size, name), K_source, name
 
 
 def _resolve_depths(
@@ -87,6 +95,21 @@ def _resolve_depths(
 
 
 @dataclass(frozen=True)
+class _Plan:
+    """One image's inputs checked from its header and files before any pixel is decoded: the image's size (W, H)
+    as used, its boxes (N, 4) px, the depth map to read (None when every box has a depth) and K (3, 3)."""
+
+    path: Path
+    header: ImageHeader
+    size: tuple[int, int]
+    prompts: BoxPrompts
+    boxes: np.ndarray
+    depth_map: Path | None
+    K: np.ndarray
+    K_source: str
+
+
+@dataclass(frozen=True)
 class _Job:
     """One image's validated inputs: RGB pixels, boxes (N, 4) px, depths (N,) m, K (3, 3) and its source."""
 
@@ -99,27 +122,45 @@ class _Job:
     K_source: str
 
 
-def _prepare(
+def _plan(
     image_path: Path,
     source: BoxSource,
     *,
     depth: float | None,
     depth_map: Path | None,
-    intrinsics: str | None,
-    K_file: Path | None,
+    given_K: tuple[np.ndarray, str, str] | None,
     fov: float | None,
-) -> _Job:
-    """Load and validate everything one image needs, before any model runs."""
-    from catfree3d.inputs import check_boxes, load_image
+    samples: int,
+    exif_orientation: str,
+) -> _Plan:
+    """Check everything one image needs from headers and small files (no decoding), before any model runs."""
+    import numpy as np
 
-    rgb = load_image(image_path)
-    size = (rgb.shape[1], rgb.shape[0])
+    from catfree3d.inputs import check_boxes, check_depth_map_header, check_proposals, read_image_header
+
+    header = read_image_header(image_path)
+    size = header.size(exif_orientation)
     prompts = source.for_image(image_path)
     prompts.check_image_size(size)
     boxes = check_boxes(prompts.boxes, size, prompts.source)
-    z = _resolve_depths(prompts.depths, boxes, prompts.source, depth, depth_map, size)
-    K, K_source = _resolve_K(rgb, prompts.K, intrinsics, K_file, fov)
-    return _Job(image_path, rgb, boxes, z, prompts.labels, K, K_source)
+    check_proposals(len(boxes), samples, prompts.source)
+    missing = np.flatnonzero(np.isnan(prompts.depths))
+    if missing.size and depth_map is None and depth is None:
+        raise InputError(f'{prompts.source}: box {missing[0]}: no depth (give the box a "depth", or --depth / '
+                         "--depth-map)")
+    if missing.size and depth_map is not None:
+        check_depth_map_header(depth_map, size)
+    K, K_source, _ = _resolve_K(size, prompts.K, prompts.source, given_K, fov)
+    return _Plan(image_path, header, size, prompts, boxes, depth_map if missing.size else None, K, K_source)
+
+
+def _prepare(plan: _Plan, depth: float | None, exif_orientation: str) -> _Job:
+    """Decode the image (and depth map) of a plan and fill in every box's depth."""
+    from catfree3d.inputs import load_image
+
+    rgb = load_image(plan.path, exif_orientation=exif_orientation)
+    z = _resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map, plan.size)
+    return _Job(plan.path, rgb, plan.boxes, z, plan.prompts.labels, plan.K, plan.K_source)
 
 
 def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, all_proposals: bool
@@ -163,16 +204,26 @@ def _check_options(
     intrinsics: str | None,
     K_file: Path | None,
     fov: float | None,
-) -> None:
-    from catfree3d.inputs import check_depths
+    exif_orientation: str,
+) -> tuple[np.ndarray, str, str] | None:
+    """Check the options that need no image; returns (K, its source, the name its messages use) when
+    --intrinsics or --K gives it."""
+    from catfree3d.inputs import EXIF_MODES, check_depths, load_K, parse_intrinsics
 
     if depth is not None and depth_map is not None:
         raise InputError("give --depth or --depth-map, not both")
     if depth is not None:
         check_depths(depth, 1, "--depth")
+    if exif_orientation not in EXIF_MODES:
+        raise InputError(f"--exif-orientation: expected {' or '.join(EXIF_MODES)}, got {exif_orientation!r}")
     given = [name for name, v in (("--intrinsics", intrinsics), ("--K", K_file), ("--fov", fov)) if v is not None]
     if len(given) > 1:
         raise InputError(f"give only one of --intrinsics, --K, --fov (got {', '.join(given)})")
+    if intrinsics is not None:
+        return parse_intrinsics(intrinsics), "--intrinsics", "--intrinsics"
+    if K_file is not None:
+        return load_K(K_file), "--K", str(K_file)
+    return None
 
 
 def _pretty(value: Any, indent: str = "") -> str:
@@ -212,14 +263,14 @@ def predict(
         None, "--fov", help="Horizontal field of view (deg), principal point at the centre. Default without any "
         "intrinsics: 60 deg, and the output says K_assumed."
     ),
-    samples: int = typer.Option(10, "--samples", help="Proposals sampled per object."),
-    steps: int = typer.Option(1, "--steps", help="DDIM steps."),
+    samples: int = typer.Option(10, "--samples", help="Proposals sampled per object (1..256)."),
+    steps: int = typer.Option(1, "--steps", help="DDIM steps (1..50)."),
     seed: int = typer.Option(0, "--seed", help="Noise seed: same seed, same output."),
     bundle: Optional[Path] = typer.Option(None, "--bundle", help="Model bundle folder (default: the shipped one)."),
     providers: Optional[str] = typer.Option(
         None, "--providers", help="onnxruntime providers, comma-separated, in order of preference."
     ),
-    threads: Optional[int] = typer.Option(None, "--threads", help="onnxruntime intra-op threads."),
+    threads: Optional[int] = typer.Option(None, "--threads", help="onnxruntime intra-op threads (at most the CPUs)."),
     out: Optional[Path] = typer.Option(
         None, "--out", help="Output JSON file (default stdout); for many images a folder of <stem>.json, or the "
         "JSON-lines file with --jsonl."
@@ -227,30 +278,55 @@ def predict(
     viz: Optional[Path] = typer.Option(None, "--viz", help="Write a PNG/JPEG of the boxes (a folder for many images)."),
     all_proposals: bool = typer.Option(False, "--all-proposals", help="Include every sampled proposal per box."),
     jsonl: bool = typer.Option(False, "--jsonl", help="Many images: one JSON line per image (to --out or stdout)."),
+    exif_orientation: str = typer.Option(
+        "ignore", "--exif-orientation", help="ignore: use the pixels as stored (the frame raw-pixel detectors "
+        "see; a note says when a file has an orientation tag); apply: turn them upright first, as viewers do."
+    ),
+    resume: bool = typer.Option(
+        False, "--resume", help="Many images with an --out folder: skip images whose outputs exist and are complete."
+    ),
 ) -> None:
     """Predict 3D boxes from an image, its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
-    from catfree3d.atomic import write_image_atomic
-    from catfree3d.detector import Detector3D
-    from catfree3d.inputs import BoxSource, list_images
+    from catfree3d.inputs import BoxSource, check_sampling
 
-    _check_options(depth, depth_map, intrinsics, K_file, fov)
-    inputs = dict(depth=depth, depth_map=depth_map, intrinsics=intrinsics, K_file=K_file, fov=fov)
+    samples, steps, seed = _with_option(check_sampling, samples, steps, seed)
+    given_K = _check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
+    batch = _is_batch(image)
+    images = _batch_images(image, out, viz, depth_map, jsonl, resume) if batch else [Path(image[0])]
+    if not batch:
+        _check_single_outputs(out, viz, resume)
+    source = BoxSource(boxes)
+    plans = []
+    for path in images:  # every image is checked before the first one runs
+        per_image_map = _depth_map_of(depth_map, path) if batch and depth_map is not None else depth_map
+        plans.append(_plan(path, source, depth=depth, depth_map=per_image_map, given_K=given_K, fov=fov,
+                           samples=samples, exif_orientation=exif_orientation))
+    outputs = _outputs(plans, out, viz, jsonl, batch)
+    _check_paths(plans, outputs, source, K_file, bundle)
+    todo = [plan for plan in plans if not (resume and _complete(plan, outputs))]
+    _note_orientation(plans, exif_orientation)
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
+    with _locked(out if batch and not jsonl else None, viz if batch else None):
+        for folder in {path.parent for _, path in outputs.labelled()}:
+            remove_stale_temps(folder)
+        if todo:
+            _predict_all(todo, outputs, bundle, provider_list, threads, run, depth, exif_orientation, jsonl)
 
-    if not _is_batch(image):
-        if out is not None and out.is_dir():
-            raise InputError(f"--out: {out} is a folder; give a file name for one image")
-        if viz is not None and viz.suffix.lower() not in VIZ_SUFFIXES:
-            raise InputError(f"--viz: {viz}: give a {' / '.join(VIZ_SUFFIXES)} file name for one image")
-        job = _prepare(Path(image[0]), BoxSource(boxes), **inputs)
-        detector = Detector3D(bundle, providers=provider_list, threads=threads)
-        doc, result = _run(detector, job, **run)
-        _note_assumed(doc["K_assumed"])
-        if viz is not None:
-            write_image_atomic(viz, _viz(job.rgb, result, job.K))
-        _emit(_dumps(doc, jsonl), out)
-        return
+
+def _with_option(check: Any, samples: int, steps: int, seed: int) -> tuple[int, int, int]:
+    """check_sampling with its messages naming the command-line options."""
+    try:
+        return check(samples, steps, seed)
+    except InputError as exc:
+        raise InputError(f"--{exc}") from None
+
+
+def _batch_images(
+    image: list[str], out: Path | None, viz: Path | None, depth_map: Path | None, jsonl: bool, resume: bool
+) -> list[Path]:
+    """The images of a batch, after checking the batch options."""
+    from catfree3d.inputs import list_images
 
     images = list_images(image)
     stems = [p.stem for p in images]
@@ -265,30 +341,141 @@ def predict(
         raise InputError("--viz: give a folder for many images (one <stem>.png each)")
     if depth_map is not None and not depth_map.is_dir():
         raise InputError("--depth-map: give a folder of <stem>.png / <stem>.npy maps for many images")
-    source = BoxSource(boxes)
-    for path in images:  # every image must have its boxes (and depth map) before the first one runs
-        source.for_image(path)
-        if depth_map is not None:
-            _depth_map_of(depth_map, path)
-    detector = Detector3D(bundle, providers=provider_list, threads=threads)
-    docs: list[dict[str, Any]] = []
-    assumed = False
-    for path in _progress(images):
-        per_image = dict(inputs, depth_map=_depth_map_of(depth_map, path) if depth_map is not None else None)
-        job = _prepare(path, source, **per_image)
-        doc, result = _run(detector, job, **run)
-        assumed = assumed or doc["K_assumed"]
+    if resume and jsonl:
+        raise InputError("--resume: works with an --out folder of <stem>.json files, not with --jsonl")
+    return images
+
+
+def _check_single_outputs(out: Path | None, viz: Path | None, resume: bool) -> None:
+    if out is not None and out.is_dir():
+        raise InputError(f"--out: {out} is a folder; give a file name for one image")
+    if viz is not None and viz.suffix.lower() not in VIZ_SUFFIXES:
+        raise InputError(f"--viz: {viz}: give a {' / '.join(VIZ_SUFFIXES)} file name for one image")
+    if resume:
+        raise InputError("--resume: only for many images with an --out folder")
+
+
+@dataclass(frozen=True)
+class _Outputs:
+    """The files a run writes: per image its JSON document and its drawing, or one JSON-lines file."""
+
+    json: dict[Path, Path]
+    viz: dict[Path, Path]
+    jsonl: Path | None
+
+    def labelled(self) -> list[tuple[str, Path]]:
+        """(option, path) of every output file."""
+        files = [("--out", p) for p in self.json.values()] + [("--viz", p) for p in self.viz.values()]
+        return files + ([("--out", self.jsonl)] if self.jsonl is not None else [])
+
+
+def _outputs(plans: list[_Plan], out: Path | None, viz: Path | None, jsonl: bool, batch: bool) -> _Outputs:
+    """Where each image's outputs go: the given files for one image, ``<stem>.json`` / ``<stem>.png`` in the
+    folders for many."""
+    json_files: dict[Path, Path] = {}
+    viz_files: dict[Path, Path] = {}
+    for plan in plans:
+        if out is not None and not jsonl:
+            json_files[plan.path] = out / f"{plan.path.stem}.json" if batch else out
         if viz is not None:
-            write_image_atomic(viz / f"{path.stem}.png", _viz(job.rgb, result, job.K))
-        if not jsonl:
-            _emit(_dumps(doc, False), out / f"{path.stem}.json")
-        elif out is None:
-            _emit(_dumps(doc, True), None)
-        else:
-            docs.append(doc)  # the JSON-lines file is written whole at the end
-    if jsonl and out is not None:
-        _emit("".join(_dumps(d, True) for d in docs), out)
+            viz_files[plan.path] = viz / f"{plan.path.stem}.png" if batch else viz
+    return _Outputs(json_files, viz_files, out if jsonl else None)
+
+
+def _check_paths(plans: list[_Plan], outputs: _Outputs, source: BoxSource, K_file: Path | None,
+                 bundle: Path | None) -> None:
+    """No output is an input (images, box files, K, depth maps, bundle files) or another output; all writable."""
+    from catfree3d.outputs import check_outputs
+    from catfree3d.runtime.bundle import default_bundle_path
+
+    inputs: list[tuple[str, Path]] = [("image", p.path) for p in plans]
+    inputs += [("--boxes", f) for f in dict.fromkeys(source.file_for(p.path) for p in plans)]
+    inputs += [("--depth-map", p.depth_map) for p in plans if p.depth_map is not None]
+    if K_file is not None:
+        inputs.append(("--K", K_file))
+    bundle_dir = default_bundle_path() if bundle is None else bundle
+    if bundle_dir.is_dir():
+        inputs += [("--bundle", f) for f in sorted(bundle_dir.iterdir())]
+    check_outputs(outputs.labelled(), inputs)
+
+
+def _complete(plan: _Plan, outputs: _Outputs) -> bool:
+    """Whether a batch image's outputs exist and are complete (its JSON parses and names this image; its
+    drawing exists when one is asked for)."""
+    from catfree3d.inputs import read_json
+
+    json_path, viz_path = outputs.json[plan.path], outputs.viz.get(plan.path)
+    if not json_path.is_file() or (viz_path is not None and not viz_path.is_file()):
+        return False
+    try:
+        doc = read_json(json_path)
+    except InputError:
+        return False
+    return isinstance(doc, dict) and doc.get("image") == str(plan.path) and isinstance(doc.get("boxes"), list)
+
+
+@contextlib.contextmanager
+def _locked(*folders: Path | None) -> Iterator[None]:
+    """Hold the lock of each output folder (see :class:`catfree3d.outputs.FolderLock`) for the run."""
+    from catfree3d.outputs import FolderLock
+
+    with contextlib.ExitStack() as stack:
+        seen = set()
+        for folder, label in zip(folders, ("--out", "--viz")):
+            if folder is not None and folder.resolve() not in seen:
+                seen.add(folder.resolve())
+                stack.enter_context(FolderLock(folder, label))
+        yield
+
+
+def _predict_all(
+    todo: list[_Plan], outputs: _Outputs, bundle: Path | None, providers: list[str] | None, threads: int | None,
+    run: dict[str, Any], depth: float | None, exif_orientation: str, jsonl: bool,
+) -> None:
+    """Load the model once and write every planned image's outputs; a failure keeps the finished ones."""
+    from catfree3d.atomic import write_image_atomic
+    from catfree3d.detector import Detector3D
+
+    detector = Detector3D(bundle, providers=providers, threads=threads)
+    lines: list[str] = []
+    assumed = False
+    done = 0
+    try:
+        for plan in _progress(todo):
+            job = _prepare(plan, depth, exif_orientation)
+            doc, result = _run(detector, job, **run)
+            assumed = assumed or doc["K_assumed"]
+            if plan.path in outputs.viz:
+                write_image_atomic(outputs.viz[plan.path], _viz(job.rgb, result, job.K))
+            if plan.path in outputs.json:
+                _emit(_dumps(doc, False), outputs.json[plan.path])
+            elif jsonl and outputs.jsonl is not None:
+                lines.append(_dumps(doc, True))  # the JSON-lines file is written whole at the end
+            else:
+                _emit(_dumps(doc, jsonl), None)
+            done += 1
+    except InputError as exc:
+        if len(todo) == 1:
+            raise
+        if lines:
+            _emit("".join(lines), outputs.jsonl)
+        kept = f"; the {done} finished results are written" if done and (outputs.json or lines) else ""
+        rerun = " with --resume" if outputs.json else ""
+        raise InputError(f"{exc} ({done} of {len(todo)} images done{kept}; fix it and rerun{rerun})") from None
+    if outputs.jsonl is not None:
+        _emit("".join(lines), outputs.jsonl)
     _note_assumed(assumed)
+
+
+def _note_orientation(plans: list[_Plan], exif_orientation: str) -> None:
+    """Say on stderr which images carry an EXIF orientation that is being ignored."""
+    tagged = [p for p in plans if p.header.orientation != 1]
+    if exif_orientation == "ignore" and tagged:
+        first = tagged[0]
+        more = f" (and {len(tagged) - 1} more images)" if len(tagged) > 1 else ""
+        print(f"note: {first.path}{more}: EXIF orientation {first.header.orientation} ignored: boxes and K are in "
+              f"the stored {first.size[0]}x{first.size[1]} pixel frame (--exif-orientation apply turns it upright)",
+              file=sys.stderr)
 
 
 def _depth_map_of(folder: Path, image: Path) -> Path:
