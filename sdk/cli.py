@@ -1,7 +1,8 @@
 """The ``catfree3d`` command line: a typer app whose commands live in ``catfree3d.commands``.
 
-Errors: bad input and bad bundles print one line ``error: ...`` and exit 2; anything else prints one line
-``internal error: ...`` and exits 1. No tracebacks (set CATFREE3D_DEBUG=1 to see them).
+Errors: bad input, bad option values (Typer's usage errors, as one line) and bad bundles print one line
+``error: ...`` and exit 2; anything else prints one line ``internal error: ...`` and exits 1. No tracebacks (set
+CATFREE3D_DEBUG=1 to see them).
 """
 
 from __future__ import annotations
@@ -14,6 +15,11 @@ import typer
 from catfree3d import __version__
 from catfree3d.commands import bench, data, eval as eval_cmd, export, predict, synth, train
 from catfree3d.errors import BundleError, InputError
+
+#: The exceptions module of the click that typer runs on (its own copy in recent typer, click itself before).
+_click_errors = sys.modules[typer.BadParameter.__module__]
+#: click >= 8.2 raises this after printing the help of a command given no arguments.
+_NoArgsIsHelp = getattr(_click_errors, "NoArgsIsHelpError", ())
 
 app = typer.Typer(
     name="catfree3d",
@@ -44,7 +50,16 @@ for _module in (predict, data, synth, train, export, eval_cmd, bench):
 def main() -> None:
     """Console-script entry point: run the app and map errors to one line and an exit code."""
     try:
-        app()  # usage errors: typer prints them and exits 2 itself
+        code = app(standalone_mode=False)
+    except _NoArgsIsHelp:
+        sys.exit(2)  # the help has been printed
+    except _click_errors.UsageError as exc:  # bad option values, unknown options: one line, not Typer's usage box
+        command = exc.ctx.command_path.split(" ", 1)[1] if exc.ctx and " " in exc.ctx.command_path else None
+        where = f"catfree3d {command} --help" if command else "catfree3d --help"
+        print(f"error: {exc.format_message()} (see {where})", file=sys.stderr)
+        sys.exit(2)
+    except typer.Abort:
+        sys.exit(130)
     except KeyboardInterrupt:
         sys.exit(130)
     except (InputError, BundleError) as exc:
@@ -55,5 +70,7 @@ def main() -> None:
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
         if os.environ.get("CATFREE3D_DEBUG"):
             raise
-        print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        print(f"internal error: {type(exc).__name__}: {first}", file=sys.stderr)
         sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.errors import InputError
-from catfree3d.inputs import check_boxes, check_depths, check_K, default_intrinsics, load_image
+from catfree3d.inputs import (check_boxes, check_depths, check_K, check_K_for_image, check_proposals, check_sampling,
+                              default_intrinsics, load_image)
 from catfree3d.runtime.geometry import box_to_2d
 
 if TYPE_CHECKING:
@@ -121,12 +122,6 @@ class Box3D:
         return out
 
 
-def _int_at_least(value: object, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise InputError(f"{name}: must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 class Detector3D:
     """Category-agnostic 3D boxes from 2D boxes, depths and intrinsics (CatFree3D), on onnxruntime.
 
@@ -136,7 +131,14 @@ class Detector3D:
     ``threads``: intra-op threads of the process-wide onnxruntime pool (default: onnxruntime's choice; the pool
     is sized once per process). The sessions are loaded once; one Detector may
     serve several threads at once, and each call gives the same result as the same call made alone.
-    Raises BundleError for a missing or tampered bundle and InputError for an unknown provider.
+    ``expected_sha256``: pin the bundle: the sha256 of its ``manifest.json`` (``Detector3D().bundle.sha256``), which
+    covers every file of the bundle; any other bundle raises BundleError.
+    Raises BundleError for a missing or tampered bundle, InputError for an unknown provider or a bad thread count,
+    TypeError for a ``bundle`` that is neither a path nor a Bundle.
+
+    ``predict`` validates like the command line (the limits and ranges of :mod:`catfree3d.inputs`), raising
+    InputError (a ValueError) naming the argument, the box and the problem, or TypeError for an image that is
+    neither a path nor an array. Image files are used in their stored pixel frame (EXIF orientation ignored).
     """
 
     def __init__(
@@ -144,12 +146,17 @@ class Detector3D:
         bundle: str | os.PathLike[str] | Bundle | None = None,
         providers: Sequence[str] | None = None,
         threads: int | None = None,
+        expected_sha256: str | None = None,
     ) -> None:
         from catfree3d.runtime.bundle import Bundle, default_bundle_path
+        from catfree3d.runtime.errors import BundleError
         from catfree3d.runtime.pipeline import Pipeline
 
         if not isinstance(bundle, Bundle):
-            bundle = Bundle.load(default_bundle_path() if bundle is None else bundle)
+            bundle = Bundle.load(default_bundle_path() if bundle is None else bundle, expected_sha256=expected_sha256)
+        elif expected_sha256 is not None and bundle.sha256 != str(expected_sha256).lower():
+            raise BundleError(f"manifest.json: sha256 {bundle.sha256[:12]}... is not the expected "
+                              f"{str(expected_sha256)[:12]}... (another or a modified bundle)")
         self.bundle = bundle
         self._pipeline = Pipeline(bundle, providers=providers, threads=threads)
 
@@ -174,17 +181,18 @@ class Detector3D:
         ``Box3D.label``. samples: proposals per object; steps: DDIM steps; seed: noise seed (same seed, same
         result); return_proposals: keep every proposal in ``Box3D.proposals``.
         """
+        samples, steps, seed = check_sampling(samples, steps, seed)
         rgb = load_image(image)
         height, width = rgb.shape[:2]
         xyxy = check_boxes(boxes, (width, height))
+        check_proposals(len(xyxy), samples, "boxes")
         z = check_depths(depth, len(xyxy))
-        K = default_intrinsics((width, height)) if K is None else check_K(K)
+        K = default_intrinsics((width, height)) if K is None else check_K_for_image(check_K(K), (width, height))
+        if labels is not None and (isinstance(labels, (str, bytes)) or not isinstance(labels, Sequence)):
+            raise TypeError(f"labels: expected a sequence of one label per box, got {type(labels).__name__}")
         labels = (None,) * len(xyxy) if labels is None else tuple(labels)
         if len(labels) != len(xyxy):
             raise InputError(f"labels: expected one label per box ({len(xyxy)}), got {len(labels)}")
-        samples = _int_at_least(samples, "samples", 1)
-        steps = _int_at_least(steps, "steps", 1)
-        seed = _int_at_least(seed, "seed", 0)
         if len(xyxy) == 0:
             return []
         pred = self._pipeline.predict(

@@ -141,8 +141,8 @@ def test_threads_give_the_sequential_results(detector: Detector3D, image: np.nda
         (dict(depth=[1.0, 0.0, 2.0]), r"depth: box 1: depth must be finite and in \(0\.001, 10000\)"),
         (dict(K=[[0, 0, 160], [0, 400, 120], [0, 0, 1]]), r"K: singular intrinsics matrix"),
         (dict(labels=["a"]), r"labels: expected one label per box \(3\)"),
-        (dict(samples=0), r"samples: must be an integer >= 1"),
-        (dict(seed=-1), r"seed: must be an integer >= 0"),
+        (dict(samples=0), r"samples: must be in 1\.\.256, got 0"),
+        (dict(seed=-1), r"seed: must be >= 0, got -1"),
     ],
 )
 def test_bad_input(detector: Detector3D, image: np.ndarray, kwargs: dict, message: str) -> None:
