@@ -199,13 +199,27 @@ def _pil_header(path: Path, what: str) -> tuple[tuple[int, int], int]:
         try:
             with Image.open(handle) as im:
                 size = (int(im.size[0]), int(im.size[1]))
-                orientation = im.getexif().get(0x0112, 1)
+                orientation = _exif_orientation(im)
         except Image.DecompressionBombError:
             raise InputError(f"{path}: more than the {MAX_IMAGE_PIXELS:,}-pixel limit (from its header)") from None
         except Exception:  # noqa: BLE001 - Pillow raises many types on hostile headers; all mean "unreadable"
             raise InputError(f"{path}: not a decodable {what} (corrupt or unsupported format)") from None
     check_pixels(*size, str(path))
     return size, orientation if isinstance(orientation, int) and 1 <= orientation <= 8 else 1
+
+
+def _exif_orientation(im: Any) -> object:
+    """The EXIF orientation tag of an opened Pillow image, from what its header holds: the EXIF block (JPEG, PNG,
+    WebP) or the TIFF tags. (``Image.getexif`` would decode a PNG's pixels to look after them.)"""
+    from PIL import Image
+
+    raw = im.info.get("exif")
+    if isinstance(raw, bytes):
+        exif = Image.Exif()
+        exif.load(raw)
+        return exif.get(0x0112, 1)
+    tags = getattr(im, "tag_v2", None)
+    return tags.get(0x0112, 1) if tags is not None else 1
 
 
 def read_image_header(image: PathLike) -> ImageHeader:
@@ -296,7 +310,9 @@ def real_number(value: object, where: str) -> float:
     """A Python or numpy real number as a float; InputError for booleans, strings, complex numbers, None and
     integers too large for a float."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        shown = json.dumps(value)[:40] if isinstance(value, (str, type(None))) else type(value).__name__
+        plain = isinstance(value, (str, bool, type(None), np.bool_))
+        shown = json.dumps(value if not isinstance(value, np.bool_) else bool(value))[:40] if plain else \
+            type(value).__name__
         raise InputError(f"{where}: expected a number, got {shown}")
     try:
         return float(value)
