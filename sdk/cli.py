@@ -12,7 +12,7 @@ import sys
 import typer
 
 from catfree3d import __version__
-from catfree3d.commands import bench, data, eval as eval_cmd, export, predict, synth, train
+from catfree3d.commands import annotate, bench, data, eval as eval_cmd, export, predict, synth, train
 from catfree3d.errors import BundleError, InputError
 
 app = typer.Typer(
@@ -37,7 +37,7 @@ def _root(
     """Category-agnostic 3D boxes from an image, 2D boxes, depth and intrinsics (CatFree3D)."""
 
 
-for _module in (predict, data, synth, train, export, eval_cmd, bench):
+for _module in (predict, data, synth, train, export, eval_cmd, bench, annotate):
     _module.register(app)
 
 

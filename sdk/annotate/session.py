@@ -1,0 +1,415 @@
+"""The state of one annotation session: images, their objects, predictions, undo / redo, revisions and the file.
+
+An :class:`Obj` is one object's prompt (2D box, label, depth) plus the annotator's choices (which alternative box,
+the :class:`~catfree3d.annotate.edits.Adjustment`, the status) and the log of its edits. Its 3D box is the
+model's prediction for the prompt (:meth:`Session.alternatives`) adjusted by the annotator; it is recomputed from
+those inputs, never edited directly, so a depth change re-predicts and keeps the turns and nudges.
+
+Every change goes through :meth:`Session.edit` (or ``add`` / ``undo`` / ``redo``): under one lock it checks the
+caller's ``revision`` (a stale tab gets :class:`Conflict` instead of overwriting newer work), applies the change,
+bumps the revision and rewrites the labels file atomically (:mod:`catfree3d.annotate.labels`).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from catfree3d.annotate.edits import DEPTH_MAX_M, DEPTH_MIN_M, DIM_STEP, YAW_STEP_DEG, Adjustment, apply
+from catfree3d.errors import InputError
+from catfree3d.inputs import check_boxes, load_image
+
+if TYPE_CHECKING:
+    from catfree3d.detector import Detector3D
+
+#: Depth (m) of a drawn box when there is no depth map, no --depth and no other object on the image.
+DEFAULT_DEPTH_M = 3.0
+#: Neighbouring depths (factors on the slider's depth) whose best boxes are offered as alternatives.
+NEIGHBOUR_DEPTH_FACTORS = (0.85, 1.15)
+#: Two boxes count as the same alternative when their corners lie within this fraction of the box diagonal.
+SAME_BOX_FRACTION = 0.1
+#: At most this many alternatives are offered per object.
+MAX_ALTERNATIVES = 5
+#: Statuses an object may have.
+STATUSES = ("pending", "accepted", "rejected")
+#: Predictions kept in memory (least recently used dropped first).
+CACHE_SIZE = 512
+#: Undo steps kept.
+UNDO_LIMIT = 200
+
+
+class Conflict(Exception):
+    """The caller's revision is not the current one: another tab changed the labels since it last loaded."""
+
+
+class NotFound(Exception):
+    """No such image or object."""
+
+
+@dataclass
+class Obj:
+    """One object: prompt, the annotator's choices and edit log (what is saved; the box is derived)."""
+
+    id: int
+    bbox2D: list[float]  #: [x1, y1, x2, y2] pixels
+    label: Any  #: any JSON value, passed through
+    depth: float  #: the slider's depth, metres (the prompt depth given to the model)
+    depth_source: str  #: "boxes file", "depth map", "--depth", "other objects", "default" or "labels file"
+    alt: int = 0  #: index into the alternatives (0 = the model's most confident box)
+    adj: Adjustment = field(default_factory=Adjustment)
+    status: str = "pending"
+    edits: list[dict] = field(default_factory=list)  #: annotator_edits: {"op", "value", "time"} in order
+    model: dict | None = None  #: the model's own box for the first prompt (filled on first prediction)
+
+
+@dataclass(frozen=True)
+class Alternative:
+    """One candidate box: centre (3,) m, dims (3,) [w, h, l] m, R (3, 3), confidence, and where it came from."""
+
+    center: np.ndarray
+    dims: np.ndarray
+    R: np.ndarray
+    corners: np.ndarray
+    confidence: float
+    source: str  #: "model", "proposal k" or "depth x0.85"
+
+
+@dataclass
+class ImageEntry:
+    """One image of the session: its path, name relative to the image root, size (W, H), K and objects."""
+
+    path: Path
+    name: str
+    size: tuple[int, int]
+    K: np.ndarray
+    K_source: str
+    default_depth: float | None  #: --depth, if given
+    depth_map: np.ndarray | None  #: (H, W) metres, NaN = none, if given
+    objects: list[Obj]
+    visited: bool = False  #: shown in the page or loaded from the labels file: saved in --out
+
+
+class Session:
+    """All images and objects of one ``catfree3d annotate`` run, with the detector and the labels file.
+
+    ``on_change(session)`` is called under the lock after every change (the labels-file writer).
+    """
+
+    def __init__(self, images: list[ImageEntry], detector: Detector3D, *, samples: int = 10, seed: int = 0,
+                 on_change: Any = None) -> None:
+        self.images = images
+        self.detector = detector
+        self.samples = samples
+        self.seed = seed
+        self.revision = 0
+        self.lock = threading.RLock()
+        self._on_change = on_change
+        self._next_id = 1 + max((o.id for im in images for o in im.objects), default=0)
+        self._undo: list[tuple[int, list[Obj], list[Obj]]] = []
+        self._redo: list[tuple[int, list[Obj], list[Obj]]] = []
+        self._cache: OrderedDict[tuple, list[Alternative]] = OrderedDict()
+        self._rgb: OrderedDict[int, np.ndarray] = OrderedDict()
+
+    def reserve_ids(self, largest: int) -> None:
+        """Never give a new object an id <= ``largest`` (ids used elsewhere in the labels file)."""
+        self._next_id = max(self._next_id, largest + 1)
+
+    # ------------------------------------------------------------------------------------------ lookups
+
+    def image(self, index: int) -> ImageEntry:
+        if not 0 <= index < len(self.images):
+            raise NotFound(f"image {index}: no such image (the session has {len(self.images)})")
+        return self.images[index]
+
+    def obj(self, index: int, obj_id: int) -> Obj:
+        for o in self.image(index).objects:
+            if o.id == obj_id:
+                return o
+        raise NotFound(f"image {index}: object {obj_id}: no such object")
+
+    def rgb(self, index: int) -> np.ndarray:
+        """The image's (H, W, 3) uint8 RGB pixels (a few kept in memory)."""
+        with self.lock:
+            if index in self._rgb:
+                self._rgb.move_to_end(index)
+                return self._rgb[index]
+        rgb = load_image(self.image(index).path)
+        with self.lock:
+            self._rgb[index] = rgb
+            while len(self._rgb) > 4:
+                self._rgb.popitem(last=False)
+        return rgb
+
+    # -------------------------------------------------------------------------------------- predictions
+
+    def alternatives(self, index: int, bbox: list[float], depth: float) -> list[Alternative]:
+        """The candidate boxes for a 2D box at a depth: the model's choice, its distinct proposals, then the best
+        boxes at the neighbouring depths (NEIGHBOUR_DEPTH_FACTORS) when distinct; at most MAX_ALTERNATIVES.
+
+        One detector call (the three depths are three objects of one batch); results are cached by input."""
+        key = (index, tuple(round(v, 6) for v in bbox), round(depth, 6))
+        with self.lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        entry = self.image(index)
+        depths = [depth] + [depth * f for f in NEIGHBOUR_DEPTH_FACTORS]
+        boxes = self.detector.predict(self.rgb(index), [bbox] * len(depths), depths, entry.K,
+                                      samples=self.samples, seed=self.seed, return_proposals=True)
+        first = boxes[0]
+        found = [Alternative(np.asarray(first.center_cam), np.asarray(first.dimensions), np.asarray(first.R_cam),
+                             np.asarray(first.bbox3D_cam), first.confidence, "model")]
+        ranked = sorted(enumerate(first.proposals or ()), key=lambda jp: -jp[1].confidence)
+        candidates = [Alternative(np.asarray(p.center_cam), np.asarray(p.dimensions), np.asarray(p.R_cam),
+                                  np.asarray(p.bbox3D_cam), p.confidence, f"proposal {j}") for j, p in ranked]
+        candidates += [Alternative(np.asarray(b.center_cam), np.asarray(b.dimensions), np.asarray(b.R_cam),
+                                   np.asarray(b.bbox3D_cam), b.confidence, f"depth x{f:g}")
+                       for b, f in zip(boxes[1:], NEIGHBOUR_DEPTH_FACTORS)]
+        for cand in candidates:
+            if len(found) >= MAX_ALTERNATIVES:
+                break
+            if not any(_same_box(cand.corners, kept.corners) for kept in found):
+                found.append(cand)
+        with self.lock:
+            self._cache[key] = found
+            while len(self._cache) > CACHE_SIZE:
+                self._cache.popitem(last=False)
+        return found
+
+    def box(self, index: int, o: Obj, depth: float | None = None) -> dict[str, Any]:
+        """The object's labelled box (at ``depth`` instead of its own when given), JSON-ready, with the number
+        of alternatives: center_cam, dimensions, R_cam, bbox3D_cam (metres, camera frame), confidence."""
+        from catfree3d.detector import json_ready
+
+        alts = self.alternatives(index, o.bbox2D, o.depth if depth is None else depth)
+        alt = alts[min(o.alt, len(alts) - 1)]
+        center, dims, R, corners = apply(alt.center, alt.dims, alt.R, o.adj)
+        return {
+            "center_cam": json_ready(center),
+            "dimensions": json_ready(dims),
+            "R_cam": json_ready(R),
+            "bbox3D_cam": json_ready(corners),
+            "confidence": json_ready(alt.confidence),
+            "alternative": min(o.alt, len(alts) - 1),
+            "alternatives": len(alts),
+            "alternative_source": alt.source,
+        }
+
+    def model_box(self, index: int, o: Obj) -> dict[str, Any]:
+        """The model's own box (alternative 0, no adjustment) for the object's current prompt, JSON-ready."""
+        from catfree3d.detector import json_ready
+
+        alt = self.alternatives(index, o.bbox2D, o.depth)[0]
+        return {"depth": json_ready(o.depth), "center_cam": json_ready(alt.center), "dimensions": json_ready(alt.dims),
+                "R_cam": json_ready(alt.R), "bbox3D_cam": json_ready(alt.corners),
+                "confidence": json_ready(alt.confidence)}
+
+    def visit(self, index: int) -> None:
+        """Predict every object of an image (fills each object's ``model`` box) and mark the image saved."""
+        entry = self.image(index)
+        with self.lock:
+            for o in entry.objects:
+                if o.model is None:
+                    o.model = self.model_box(index, o)
+            if not entry.visited:
+                entry.visited = True
+                self._changed()
+
+    # ------------------------------------------------------------------------------------------ changes
+
+    def check_revision(self, revision: object) -> None:
+        if isinstance(revision, bool) or not isinstance(revision, int):
+            raise InputError(f"revision: expected an integer, got {revision!r}")
+        if revision != self.revision:
+            raise Conflict(f"revision {revision} is stale: the labels are at revision {self.revision} (changed in "
+                           "another tab?); reload the page")
+
+    def add(self, index: int, revision: object, bbox: object, label: Any = None) -> Obj:
+        """A new object for a drawn 2D box, predicted at the image's default depth (see :meth:`initial_depth`)."""
+        with self.lock:
+            self.check_revision(revision)
+            entry = self.image(index)
+            box = check_boxes([bbox], entry.size, "bbox2D")[0].tolist()
+            depth, source = self.initial_depth(index, box)
+            before = copy.deepcopy(entry.objects)
+            o = Obj(id=self._next_id, bbox2D=box, label=label, depth=depth, depth_source=source)
+            o.model = self.model_box(index, o)
+            o.edits.append(_edit("add", {"bbox2D": box, "depth": round(depth, 6)}))
+            self._next_id += 1
+            entry.objects.append(o)
+            entry.visited = True
+            self._commit(index, before)
+            return o
+
+    def initial_depth(self, index: int, bbox: list[float]) -> tuple[float, str]:
+        """Depth (m) and its source for a new box: the depth map, else --depth, else the median of the image's
+        other objects, else DEFAULT_DEPTH_M."""
+        from catfree3d.inputs import depths_from_map
+
+        entry = self.image(index)
+        if entry.depth_map is not None:
+            try:
+                return float(depths_from_map(entry.depth_map, np.array([bbox]))[0]), "depth map"
+            except InputError:
+                pass  # no valid depth under this box: fall through to the next source
+        if entry.default_depth is not None:
+            return entry.default_depth, "--depth"
+        if entry.objects:
+            return float(np.median([o.depth for o in entry.objects])), "other objects"
+        return DEFAULT_DEPTH_M, "default"
+
+    def edit(self, index: int, obj_id: int, revision: object, op: str, value: Any) -> Obj | None:
+        """Apply one edit (see EDIT_OPS) to an object; returns it (None once deleted). InputError for a bad value."""
+        if op not in EDIT_OPS:
+            raise InputError(f"op: unknown edit '{op}' (one of {', '.join(EDIT_OPS)})")
+        with self.lock:
+            self.check_revision(revision)
+            entry = self.image(index)
+            o = self.obj(index, obj_id)
+            before = copy.deepcopy(entry.objects)
+            logged = EDIT_OPS[op](self, entry, o, value)
+            if op == "delete":
+                entry.objects = [x for x in entry.objects if x.id != obj_id]
+            else:
+                o.edits.append(_edit(op, logged))
+            self._commit(index, before)
+            return None if op == "delete" else o
+
+    def undo(self, revision: object) -> int:
+        """Undo the last change; returns the index of the image it touched. InputError when there is none."""
+        return self._step(revision, self._undo, self._redo, "undo")
+
+    def redo(self, revision: object) -> int:
+        """Redo the last undone change; returns the index of the image it touched."""
+        return self._step(revision, self._redo, self._undo, "redo")
+
+    def _step(self, revision: object, source: list, target: list, name: str) -> int:
+        with self.lock:
+            self.check_revision(revision)
+            if not source:
+                raise InputError(f"{name}: nothing to {name}")
+            index, before, after = source.pop()
+            self.images[index].objects = copy.deepcopy(before)
+            target.append((index, after, before))
+            self._changed()
+            return index
+
+    def _commit(self, index: int, before: list[Obj]) -> None:
+        self._undo.append((index, before, copy.deepcopy(self.images[index].objects)))
+        del self._undo[:-UNDO_LIMIT]
+        self._redo.clear()
+        self._changed()
+
+    def _changed(self) -> None:
+        self.revision += 1
+        if self._on_change is not None:
+            self._on_change(self)
+
+
+# ----------------------------------------------------------------------------------------------- edit ops
+
+
+def _number(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{what}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _steps(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or abs(value) > 100:
+        raise InputError(f"{what}: expected a whole number of steps (-100..100), got {value!r}")
+    return value
+
+
+def _op_depth(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    z = _number(value, "depth")
+    if not DEPTH_MIN_M <= z <= DEPTH_MAX_M:
+        raise InputError(f"depth: must lie in [{DEPTH_MIN_M:g}, {DEPTH_MAX_M:g}] metres, got {z:g}")
+    o.depth = z
+    return round(z, 6)
+
+
+def _op_bbox(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    o.bbox2D = check_boxes([value], e.size, "bbox2D")[0].tolist()
+    return o.bbox2D
+
+
+def _op_label(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    if value is not None and (not isinstance(value, str) or len(value) > 200):
+        raise InputError(f"label: expected a string of at most 200 characters or null, got {str(value)[:40]!r}")
+    o.label = value.strip() or None if isinstance(value, str) else None
+    return o.label
+
+
+def _op_turn(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    o.adj.turns = (o.adj.turns + _steps(value, "turn")) % 4
+    return value
+
+
+def _op_yaw(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    o.adj.yaw_deg = round(o.adj.yaw_deg + YAW_STEP_DEG * _steps(value, "yaw"), 6)
+    return value
+
+
+def _op_dim(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    if not isinstance(value, dict) or value.get("axis") not in ("w", "h", "l"):
+        raise InputError(f'dim: expected {{"axis": "w" | "h" | "l", "steps": n}}, got {str(value)[:60]}')
+    k = "whl".index(value["axis"])
+    o.adj.scale[k] = o.adj.scale[k] * DIM_STEP ** _steps(value.get("steps"), "dim: steps")
+    return {"axis": value["axis"], "steps": value["steps"]}
+
+
+def _op_alt(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    n = len(s.alternatives(s.images.index(e), o.bbox2D, o.depth))
+    o.alt = (min(o.alt, n - 1) + _steps(value, "alt")) % n
+    return o.alt
+
+
+def _op_status(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    if value not in STATUSES:
+        raise InputError(f"status: expected one of {', '.join(STATUSES)}, got {str(value)[:40]!r}")
+    o.status = value
+    return value
+
+
+def _op_reset(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    o.adj = Adjustment()
+    o.alt = 0
+    return None
+
+
+def _op_delete(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
+    return None
+
+
+#: op name -> function(session, image, object, value) applying it and returning the value to log.
+EDIT_OPS = {
+    "depth": _op_depth,  # value: metres
+    "bbox": _op_bbox,  # value: [x1, y1, x2, y2] pixels
+    "label": _op_label,  # value: string or null
+    "turn": _op_turn,  # value: quarter turns about the up axis (+1 / -1)
+    "yaw": _op_yaw,  # value: yaw steps of YAW_STEP_DEG
+    "dim": _op_dim,  # value: {"axis": "w" | "h" | "l", "steps": n}, n steps of DIM_STEP
+    "alt": _op_alt,  # value: +1 / -1: cycle through the alternatives
+    "status": _op_status,  # value: "pending" | "accepted" | "rejected"
+    "reset": _op_reset,  # value: ignored; back to the model's box at the current depth
+    "delete": _op_delete,  # value: ignored
+}
+
+
+def _edit(op: str, value: Any) -> dict:
+    return {"op": op, "value": value, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def _same_box(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two boxes' corners (8, 3) lie within SAME_BOX_FRACTION of a's diagonal of each other."""
+    diag = float(np.linalg.norm(a.max(axis=0) - a.min(axis=0)))
+    return float(np.linalg.norm(a - b, axis=1).max()) <= SAME_BOX_FRACTION * max(diag, 1e-9)
