@@ -41,6 +41,21 @@ def check_host(host: str, allow_remote: bool) -> None:
                          "labels; give --allow-remote to do it anyway")
 
 
+def check_port(host: str, port: int) -> None:
+    """InputError when ``host:port`` cannot be listened on (in use, or not an address of this machine)."""
+    import socket
+
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port: must lie in 0..65535, got {port}")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise InputError(f"--host {host} --port {port}: cannot listen there ({exc.strerror or exc})") from None
+
+
 def default_export_path(out: Path) -> Path:
     """``labels.json`` -> ``labels.accepted.json`` beside it."""
     return out.with_name(f"{out.stem}.accepted{out.suffix or '.json'}")

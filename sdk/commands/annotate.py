@@ -40,18 +40,19 @@ def annotate(
     threads: Optional[int] = typer.Option(None, "--threads", help="onnxruntime intra-op threads."),
 ) -> None:
     """Label 3D boxes in the browser: the model predicts, you set the depth, turn, nudge and accept."""
-    from catfree3d.annotate.serve import check_host
+    from catfree3d.annotate.serve import check_host, check_port
 
     check_host(host, allow_remote)
-    if not 0 <= port <= 65535:
-        raise InputError(f"--port: must lie in 0..65535, got {port}")
+    check_port(host, port)
     if depth is not None and depth_map is not None:
         raise InputError("give --depth or --depth-map, not both")
     try:
-        from catfree3d.annotate.serve import AppServer, open_session
-        from catfree3d.annotate.load import Inputs
+        import fastapi  # noqa: F401 - the annotate extra
+        import uvicorn  # noqa: F401
     except ImportError as exc:
         raise InputError(f"annotate needs the annotate extra: pip install 'catfree3d[annotate]' ({exc})") from None
+    from catfree3d.annotate.load import Inputs
+    from catfree3d.annotate.serve import AppServer, open_session
 
     inputs = Inputs(images=images, boxes=boxes, depth=depth, depth_map=depth_map, intrinsics=intrinsics,
                     K_file=K_file, fov=fov)
