@@ -64,7 +64,7 @@ def document(session: Session, path: Path, accepted_only: bool = False, kept: di
         a["category_id"] = ids[a["category_name"]]
     return {
         "info": {"generator": f"catfree3d {__version__} annotate", "checkpoint_sha256":
-                 session.detector.bundle.checkpoint_sha256, "revision": session.revision,
+                 session.predictor.checkpoint_sha256, "revision": session.revision,
                  "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                  "convention": "camera x right, y down, z forward (m); dimensions [w, h, l] with l on local x, h on "
                  "local y, w on local z; R_cam object->camera; bbox3D_cam in Omni3D vertex order"},

@@ -95,10 +95,10 @@ def open_session(inputs: Inputs, out: Path, *, export: Path | None = None, bundl
     lock = _lock(out)
     try:
         entries, root, kept = load_entries(inputs, out)
-        from catfree3d.detector import Detector3D
+        from catfree3d.annotate.predictor import Predictor
 
-        detector = Detector3D(bundle, threads=threads)
-        session = Session(entries, detector, samples=samples, seed=seed, on_change=LabelsWriter(out, kept))
+        predictor = Predictor(bundle, threads=threads, samples=samples, seed=seed)
+        session = Session(entries, predictor, on_change=LabelsWriter(out, kept))
         if kept["annotations"]:
             session.reserve_ids(max(int(a["id"]) for a in kept["annotations"] if isinstance(a.get("id"), int)))
     except BaseException:

@@ -24,11 +24,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.annotate.edits import DEPTH_MAX_M, DEPTH_MIN_M, DIM_STEP, YAW_STEP_DEG, Adjustment, apply
+from catfree3d.annotate.predictor import Candidate
 from catfree3d.errors import InputError
 from catfree3d.inputs import check_boxes, load_image
 
 if TYPE_CHECKING:
-    from catfree3d.detector import Detector3D
+    from catfree3d.annotate.predictor import Predictor
 
 #: Depth (m) of a drawn box when there is no depth map, no --depth and no other object on the image.
 DEFAULT_DEPTH_M = 3.0
@@ -72,14 +73,10 @@ class Obj:
 
 @dataclass(frozen=True)
 class Alternative:
-    """One candidate box: centre (3,) m, dims (3,) [w, h, l] m, R (3, 3), confidence, and where it came from."""
+    """One candidate box and where it came from: "model", "proposal k" (k-th most confident) or "depth x0.85"."""
 
-    center: np.ndarray
-    dims: np.ndarray
-    R: np.ndarray
-    corners: np.ndarray
-    confidence: float
-    source: str  #: "model", "proposal k" or "depth x0.85"
+    box: Candidate
+    source: str
 
 
 @dataclass
@@ -98,17 +95,14 @@ class ImageEntry:
 
 
 class Session:
-    """All images and objects of one ``catfree3d annotate`` run, with the detector and the labels file.
+    """All images and objects of one ``catfree3d annotate`` run, with the model and the labels file.
 
     ``on_change(session)`` is called under the lock after every change (the labels-file writer).
     """
 
-    def __init__(self, images: list[ImageEntry], detector: Detector3D, *, samples: int = 10, seed: int = 0,
-                 on_change: Any = None) -> None:
+    def __init__(self, images: list[ImageEntry], predictor: Predictor, on_change: Any = None) -> None:
         self.images = images
-        self.detector = detector
-        self.samples = samples
-        self.seed = seed
+        self.predictor = predictor
         self.revision = 0
         self.lock = threading.RLock()
         self._on_change = on_change
@@ -154,7 +148,7 @@ class Session:
         """The candidate boxes for a 2D box at a depth: the model's choice, its distinct proposals, then the best
         boxes at the neighbouring depths (NEIGHBOUR_DEPTH_FACTORS) when distinct; at most MAX_ALTERNATIVES.
 
-        One detector call (the three depths are three objects of one batch); results are cached by input."""
+        One model call (the three depths are three objects of one batch); results are cached by input."""
         key = (index, tuple(round(v, 6) for v in bbox), round(depth, 6))
         with self.lock:
             if key in self._cache:
@@ -162,21 +156,16 @@ class Session:
                 return self._cache[key]
         entry = self.image(index)
         depths = [depth] + [depth * f for f in NEIGHBOUR_DEPTH_FACTORS]
-        boxes = self.detector.predict(self.rgb(index), [bbox] * len(depths), depths, entry.K,
-                                      samples=self.samples, seed=self.seed, return_proposals=True)
-        first = boxes[0]
-        found = [Alternative(np.asarray(first.center_cam), np.asarray(first.dimensions), np.asarray(first.R_cam),
-                             np.asarray(first.bbox3D_cam), first.confidence, "model")]
-        ranked = sorted(enumerate(first.proposals or ()), key=lambda jp: -jp[1].confidence)
-        candidates = [Alternative(np.asarray(p.center_cam), np.asarray(p.dimensions), np.asarray(p.R_cam),
-                                  np.asarray(p.bbox3D_cam), p.confidence, f"proposal {j}") for j, p in ranked]
-        candidates += [Alternative(np.asarray(b.center_cam), np.asarray(b.dimensions), np.asarray(b.R_cam),
-                                   np.asarray(b.bbox3D_cam), b.confidence, f"depth x{f:g}")
-                       for b, f in zip(boxes[1:], NEIGHBOUR_DEPTH_FACTORS)]
+        results = self.predictor.predict(index, self.rgb(index), np.array([bbox] * len(depths)), np.array(depths),
+                                         entry.K)
+        best, proposals = results[0]
+        found = [Alternative(best, "model")]
+        candidates = [Alternative(c, f"proposal {j + 1}") for j, c in enumerate(proposals)]
+        candidates += [Alternative(b, f"depth x{f:g}") for (b, _), f in zip(results[1:], NEIGHBOUR_DEPTH_FACTORS)]
         for cand in candidates:
             if len(found) >= MAX_ALTERNATIVES:
                 break
-            if not any(_same_box(cand.corners, kept.corners) for kept in found):
+            if not any(_same_box(cand.box.corners, kept.box.corners) for kept in found):
                 found.append(cand)
         with self.lock:
             self._cache[key] = found
@@ -191,13 +180,13 @@ class Session:
 
         alts = self.alternatives(index, o.bbox2D, o.depth if depth is None else depth)
         alt = alts[min(o.alt, len(alts) - 1)]
-        center, dims, R, corners = apply(alt.center, alt.dims, alt.R, o.adj)
+        center, dims, R, corners = apply(alt.box.center, alt.box.dims, alt.box.R, o.adj)
         return {
             "center_cam": json_ready(center),
             "dimensions": json_ready(dims),
             "R_cam": json_ready(R),
             "bbox3D_cam": json_ready(corners),
-            "confidence": json_ready(alt.confidence),
+            "confidence": json_ready(alt.box.confidence),
             "alternative": min(o.alt, len(alts) - 1),
             "alternatives": len(alts),
             "alternative_source": alt.source,
@@ -207,10 +196,10 @@ class Session:
         """The model's own box (alternative 0, no adjustment) for the object's current prompt, JSON-ready."""
         from catfree3d.detector import json_ready
 
-        alt = self.alternatives(index, o.bbox2D, o.depth)[0]
-        return {"depth": json_ready(o.depth), "center_cam": json_ready(alt.center), "dimensions": json_ready(alt.dims),
-                "R_cam": json_ready(alt.R), "bbox3D_cam": json_ready(alt.corners),
-                "confidence": json_ready(alt.confidence)}
+        box = self.alternatives(index, o.bbox2D, o.depth)[0].box
+        return {"depth": json_ready(o.depth), "center_cam": json_ready(box.center), "dimensions": json_ready(box.dims),
+                "R_cam": json_ready(box.R), "bbox3D_cam": json_ready(box.corners),
+                "confidence": json_ready(box.confidence)}
 
     def visit(self, index: int) -> None:
         """Predict every object of an image (fills each object's ``model`` box) and mark the image saved."""
