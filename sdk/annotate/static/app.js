@@ -47,19 +47,22 @@ async function loadState() {
   $("depth-slider").max = st.settings.slider_positions;
 }
 
-async function loadImage(index) {
-  const im = await api("GET", `/api/images/${index}`);
-  const changed = !S.image || S.image.index !== im.index;
-  S.index = im.index; S.image = im; S.items = im.items; S.revision = im.revision;
-  if (!S.items.some((o) => o.id === S.selected)) S.selected = S.items.length ? S.items[0].id : null;
-  if (changed) {
-    await new Promise((ok) => { S.img.onload = ok; S.img.onerror = ok; S.img.src = im.url; });
-    const maxW = Math.max(400, window.innerWidth - 660), maxH = Math.max(300, window.innerHeight - 70);
-    S.scale = Math.min(maxW / im.width, maxH / im.height, 2);
-    canvas.width = Math.round(im.width * S.scale); canvas.height = Math.round(im.height * S.scale);
-  }
-  $("image-name").textContent = `${im.name} (${im.index + 1}/${S.images.length}, K from ${im.K_source})`;
-  render();
+async function loadImage(index) {  // counts as busy until the new image is drawn
+  S.busy += 1;
+  try {
+    const im = await api("GET", `/api/images/${index}`);
+    const changed = !S.image || S.image.index !== im.index;
+    if (changed) {
+      await new Promise((ok) => { S.img.onload = ok; S.img.onerror = ok; S.img.src = im.url; });
+      const maxW = Math.max(400, window.innerWidth - 660), maxH = Math.max(300, window.innerHeight - 70);
+      S.scale = Math.min(maxW / im.width, maxH / im.height, 2);
+      canvas.width = Math.round(im.width * S.scale); canvas.height = Math.round(im.height * S.scale);
+    }
+    S.index = im.index; S.image = im; S.items = im.items; S.revision = im.revision; S.preview = null;
+    if (!S.items.some((o) => o.id === S.selected)) S.selected = S.items.length ? S.items[0].id : null;
+    $("image-name").textContent = `${im.name} (${im.index + 1}/${S.images.length}, K from ${im.K_source})`;
+    render();
+  } finally { S.busy -= 1; }
 }
 
 function item(id) { return S.items.find((o) => o.id === id); }
