@@ -144,7 +144,7 @@ function drawCuboid(o, selected) {
     ctx.beginPath(); ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); ctx.stroke();
   }
   if (FRONT.every((k) => c[k][2] > NEAR)) {
-    ctx.fillStyle = color + (selected ? "70" : "40");
+    ctx.fillStyle = color + (selected ? "88" : "55");
     ctx.beginPath();
     FRONT.forEach((k, n) => { const p = project(c[k]); if (n) ctx.lineTo(p[0], p[1]); else ctx.moveTo(p[0], p[1]); });
     ctx.closePath(); ctx.fill();
