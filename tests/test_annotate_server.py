@@ -262,3 +262,35 @@ def test_remote_hosts_need_allow_remote(scene: Path, tmp_path: Path) -> None:
     assert run.returncode == 2 and run.stdout == ""
     assert run.stderr.startswith("error: --host 0.0.0.0: ") and "--allow-remote" in run.stderr
     assert not (tmp_path / "l.json").exists()
+
+
+def test_predictor_gives_the_detectors_boxes() -> None:
+    """The page's predictor (backbone features kept per image) gives what `Detector3D.predict` gives."""
+    from catfree3d import Detector3D
+    from catfree3d.annotate.predictor import Predictor
+    from catfree3d.inputs import load_image
+
+    objects = json.loads((EXAMPLES / "boxes.json").read_text())
+    boxes = np.array([o["bbox"] for o in objects])
+    depths = np.array([o["depth"] for o in objects]) * 1.2
+    K = np.array(json.loads((EXAMPLES / "K.json").read_text()))
+    rgb = load_image(EXAMPLES / "scene.jpg")
+    want = Detector3D().predict(rgb, boxes, depths, K, samples=10, seed=0, return_proposals=True)
+    predictor = Predictor(samples=10, seed=0)
+    for _ in range(2):  # the second call reuses the image's features
+        got = predictor.predict("scene", rgb, boxes, depths, K)
+        for (best, proposals), box in zip(got, want):
+            assert np.allclose(best.corners, box.bbox3D_cam, atol=1e-9) and best.confidence == box.confidence
+            ranked = sorted(box.proposals, key=lambda p: -p.confidence)
+            assert np.allclose([p.corners for p in proposals], [p.bbox3D_cam for p in ranked], atol=1e-9)
+
+
+def test_preview_moves_the_box_and_saves_nothing(served) -> None:
+    client, out, _ = served
+    _, image = client.call("GET", "/api/images/0")
+    before, o = out.read_text(), image["items"][0]
+    status, p = client.call("POST", "/api/images/0/preview", {"id": o["id"], "depth": 5.0})
+    assert status == 200 and p["center_cam"][2] == pytest.approx(5.0, abs=1e-5) and p["bbox3D_cam"] != o["bbox3D_cam"]
+    assert out.read_text() == before and _state(client) == image["revision"]
+    status, r = _edit(client, o["id"], "alt", 1, image["revision"])  # cycling the alternatives
+    assert status == 200 and (r["item"]["alternative"] == 1) == (o["alternatives"] > 1)
