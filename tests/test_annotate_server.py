@@ -294,3 +294,35 @@ def test_preview_moves_the_box_and_saves_nothing(served) -> None:
     assert out.read_text() == before and _state(client) == image["revision"]
     status, r = _edit(client, o["id"], "alt", 1, image["revision"])  # cycling the alternatives
     assert status == 200 and (r["item"]["alternative"] == 1) == (o["alternatives"] > 1)
+
+
+def test_the_command_prints_its_address_serves_and_stops_on_ctrl_c(scene: Path, tmp_path: Path) -> None:
+    import re
+    import selectors
+    import signal
+    import time
+
+    out = tmp_path / "labels.json"
+    exe = Path(sys.executable).with_name("catfree3d")
+    proc = subprocess.Popen([str(exe), "annotate", str(scene / "scene.jpg"), "--boxes", str(scene / "boxes.json"),
+                             "--K", str(scene / "K.json"), "--out", str(out), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        deadline, line = time.monotonic() + 60, ""
+        while "http://" not in line and time.monotonic() < deadline and proc.poll() is None:
+            if sel.select(timeout=1.0):
+                line += proc.stdout.readline()
+        url = re.search(r"http://127\.0\.0\.1:\d+/", line)
+        assert url, (line, proc.poll())
+        client = Client(url.group(0))
+        status, state = client.call("GET", "/api/state")
+        assert status == 200 and state["images"][0]["objects"] == 6
+        assert client.call("GET", "/api/images/0")[0] == 200 and len(_saved(out)) == 6
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+    stderr = proc.stderr.read()
+    assert proc.returncode in (0, 130) and "Traceback" not in stderr, stderr  # 130: the usual code after Ctrl+C
+    assert len(_saved(out)) == 6

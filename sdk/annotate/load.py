@@ -81,10 +81,10 @@ def load_entries(inputs: Inputs, out: Path) -> tuple[list[ImageEntry], Path, dic
             K, K_source = check_K(resumed[index][0], f"{out}: image {path.name}: K"), "labels file"
         else:
             K, K_source = default_intrinsics(size, DEFAULT_FOV_DEG), "assumed"
-        dmap = load_depth_map(_depth_map_of(inputs.depth_map, path, len(paths)), size) \
-            if inputs.depth_map is not None else None
+        dmap_path = _depth_map_of(inputs.depth_map, path, len(paths)) if inputs.depth_map is not None else None
+        dmap = load_depth_map(dmap_path, size) if dmap_path is not None else None  # validated now, read again later
         entry = ImageEntry(path=path, name=path.resolve().relative_to(root).as_posix(), size=size, K=K,
-                           K_source=K_source, default_depth=inputs.depth, depth_map=dmap, objects=[])
+                           K_source=K_source, default_depth=inputs.depth, depth_map=dmap_path, objects=[])
         if index in resumed:
             entry.objects = resumed[index][1]
             entry.visited = True

@@ -13,6 +13,7 @@ bumps the revision and rewrites the labels file atomically (:mod:`catfree3d.anno
 from __future__ import annotations
 
 import copy
+import json
 import math
 import threading
 import time
@@ -89,7 +90,7 @@ class ImageEntry:
     K: np.ndarray
     K_source: str
     default_depth: float | None  #: --depth, if given
-    depth_map: np.ndarray | None  #: (H, W) metres, NaN = none, if given
+    depth_map: Path | None  #: the image's depth map file, if given (read when a box is drawn)
     objects: list[Obj]
     visited: bool = False  #: shown in the page or loaded from the labels file: saved in --out
 
@@ -110,6 +111,7 @@ class Session:
         self._undo: list[tuple[int, list[Obj], list[Obj]]] = []
         self._redo: list[tuple[int, list[Obj], list[Obj]]] = []
         self._cache: OrderedDict[tuple, list[Alternative]] = OrderedDict()
+        self._boxes: dict[int, tuple[tuple, dict[str, Any]]] = {}
         self._rgb: OrderedDict[int, np.ndarray] = OrderedDict()
 
     def reserve_ids(self, largest: int) -> None:
@@ -178,10 +180,16 @@ class Session:
         of alternatives: center_cam, dimensions, R_cam, bbox3D_cam (metres, camera frame), confidence."""
         from catfree3d.detector import json_ready
 
+        key = (index, tuple(o.bbox2D), o.depth, o.alt, json.dumps(o.adj.to_dict()))
+        if depth is None:
+            with self.lock:
+                kept = self._boxes.get(o.id)
+            if kept is not None and kept[0] == key:
+                return kept[1]
         alts = self.alternatives(index, o.bbox2D, o.depth if depth is None else depth)
         alt = alts[min(o.alt, len(alts) - 1)]
         center, dims, R, corners = apply(alt.box.center, alt.box.dims, alt.box.R, o.adj)
-        return {
+        out = {
             "center_cam": json_ready(center),
             "dimensions": json_ready(dims),
             "R_cam": json_ready(R),
@@ -191,6 +199,10 @@ class Session:
             "alternatives": len(alts),
             "alternative_source": alt.source,
         }
+        if depth is None:  # the saved label: kept per object, so saving a long session re-predicts nothing
+            with self.lock:
+                self._boxes[o.id] = (key, out)
+        return out
 
     def model_box(self, index: int, o: Obj) -> dict[str, Any]:
         """The model's own box (alternative 0, no adjustment) for the object's current prompt, JSON-ready."""
@@ -241,12 +253,13 @@ class Session:
     def initial_depth(self, index: int, bbox: list[float]) -> tuple[float, str]:
         """Depth (m) and its source for a new box: the depth map, else --depth, else the median of the image's
         other objects, else DEFAULT_DEPTH_M."""
-        from catfree3d.inputs import depths_from_map
+        from catfree3d.inputs import depths_from_map, load_depth_map
 
         entry = self.image(index)
         if entry.depth_map is not None:
             try:
-                return float(depths_from_map(entry.depth_map, np.array([bbox]))[0]), "depth map"
+                dmap = load_depth_map(entry.depth_map, entry.size)
+                return float(depths_from_map(dmap, np.array([bbox]))[0]), "depth map"
             except InputError:
                 pass  # no valid depth under this box: fall through to the next source
         if entry.default_depth is not None:
