@@ -8,6 +8,7 @@ as `.ci/run` runs) a missing browser fails instead.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -17,7 +18,10 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("fastapi", reason="the annotate extra (pip install -e '.[annotate]') is not installed")
+if importlib.util.find_spec("fastapi") is None or importlib.util.find_spec("uvicorn") is None:
+    if os.environ.get("CI"):  # CI installs the test extra, which holds the annotate extra: never skip there
+        raise ImportError("the annotate extra (fastapi, uvicorn) is not installed")
+    pytest.skip("the annotate extra (pip install -e '.[annotate]') is not installed", allow_module_level=True)
 
 from catfree3d.annotate.browser import find_chromium  # noqa: E402
 

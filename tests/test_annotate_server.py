@@ -6,7 +6,9 @@ Loopback only: each test serves on 127.0.0.1 with a free port and talks to it wi
 from __future__ import annotations
 
 import http.client
+import importlib.util
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -18,7 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("fastapi", reason="the annotate extra (pip install -e '.[annotate]') is not installed")
+if importlib.util.find_spec("fastapi") is None or importlib.util.find_spec("uvicorn") is None:
+    if os.environ.get("CI"):  # CI installs the test extra, which holds the annotate extra: never skip there
+        raise ImportError("the annotate extra (fastapi, uvicorn) is not installed")
+    pytest.skip("the annotate extra (pip install -e '.[annotate]') is not installed", allow_module_level=True)
 
 from catfree3d.annotate.edits import DIM_STEP, YAW_STEP_DEG, rot_y  # noqa: E402
 from catfree3d.annotate.load import Inputs  # noqa: E402

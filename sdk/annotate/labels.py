@@ -152,7 +152,8 @@ def read_labels(path: Path, images: list[Path]) -> tuple[dict[int, tuple[np.ndar
         elif ann.get("image_id") in index_of:
             out[index_of[ann["image_id"]]][1].append(_read_obj(ann, f"{source}: annotation {ann.get('id', j)}"))
         else:
-            raise InputError(f"{source}: annotation {ann.get('id', j)}: image_id {ann.get('image_id')!r} names no image")
+            raise InputError(f"{source}: annotation {ann.get('id', j)}: image_id {ann.get('image_id')!r} "
+                             "names no image")
     if any(len({o.id for o in objs}) != len(objs) for _, objs in out.values()):
         raise InputError(f"{source}: duplicate annotation ids")
     return out, kept
