@@ -331,3 +331,23 @@ def test_the_command_prints_its_address_serves_and_stops_on_ctrl_c(scene: Path, 
     stderr = proc.stderr.read()
     assert proc.returncode in (0, 130) and "Traceback" not in stderr, stderr  # 130: the usual code after Ctrl+C
     assert len(_saved(out)) == 6
+
+
+def test_starting_depths_of_drawn_boxes(scene: Path, tmp_path: Path) -> None:
+    """A drawn box starts at the depth map's depth, else --depth, else the 3 m default (no other objects)."""
+    from catfree3d.annotate.session import DEFAULT_DEPTH_M
+
+    dmap = np.full((512, 512), 4.25)
+    np.save(tmp_path / "scene.npy", dmap)
+    cases = [({"depth_map": tmp_path / "scene.npy"}, 4.25, "depth map"), ({"depth": 2.5}, 2.5, "--depth"),
+             ({}, DEFAULT_DEPTH_M, "default")]
+    for k, (extra, depth, source) in enumerate(cases):
+        opened = open_session(Inputs(images=[str(scene / "scene.jpg")], **extra), tmp_path / f"l{k}.json")
+        try:
+            s = opened.session
+            assert s.images[0].objects == []  # no --boxes: every box is drawn
+            o = s.add(0, s.revision, [100, 100, 200, 220], "chair")
+            assert (o.depth, o.depth_source) == (depth, source)
+            assert s.box(0, o)["center_cam"][2] == pytest.approx(depth, abs=1e-5)
+        finally:
+            opened.lock.close()
