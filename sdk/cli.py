@@ -13,7 +13,7 @@ import sys
 import typer
 
 from catfree3d import __version__
-from catfree3d.commands import bench, data, export, predict, synth, train
+from catfree3d.commands import annotate, bench, data, export, predict, synth, train
 from catfree3d.commands import eval as eval_cmd
 from catfree3d.errors import BundleError, InputError
 
@@ -44,7 +44,7 @@ def _root(
     """Category-agnostic 3D boxes from an image, 2D boxes, depth and intrinsics (CatFree3D)."""
 
 
-for _module in (predict, data, synth, train, export, eval_cmd, bench):
+for _module in (predict, data, synth, train, export, eval_cmd, bench, annotate):
     _module.register(app)
 
 
