@@ -1,8 +1,10 @@
-"""Synthetic data generation speed: images per second at 512 x 512, one process (target >= 25 images/s).
+"""Synthetic data generation speed: images per second, one process (targets: indoor >= 25 images/s at 512 x 512,
+outdoor >= 20 images/s at --size 384).
 
-Runs ``catfree3d.synth.writer.generate`` (scene sampling, rasterising, ground truth, JPEG + depth PNG encoding,
-atomic writes, JSON) into a temporary folder after a warm-up that loads the numba kernels, and times the stages of
-single images on the side. Prints one JSON object. Usage: ``python benchmarks/synth_speed.py [--images 200]``.
+Runs ``catfree3d.synth.writer.generate`` (scene sampling, rasterising, ground truth, photo look, JPEG + depth PNG
+encoding, atomic writes, JSON) into a temporary folder after a warm-up that loads the numba kernels, and times the
+stages of single images on the side. Prints one JSON object. Usage:
+``python benchmarks/synth_speed.py [--images 200] [--size 512] [--scene indoor|outdoor|mixed]``.
 """
 
 from __future__ import annotations
@@ -22,33 +24,34 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=200)
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--seed", type=int, default=123)
+    parser.add_argument("--scene", default="indoor", choices=("indoor", "outdoor", "mixed"))
     args = parser.parse_args()
 
     import cv2
     import numpy as np
 
     from catfree3d.synth.render import render_scene
-    from catfree3d.synth.scene import allowed_categories, sample_scene
-    from catfree3d.synth.writer import generate, scene_rng
+    from catfree3d.synth.scene import allowed_categories
+    from catfree3d.synth.writer import generate, sample_any, scene_rng
 
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        generate(tmp, 4, seed=args.seed + 1, size=args.size)  # warm-up: numba kernels from cache / compiled
+        generate(tmp, 4, seed=args.seed + 1, size=args.size, scene=args.scene)  # warm-up: numba kernels
         t0 = time.perf_counter()
-        _, n_obj = generate(tmp, args.images, seed=args.seed, size=args.size)
+        _, n_obj = generate(tmp, args.images, seed=args.seed, size=args.size, scene=args.scene)
         total = time.perf_counter() - t0
-    names = allowed_categories("train")
+    names = allowed_categories("train", scene=args.scene)
     t_scene, t_render = [], []
     for i in range(min(args.images, 50)):
         a = time.perf_counter()
-        scene = sample_scene(scene_rng(args.seed, "train", i), args.size, "train", names)
+        scene = sample_any(scene_rng(args.seed, "train", i), args.size, "train", names, args.scene)
         b = time.perf_counter()
         render_scene(scene)
         c = time.perf_counter()
         t_scene.append(b - a)
         t_render.append(c - b)
     print(json.dumps({
-        "images": args.images, "size": args.size, "objects_per_image": round(n_obj / args.images, 2),
+        "scene": args.scene, "images": args.images, "size": args.size, "objects_per_image": round(n_obj / args.images, 2),
         "images_per_s": round(args.images / total, 1),
         "median_ms": {"scene_sampling": round(1e3 * statistics.median(t_scene), 2),
                       "render_and_gt": round(1e3 * statistics.median(t_render), 2),

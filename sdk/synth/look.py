@@ -50,22 +50,41 @@ def sample_look(rng: np.random.Generator) -> Look:
     )
 
 
+_TILE = 1024
+_NOISE: list[np.ndarray] = []  # one fixed standard-normal tile (_TILE, _TILE, 3) float32 per process
+
+
+def _noise(h: int, w: int, seed: int) -> np.ndarray:
+    """Standard-normal noise (h, w, 3) float32: a crop of a fixed tile at an offset given by ``seed``."""
+    if not _NOISE:
+        _NOISE.append(np.random.default_rng(20261215).standard_normal((_TILE, _TILE, 3), dtype=np.float32))
+    oy, ox = seed % _TILE, (seed // _TILE) % _TILE
+    rows, cols = (oy + np.arange(h)) % _TILE, (ox + np.arange(w)) % _TILE
+    if oy + h <= _TILE and ox + w <= _TILE:
+        return _NOISE[0][oy:oy + h, ox:ox + w]
+    return _NOISE[0][rows[:, None], cols[None, :]]
+
+
 def develop(image: np.ndarray, look: Look) -> np.ndarray:
-    """Apply ``look`` to an (H, W, 3) uint8 RGB image; returns a new (H, W, 3) uint8 image."""
+    """Apply ``look`` to an (H, W, 3) uint8 RGB image; returns a new (H, W, 3) uint8 image.
+
+    Order: blur, saturation, then a per-channel tone curve (exposure x cast, contrast about mid grey, gamma) as a
+    lookup table, then vignetting and signal-dependent noise."""
     h, w = image.shape[:2]
-    x = image.astype(np.float32) / 255.0
-    if look.blur > 0:
-        x = cv2.GaussianBlur(x, (0, 0), look.blur)
-    x = x * (look.exposure * np.asarray(look.cast, dtype=np.float32))
-    grey = x.mean(axis=2, keepdims=True)
-    x = grey + look.saturation * (x - grey)
-    x = 0.5 + look.contrast * (x - 0.5)
+    x = cv2.GaussianBlur(image, (0, 0), look.blur) if look.blur > 0 else np.ascontiguousarray(image)
+    if look.saturation != 1.0:
+        grey = cv2.cvtColor(cv2.cvtColor(x, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+        x = cv2.addWeighted(x, look.saturation, grey, 1.0 - look.saturation, 0.0)
+    v = np.arange(256, dtype=np.float64)[:, None] / 255.0 * (look.exposure * np.asarray(look.cast))[None]
+    curve = np.clip(0.5 + look.contrast * (v - 0.5), 0.0, 1.0) ** look.gamma  # (256, 3)
+    x = cv2.LUT(x, np.round(curve * 255.0).astype(np.uint8)[:, None, :])
+    if look.vignette <= 0 and look.noise <= 0:
+        return x
+    f = x.astype(np.float32)
     if look.vignette > 0:
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        yy, xx = np.ogrid[0:h, 0:w]
         r2 = ((xx - (w - 1) / 2) / (w / 2)) ** 2 + ((yy - (h - 1) / 2) / (h / 2)) ** 2
-        x = x * (1.0 - look.vignette * np.clip(r2 / 2.0, 0.0, 1.0))[..., None]
-    x = np.clip(x, 0.0, 1.0) ** look.gamma
+        f *= (1.0 - look.vignette * np.clip(r2 / 2.0, 0.0, 1.0)).astype(np.float32)[..., None]
     if look.noise > 0:
-        noise = np.random.default_rng(look.noise_seed).standard_normal((h, w, 3), dtype=np.float32)
-        x = x + noise * (look.noise * np.sqrt(0.2 + x))
-    return np.clip(x * 255.0 + 0.5, 0.0, 255.0).astype(np.uint8)
+        f += _noise(h, w, look.noise_seed) * (np.float32(look.noise * 255.0) * (np.float32(0.5) + f / np.float32(510.0)))
+    return np.clip(f + 0.5, 0.0, 255.0).astype(np.uint8)

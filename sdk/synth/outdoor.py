@@ -30,7 +30,6 @@ from catfree3d.synth.scene import Camera, Scene, SceneObject, centred_mesh
 from catfree3d.synth.shapes import (
     BOX,
     FRUSTUM,
-    GRAIN,
     SPHERE,
     STRIPES,
     TILES,
@@ -145,10 +144,10 @@ def _road_mesh(rng: np.random.Generator, st: Street, z0: float, z1: float) -> tu
     """Ground plane, asphalt, markings, kerbs and pavements between Z = z0 and z1; also the asphalt colour."""
     p = Parts()
     grass = color(rng, "green") * rng.uniform(0.6, 1.0) if rng.random() < 0.6 else color(rng, "wood") * 0.8
-    p.add(BOX, [0, 0.3, (z0 + z1) / 2], [2 * _FAR, 0.4, 2 * _FAR], grass * 0.8, pattern=GRAIN)  # top at Y = 0.1
+    p.add(BOX, [0, 0.3, (z0 + z1) / 2], [2 * _FAR, 0.4, 2 * _FAR], grass * 0.8)  # top at Y = 0.1
     asphalt = np.full(3, rng.uniform(0.2, 0.42)) * (1 + rng.normal(0, 0.03, 3))
     zc, zl = (z0 + z1) / 2, z1 - z0
-    p.add(BOX, [0, 0.05, zc], [2 * st.half, 0.1, zl], asphalt, pattern=GRAIN)
+    p.add(BOX, [0, 0.05, zc], [2 * st.half, 0.1, zl], asphalt)
     paint_w = np.array([0.85, 0.85, 0.82]) * rng.uniform(0.75, 1.0)
     yellow = np.array([0.85, 0.65, 0.1]) * rng.uniform(0.75, 1.0)
     t = 0.004
@@ -183,8 +182,19 @@ def _road_mesh(rng: np.random.Generator, st: Street, z0: float, z1: float) -> tu
         sb = st.setback[0 if sx < 0 else 1]
         if sb > 0:  # front yards / verge, slightly below the pavement
             p.add(BOX, [sx * (hi + sb / 2), 0.05 - st.kerb_h / 2 + 0.02, zc], [sb, 0.1 + st.kerb_h, zl],
-                  grass * rng.uniform(0.8, 1.1), pattern=GRAIN)
+                  grass * rng.uniform(0.8, 1.1))
     return p, asphalt
+
+
+#: Facade colours (RGB): render, beige, brick, brown, grey, concrete, pale blue / green.
+_FACADES = np.array([[0.85, 0.82, 0.75], [0.8, 0.7, 0.55], [0.6, 0.3, 0.22], [0.45, 0.32, 0.25], [0.55, 0.55, 0.56],
+                     [0.7, 0.7, 0.68], [0.62, 0.7, 0.75], [0.7, 0.75, 0.62]])
+
+
+def _facade(rng: np.random.Generator) -> np.ndarray:
+    """A building facade colour (3,)."""
+    c = _FACADES[int(rng.integers(0, len(_FACADES)))]
+    return np.clip(c * rng.uniform(0.7, 1.1) + rng.normal(0.0, 0.03, 3), 0.0, 1.0)
 
 
 def _tree(p: Parts, rng: np.random.Generator, x: float, y: float, z: float) -> float:
@@ -193,15 +203,15 @@ def _tree(p: Parts, rng: np.random.Generator, x: float, y: float, z: float) -> f
     r = rng.uniform(0.1, 0.25)
     p.add(FRUSTUM, [x, y - h * 0.3, z], [2 * r, h * 0.6, 2 * r], color(rng, "wood") * 0.6, ratio=0.7)
     leaf = color(rng, "green") * rng.uniform(0.5, 1.0)
-    for _ in range(int(rng.integers(1, 4))):
-        s = h * rng.uniform(0.35, 0.6)
+    for _ in range(int(rng.integers(1, 3))):
+        s = h * rng.uniform(0.4, 0.65)
         p.add(SPHERE, [x + rng.normal(0, 0.4), y - h * rng.uniform(0.6, 0.85), z + rng.normal(0, 0.4)],
               [s, s * rng.uniform(0.8, 1.2), s], shade_of(leaf, rng, 0.2))
     return r
 
 
 def _backdrop(rng: np.random.Generator, st: Street, cam: Camera, high: bool, z0: float, z1: float,
-              footprints: list) -> Parts:
+              footprints: _Footprints) -> Parts:
     """Buildings (facades with windows), trees and hedges on both sides, and a far skyline / tree line."""
     p = Parts()
     cpos = cam.position
@@ -217,29 +227,28 @@ def _backdrop(rng: np.random.Generator, st: Street, cam: Camera, high: bool, z0:
             x_mid = sx * (x_front + depth / 2)
             if high and z < cpos[2] + 80.0 and z + bl > cpos[2] - 10.0 and (sx * cpos[0] > 0 or cpos[1] < -14.0):
                 bh = min(bh, -cpos[1] - rng.uniform(1.0, 3.0))  # the camera stands on (or above) these roofs
-            fam = str(rng.choice(["white", "wood", "fabric", "metal"]))
-            c = color(rng, fam) * rng.uniform(0.7, 1.0)
+            c = _facade(rng)
             p.add(BOX, [x_mid, -bh / 2 + 0.1, z + bl / 2], [depth, bh + 0.2, bl], c, pattern=WINDOWS)
             if rng.random() < 0.4:  # ground-floor shop front / awning band
                 p.add(BOX, [sx * (x_front - 0.3), -rng.uniform(2.6, 3.2), z + bl / 2], [0.6, 0.5, bl * 0.9],
                       color(rng, "plastic"), pattern=STRIPES)
             z += bl + (rng.uniform(0.5, 8.0) if rng.random() < 0.4 else 0.0)
-        if not urban:  # tree line / hedges / forest edge
-            zz = z0
-            while zz < z1:
+        if not urban:  # tree line / hedges / forest edge (sparser with distance)
+            zz = z0 + 40.0
+            while zz < cpos[2] + 160.0:
                 _tree(p, rng, sx * (x_front + rng.uniform(1.0, 8.0)), 0.1 - st.kerb_h, zz)
-                zz += rng.uniform(3.0, 10.0)
+                zz += rng.uniform(4.0, 10.0) * max(1.0, (zz - cpos[2]) / 30.0)
             if rng.random() < 0.5:
                 p.add(BOX, [sx * (x_front + 0.5), -0.6, (z0 + z1) / 2], [0.8, 1.4, z1 - z0],
-                      color(rng, "green") * 0.6, pattern=GRAIN)
+                      color(rng, "green") * 0.6)
         if rng.random() < 0.6:  # street trees on the pavement
-            zz = z0 + rng.uniform(0, 10)
+            zz = cpos[2] - 20.0 + rng.uniform(0, 10)
             gap = rng.uniform(8.0, 20.0)
-            while zz < min(z1, 150.0):
+            while zz < cpos[2] + 100.0:
                 x = sx * (hi - 0.7)
                 if np.hypot(x - cpos[0], zz - cpos[2]) > 2.0:
                     r = _tree(p, rng, x, -st.kerb_h, zz)
-                    footprints.append(_footprint(x, zz, 2 * r + 0.3, 2 * r + 0.3, 0.0))
+                    footprints.add(_footprint(x, zz, 2 * r + 0.3, 2 * r + 0.3, 0.0))
                 zz += gap
     for _ in range(int(rng.integers(6, 14))):  # far skyline / hills
         a = rng.uniform(-np.pi, np.pi)
@@ -257,6 +266,28 @@ def _footprint(x: float, z: float, length: float, width: float, yaw: float) -> n
     s = np.array([np.sin(yaw), np.cos(yaw)])  # local +z in (X, Z)
     hl, hw = length / 2, width / 2
     return np.array([x, z]) + np.array([f * hl + s * hw, f * hl - s * hw, -f * hl - s * hw, -f * hl + s * hw])
+
+
+class _Footprints:
+    """Footprints (4, 2) X-Z of everything standing on the road surfaces, for collision tests."""
+
+    def __init__(self) -> None:
+        self.polys: list[np.ndarray] = []
+        self.centres = np.zeros((0, 2))
+        self.radii = np.zeros(0)
+
+    def add(self, poly: np.ndarray) -> None:
+        c = poly.mean(axis=0)
+        self.polys.append(poly)
+        self.centres = np.vstack([self.centres, c])
+        self.radii = np.append(self.radii, np.linalg.norm(poly - c, axis=1).max())
+
+    def hits(self, poly: np.ndarray) -> bool:
+        """Whether ``poly`` intersects any footprint (bounding circles first, then the exact test)."""
+        c = poly.mean(axis=0)
+        r = np.linalg.norm(poly - c, axis=1).max()
+        near = np.flatnonzero(np.linalg.norm(self.centres - c, axis=1) < self.radii + r)
+        return any(_overlap(poly, self.polys[i]) for i in near)
 
 
 def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
@@ -360,7 +391,7 @@ def _slot(rng: np.random.Generator, name: str, placement: str, x: float, st: Str
 
 
 def _place(rng: np.random.Generator, name: str, placement: str, mesh: Mesh, dims: np.ndarray, st: Street,
-           cam: Camera, high: bool, near_far: tuple[float, float], footprints: list) -> tuple | None:
+           cam: Camera, high: bool, near_far: tuple[float, float], footprints: _Footprints) -> tuple | None:
     cpos = cam.position
     f = cam.K[0, 0]
     fwd = cam.R_cw[2]
@@ -381,27 +412,28 @@ def _place(rng: np.random.Generator, name: str, placement: str, mesh: Mesh, dims
         if not (-0.1 * cam.width <= uv[0] <= 1.1 * cam.width and -0.1 * cam.height <= uv[1] <= 1.1 * cam.height):
             continue
         fp = _footprint(x, z, l + 0.3, w + 0.3, yaw)
-        if any(_overlap(fp, o) for o in footprints):
+        if footprints.hits(fp):
             continue
-        footprints.append(fp)
+        footprints.add(fp)
         return R, pos
     return None
 
 
-def _contact_shadow(dims: np.ndarray, R: np.ndarray, t: np.ndarray, ground: float, dark: np.ndarray) -> Mesh:
-    p = Parts()
-    p.add(BOX, [0.0, 0.0, 0.0], [dims[2] * 1.04, 0.002, dims[0] * 1.1], dark)
-    return build_mesh(p).transformed(R, np.array([t[0], ground - 0.006, t[2]]))
+def _contact_shadow(p: Parts, dims: np.ndarray, R: np.ndarray, t: np.ndarray, ground: float,
+                    dark: np.ndarray) -> None:
+    """A dark patch on the ground under an object's footprint (slightly larger), added to ``p``."""
+    p.add(BOX, [t[0], ground - 0.006, t[2]], [dims[2] * 1.04, 0.002, dims[0] * 1.1], dark, rot=R)
 
 
-def _scaled_random_object(rng: np.random.Generator) -> tuple[Parts, bool]:
-    """A random assembly (:func:`random_object`) rescaled to an outdoor size (largest extent in RANDOM_SIZE)."""
+def _scaled_random_object(rng: np.random.Generator) -> tuple[Mesh, np.ndarray, bool]:
+    """A random assembly (:func:`random_object`) rescaled to an outdoor size (largest extent in RANDOM_SIZE): its
+    centred mesh, dims [w, h, l] and symmetry flag."""
     parts, symmetric = random_object(rng)
-    _, dims = centred_mesh(parts)
+    mesh, dims = centred_mesh(parts)
     k = float(np.exp(rng.uniform(*np.log(RANDOM_SIZE)))) / float(dims.max())
-    parts.center = [c * k for c in parts.center]
-    parts.size = [s * k for s in parts.size]
-    return parts, symmetric
+    mesh.tris = mesh.tris * k
+    mesh.uv = mesh.uv * k
+    return mesh, dims * k, symmetric
 
 
 def _sky(rng: np.random.Generator) -> tuple[tuple[np.ndarray, np.ndarray], float, float]:
@@ -426,26 +458,29 @@ def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: 
     cam, high = _sample_camera(rng, size, st)
     z0, z1 = cam.position[2] - 60.0, cam.position[2] + 400.0
     road, asphalt = _road_mesh(rng, st, z0, z1)
-    footprints: list = []
+    footprints = _Footprints()
     scenery = [build_mesh(road), build_mesh(_backdrop(rng, st, cam, high, z0, z1, footprints))]
     near_far = _visible_ground(cam) if high else (2.0, 80.0)
     objects = []
+    shadows = Parts()
     picks = _choose(rng, int(rng.integers(N_OBJECTS[0], N_OBJECTS[1] + 1)), split, names)
     for name in picks:
         if name == RANDOM_OBJECT:
-            parts, symmetric = _scaled_random_object(rng)
+            mesh, dims, symmetric = _scaled_random_object(rng)
             placement = PAVEMENT
         else:
             cat = OUTDOOR_BY_NAME[name]
-            parts, symmetric, placement = cat.build(rng), cat.symmetric, cat.placement
-        mesh, dims = centred_mesh(parts)
+            symmetric, placement = cat.symmetric, cat.placement
+            mesh, dims = centred_mesh(cat.build(rng))
         pose = _place(rng, name, placement, mesh, dims, st, cam, high, near_far, footprints)
         if pose is None:
             continue
         objects.append(SceneObject(name, symmetric, mesh, dims, pose[0], pose[1]))
         ground = pose[1][1] + dims[1] / 2
         if dims[0] * dims[2] > 0.3:
-            scenery.append(_contact_shadow(dims, pose[0], pose[1], ground, asphalt * 0.35))
+            _contact_shadow(shadows, dims, pose[0], pose[1], ground, asphalt * 0.35)
+    if len(shadows):
+        scenery.append(build_mesh(shadows))
     (hor, zen), sun, ambient = _sky(rng)
     az = rng.uniform(0, 2 * np.pi)
     el = rng.uniform(np.deg2rad(10), np.deg2rad(70))

@@ -89,6 +89,8 @@ def _uv_axes(tris: np.ndarray) -> np.ndarray:
 
 
 _UV_AXES = {k: _uv_axes(t) for k, t in TEMPLATES.items()}
+_EYE = np.eye(3)
+_EYE.flags.writeable = False
 _TOP = {k: t[..., 1] < -0.25 for k, t in TEMPLATES.items()}
 
 
@@ -118,8 +120,8 @@ class Parts:
         self.kind.append(kind)
         self.center.append(np.asarray(center, dtype=np.float64))
         self.size.append(np.maximum(np.asarray(size, dtype=np.float64), 1e-3))
-        self.rot.append(np.eye(3) if rot is None else np.asarray(rot, dtype=np.float64))
-        self.color.append(np.clip(np.asarray(color, dtype=np.float64), 0.0, 1.0))
+        self.rot.append(_EYE if rot is None else np.asarray(rot, dtype=np.float64))
+        self.color.append(np.minimum(np.maximum(np.asarray(color, dtype=np.float64), 0.0), 1.0))
         self.pattern.append(pattern)
         self.ratio.append(ratio)
 
@@ -171,9 +173,9 @@ def build_mesh(parts: Parts) -> Mesh:
             local[..., 2] = np.where(top, local[..., 2] * r, local[..., 2])
         local *= size[sel][:, None, None, :]
         axes = _UV_AXES[kind]  # (F, 2)
-        uv = np.take_along_axis(local, np.broadcast_to(axes[None, :, None, :], local.shape[:3] + (2,)), axis=-1)
-        world = np.einsum("nij,nfkj->nfki", rot[sel], local) + center[sel][:, None, None, :]
         f = tmpl.shape[0]
+        uv = local[:, np.arange(f)[:, None, None], np.arange(3)[None, :, None], axes[:, None, :]]  # (n, F, 3, 2)
+        world = np.einsum("nij,nfkj->nfki", rot[sel], local) + center[sel][:, None, None, :]
         meshes.append(
             Mesh(
                 tris=world.reshape(-1, 3, 3),
