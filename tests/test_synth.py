@@ -407,7 +407,7 @@ def test_street_set_files_load_and_depth_scale_round_trips(street_set: Path) -> 
         assert depth.dtype == np.uint16 and depth.shape == (rec.height, rec.width)
         _, rendered = make_scene(2, "test", rec.id, 128, scene="outdoor")
         z = rendered.depth
-        ok = z < 255.0
+        ok = np.round(z * 256.0) <= 65535  # representable: below 255.998 m
         np.testing.assert_allclose(depth[ok] * rec.depth_scale, z[ok], atol=0.5 / 256 + 1e-6)
         assert np.all(depth[~ok] == 0)  # sky / beyond range: unknown
         assert (depth[ok] * rec.depth_scale).max() > 100.0 or not ok.all()
@@ -437,3 +437,23 @@ def test_cli_synth_scene_option(tmp_path: Path) -> None:
     assert res.returncode == 2 and "--scene" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     res = _cli("synth", "--out", str(tmp_path / "s"), "--images", "1", "--scene", "outdoor", "--categories", "sofa")
     assert res.returncode == 2 and "sofa" in res.stderr
+
+
+def test_mixed_picks_streets_and_dense_rooms_per_image() -> None:
+    kinds = [make_scene(5, "val", i, 48, scene="mixed")[0].kind for i in range(40)]
+    share = kinds.count("outdoor") / len(kinds)
+    assert set(kinds) == {"outdoor", "indoor_dense"} and 0.35 <= share <= 0.75
+    again = [make_scene(5, "val", i, 48, scene="mixed")[0].kind for i in range(0, 40, 7)]
+    assert again == kinds[::7]  # each image's family depends on its own seed only
+
+
+def test_stats_summarise_a_street_set(street_set: Path) -> None:
+    from catfree3d.synth.stats import summarise
+
+    doc = json.loads((street_set / "test.json").read_text())
+    out = summarise(street_set / "test.json")
+    assert out["images"] == 5 and out["objects"] == len(doc["annotations"]) > 0
+    assert out["families"] == {"outdoor": 5} and sum(out["shapes"].values()) == 5
+    assert sum(c["count"] for c in out["categories"].values()) == out["objects"]
+    depths = [a["depth"] for a in doc["annotations"]]
+    assert out["all"]["depth_m"][2] == pytest.approx(float(np.median(depths)), abs=0.01)

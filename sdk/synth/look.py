@@ -37,7 +37,7 @@ def sample_look(rng: np.random.Generator) -> Look:
     """Random photo parameters (ranges chosen so most images stay well exposed)."""
     blur = float(rng.uniform(0.3, 1.3)) if rng.random() < 0.45 else 0.0
     return Look(
-        exposure=float(np.exp(rng.normal(0.0, 0.22))),
+        exposure=float(np.exp(rng.normal(0.15, 0.22))),
         gamma=float(rng.uniform(0.8, 1.2)),
         contrast=float(rng.uniform(0.8, 1.2)),
         saturation=float(rng.uniform(0.6, 1.3)),

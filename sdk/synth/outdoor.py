@@ -60,6 +60,8 @@ WEIGHTS = {"car": 8.0, "pedestrian": 4.0, "van": 1.5, "truck": 1.2, "bus": 0.8, 
            "pole": 1.5, "bench": 0.8, "street_bin": 1.0}
 #: Outdoor-scale random objects: largest extent log-uniform in this range (m).
 RANDOM_SIZE = (0.3, 6.0)
+#: Share of streets with a crossing street ahead (15-70 m from the camera), with traffic along it.
+CROSS_SHARE = 0.35
 _FAR = 3000.0  # half-size of the ground plane (m)
 
 
@@ -74,6 +76,7 @@ class Street:
     kerb_w: float
     pave_w: float
     setback: tuple[float, float]
+    cross: tuple[float, float] | None = None  # a cross street: (Z of its centre line, its width)
 
     @property
     def half(self) -> float:
@@ -89,15 +92,30 @@ class Street:
         x0 = self.half + self.kerb_w
         return x0, x0 + self.pave_w
 
+    def gap(self) -> tuple[float, float] | None:
+        """Z range the cross street and its pavements take out of the main road's kerbs, pavements and buildings."""
+        if self.cross is None:
+            return None
+        zc, w = self.cross
+        return zc - w / 2 - self.kerb_w - self.pave_w, zc + w / 2 + self.kerb_w + self.pave_w
+
+    def spans(self, z0: float, z1: float, margin: float = 0.0) -> list[tuple[float, float]]:
+        """[z0, z1] without the cross street (grown by ``margin``): the stretches of the main road's sides."""
+        g = self.gap()
+        if g is None:
+            return [(z0, z1)]
+        return [(a, b) for a, b in ((z0, g[0] - margin), (g[1] + margin, z1)) if b > a]
+
 
 def _sample_street(rng: np.random.Generator) -> Street:
     lanes = int(rng.choice([2, 2, 2, 3, 4, 4]))
     park = bool(rng.random() < 0.6)
+    cross = (float(rng.uniform(15.0, 70.0)), float(rng.uniform(6.0, 10.0))) if rng.random() < CROSS_SHARE else None
     return Street(lanes=lanes, lane_w=float(rng.uniform(3.0, 3.7)), parking=(park, park),
                   kerb_h=float(rng.uniform(0.1, 0.16)), kerb_w=float(rng.uniform(0.15, 0.25)),
                   pave_w=float(rng.uniform(2.0, 5.0)),
                   setback=(float(rng.uniform(0, 6) * (rng.random() < 0.5)),
-                           float(rng.uniform(0, 6) * (rng.random() < 0.5))))
+                           float(rng.uniform(0, 6) * (rng.random() < 0.5))), cross=cross)
 
 
 def _sample_camera(rng: np.random.Generator, size: int, street: Street) -> tuple[Camera, bool]:
@@ -152,37 +170,56 @@ def _road_mesh(rng: np.random.Generator, st: Street, z0: float, z1: float) -> tu
     yellow = np.array([0.85, 0.65, 0.1]) * rng.uniform(0.75, 1.0)
     t = 0.004
     half_l = st.lanes * st.lane_w / 2
+    spans = st.spans(z0, z1)
+    gap = st.gap() or (np.inf, -np.inf)
     for sx in (-1, 1):  # edge lines
-        p.add(BOX, [sx * (half_l - 0.1), -t / 2, zc], [0.12, t, zl], paint_w)
-    dash, gap = rng.uniform(2.5, 4.0), rng.uniform(5.0, 9.0)
+        for a, b in spans:
+            p.add(BOX, [sx * (half_l - 0.1), -t / 2, (a + b) / 2], [0.12, t, b - a], paint_w)
+    dash, space = rng.uniform(2.5, 4.0), rng.uniform(5.0, 9.0)
     for i in range(1, st.lanes):
         x = (i - st.lanes / 2) * st.lane_w
         centre = i == st.lanes // 2 and st.lanes % 2 == 0
         if centre and rng.random() < 0.5:  # solid (double) centre line
             c = yellow if rng.random() < 0.5 else paint_w
             for dx in (-0.1, 0.1):
-                p.add(BOX, [x + dx, -t / 2, zc], [0.1, t, zl], c)
+                for a, b in spans:
+                    p.add(BOX, [x + dx, -t / 2, (a + b) / 2], [0.1, t, b - a], c)
             continue
-        z = z0 + rng.uniform(0, gap)
+        z = z0 + rng.uniform(0, space)
         while z < min(z1, 200.0):
-            p.add(BOX, [x, -t / 2, z + dash / 2], [0.12, t, dash], paint_w)
-            z += dash + gap
+            if not gap[0] < z + dash / 2 < gap[1]:
+                p.add(BOX, [x, -t / 2, z + dash / 2], [0.12, t, dash], paint_w)
+            z += dash + space
     if rng.random() < 0.3:  # zebra crossing ahead
         zz = rng.uniform(8.0, 40.0)
         for k in range(int(2 * half_l / 1.0)):
             p.add(BOX, [-half_l + 0.5 + k * 1.0, -t / 2, zz], [0.5, t, 3.0], paint_w)
     kerb_c = np.full(3, rng.uniform(0.55, 0.8))
     pave_c = color(rng, "white") * rng.uniform(0.55, 0.85)
+    y, hk = 0.05 - st.kerb_h / 2, 0.1 + st.kerb_h  # centre and height of kerb / pavement boxes
     for sx in (-1, 1):
-        a = st.half
-        p.add(BOX, [sx * (a + st.kerb_w / 2), 0.05 - st.kerb_h / 2, zc], [st.kerb_w, 0.1 + st.kerb_h, zl], kerb_c)
         lo, hi = st.pave(sx)
-        p.add(BOX, [sx * (lo + hi) / 2, 0.05 - st.kerb_h / 2, zc], [hi - lo, 0.1 + st.kerb_h, zl], pave_c,
-              pattern=TILES)
         sb = st.setback[0 if sx < 0 else 1]
-        if sb > 0:  # front yards / verge, slightly below the pavement
-            p.add(BOX, [sx * (hi + sb / 2), 0.05 - st.kerb_h / 2 + 0.02, zc], [sb, 0.1 + st.kerb_h, zl],
-                  grass * rng.uniform(0.8, 1.1))
+        for a, b in spans:
+            zm, zs = (a + b) / 2, b - a
+            p.add(BOX, [sx * (st.half + st.kerb_w / 2), y, zm], [st.kerb_w, hk, zs], kerb_c)
+            p.add(BOX, [sx * (lo + hi) / 2, y, zm], [hi - lo, hk, zs], pave_c, pattern=TILES)
+            if sb > 0:  # front yards / verge, slightly below the pavement
+                p.add(BOX, [sx * (hi + sb / 2), y + 0.02, zm], [sb, hk, zs], grass * 0.9)
+    if st.cross is not None:  # the cross street: asphalt, centre dashes, kerbs and pavements along X
+        zx, wx = st.cross
+        p.add(BOX, [0, 0.05, zx], [2 * 400.0, 0.1, wx], asphalt)
+        for sx in (-1, 1):
+            xa, xb = st.half, 400.0
+            xm, xs = sx * (xa + xb) / 2, xb - xa
+            for sz in (-1, 1):
+                p.add(BOX, [xm, y, zx + sz * (wx / 2 + st.kerb_w / 2)], [xs, hk, st.kerb_w], kerb_c)
+                p.add(BOX, [xm, y, zx + sz * (wx / 2 + st.kerb_w + st.pave_w / 2)], [xs, hk, st.pave_w], pave_c,
+                      pattern=TILES)
+            x = st.half + 2.0
+            while x < 150.0:
+                p.add(BOX, [sx * (x + dash / 2), -t / 2, zx], [dash, t, 0.12], paint_w)
+                x += dash + space
     return p, asphalt
 
 
@@ -219,9 +256,15 @@ def _backdrop(rng: np.random.Generator, st: Street, cam: Camera, high: bool, z0:
         _, hi = st.pave(sx)
         x_front = hi + st.setback[0 if sx < 0 else 1]
         urban = rng.random() < 0.75
+        g = st.gap() or (np.inf, np.inf)
         z = z0 + rng.uniform(-5, 5)
         while z < z1 and urban:
             bl = rng.uniform(8.0, 30.0)
+            if z + bl > g[0] - 1.0 and z < g[1] + 1.0:  # leave the cross street open
+                bl = g[0] - 1.0 - z
+                if bl < 4.0:
+                    z = g[1] + 1.0
+                    continue
             depth = rng.uniform(8.0, 20.0)
             bh = rng.uniform(4.0, 25.0) if rng.random() < 0.8 else rng.uniform(25.0, 45.0)
             x_mid = sx * (x_front + depth / 2)
@@ -236,17 +279,19 @@ def _backdrop(rng: np.random.Generator, st: Street, cam: Camera, high: bool, z0:
         if not urban:  # tree line / hedges / forest edge (sparser with distance)
             zz = z0 + 40.0
             while zz < cpos[2] + 160.0:
-                _tree(p, rng, sx * (x_front + rng.uniform(1.0, 8.0)), 0.1 - st.kerb_h, zz)
+                if not g[0] - 2.0 < zz < g[1] + 2.0:
+                    _tree(p, rng, sx * (x_front + rng.uniform(1.0, 8.0)), 0.1 - st.kerb_h, zz)
                 zz += rng.uniform(4.0, 10.0) * max(1.0, (zz - cpos[2]) / 30.0)
             if rng.random() < 0.5:
-                p.add(BOX, [sx * (x_front + 0.5), -0.6, (z0 + z1) / 2], [0.8, 1.4, z1 - z0],
-                      color(rng, "green") * 0.6)
+                hedge = color(rng, "green") * 0.6
+                for a, b in st.spans(z0, z1, 1.0):
+                    p.add(BOX, [sx * (x_front + 0.5), -0.6, (a + b) / 2], [0.8, 1.4, b - a], hedge)
         if rng.random() < 0.6:  # street trees on the pavement
             zz = cpos[2] - 20.0 + rng.uniform(0, 10)
             gap = rng.uniform(8.0, 20.0)
             while zz < cpos[2] + 100.0:
                 x = sx * (hi - 0.7)
-                if np.hypot(x - cpos[0], zz - cpos[2]) > 2.0:
+                if np.hypot(x - cpos[0], zz - cpos[2]) > 2.0 and not g[0] - 1.0 < zz < g[1] + 1.0:
                     r = _tree(p, rng, x, -st.kerb_h, zz)
                     footprints.add(_footprint(x, zz, 2 * r + 0.3, 2 * r + 0.3, 0.0))
                 zz += gap
@@ -310,7 +355,7 @@ def _distance(rng: np.random.Generator, high: bool, near_far: tuple[float, float
         return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
     if rng.random() < 0.15:
         return float(rng.uniform(35.0, 80.0))
-    return float(np.clip(np.exp(rng.normal(np.log(17.0), 0.65)), 1.5, 80.0))
+    return float(np.clip(np.exp(rng.normal(np.log(20.0), 0.6)), 1.5, 80.0))
 
 
 def _visible_ground(cam: Camera) -> tuple[float, float]:
@@ -402,7 +447,16 @@ def _place(rng: np.random.Generator, name: str, placement: str, mesh: Mesh, dims
         u = rng.uniform(-0.05, 1.05) * cam.width
         ang = heading + np.arctan((u - cam.K[0, 2]) / f)
         x, z = cpos[0] + d * np.sin(ang), cpos[2] + d * np.cos(ang)
-        x, ground, yaw = _slot(rng, name, placement, x, st)
+        gap = st.gap()
+        if gap is not None and placement in (LANE, PARKING) and rng.random() < 0.3:  # traffic on the cross street
+            zx, wx = st.cross
+            lane = 1.0 if rng.random() < 0.5 else -1.0
+            z = zx + lane * wx / 4 + rng.normal(0, 0.15)
+            ground, yaw = 0.0, (0.0 if lane < 0 else np.pi) + rng.normal(0, 0.04)
+        else:
+            x, ground, yaw = _slot(rng, name, placement, x, st)
+            if ground != 0.0 and gap is not None and gap[0] - 0.5 < z < gap[1] + 0.5:
+                continue  # no pavement there: the cross street
         R = rot_y(yaw)
         pos = np.array([x, ground - _lift(mesh, R), z])
         pc = cam.R_cw @ pos + cam.t_cw

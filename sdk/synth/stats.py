@@ -1,0 +1,64 @@
+"""Summary statistics of a synthetic set, for docs/DATA.md: ``python -m catfree3d.synth.stats FILE.json``.
+
+Prints one JSON object: images per family (``scene`` field) and per image shape (width x height), objects per
+image, per-category counts (with the group), and 5 / 25 / 50 / 75 / 95th percentiles of the object depth (camera z
+of the box centre, m), the largest and smallest dimension (m), the height of the visible 2D box (``bbox2D_tight``,
+pixels) and the visibility, over all written objects and per category. The file is read and validated with
+:func:`catfree3d.data.load_omni3d`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from catfree3d.data import IgnoreRules, load_omni3d
+
+_Q = (5, 25, 50, 75, 95)
+
+
+def _pct(values: list[float]) -> list[float] | None:
+    return [round(float(v), 2) for v in np.percentile(values, _Q)] if values else None
+
+
+def summarise(path: str | Path) -> dict:
+    """The statistics of one annotation file (see the module docstring)."""
+    ds = load_omni3d(path, rules=IgnoreRules.none())
+    raw = json.loads(Path(path).read_text(encoding="utf-8"))
+    objs = ds.objects()
+    by_cat: dict[str, list] = {}
+    for o in objs:
+        by_cat.setdefault(o.category, []).append(o)
+
+    def dist(group: list) -> dict:
+        return {
+            "depth_m": _pct([o.depth for o in group]),
+            "max_dim_m": _pct([float(o.dimensions.max()) for o in group]),
+            "min_dim_m": _pct([float(o.dimensions.min()) for o in group]),
+            "height_px": _pct([float(o.bbox2D_tight[3] - o.bbox2D_tight[1]) for o in group]),
+            "visibility": _pct([o.visibility for o in group]),
+        }
+
+    return {
+        "file": str(path), "images": len(ds.images), "objects": len(objs),
+        "objects_per_image": round(len(objs) / max(len(ds.images), 1), 2),
+        "families": dict(Counter(r.get("scene", "indoor") for r in raw["images"])),
+        "shapes": dict(Counter(f"{r.width}x{r.height}" for r in ds.images).most_common()),
+        "groups": dict(Counter(o.group for o in objs)),
+        "all": dist(objs),
+        "categories": {name: {"group": g[0].group, "count": len(g), **dist(g)}
+                       for name, g in sorted(by_cat.items(), key=lambda kv: -len(kv[1]))},
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Print the statistics of each file named on the command line."""
+    for path in argv if argv is not None else sys.argv[1:]:
+        print(json.dumps(summarise(path)))
+
+
+if __name__ == "__main__":
+    main()
