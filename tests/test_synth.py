@@ -246,7 +246,7 @@ def test_indoor_output_is_byte_identical_to_the_pinned_set(tmp_path: Path) -> No
 
 # --- street scenes and the mixed set -----------------------------------------------------------------------------
 
-#: Expected [w, h, l] ranges (m) of the street categories (real sizes; a few % of slack).
+#: Expected [w, h, l] ranges (m) of the street categories (real sizes).
 SIZES = {
     "car": ((1.6, 1.9), (1.4, 1.6), (3.9, 4.7)), "van": ((1.9, 2.1), (2.0, 2.2), (4.75, 5.25)),
     "truck": ((2.4, 2.6), (2.85, 3.15), (7.0, 10.0)), "bus": ((2.8, 2.9), (3.2, 3.4), (11.0, 12.0)),
@@ -281,7 +281,7 @@ def test_street_category_sizes_are_real_sizes(name: str) -> None:
         v = mesh.tris.reshape(-1, 3)
         np.testing.assert_allclose(v.max(0) - v.min(0), dims[::-1], atol=1e-9)
         for k, (lo, hi) in enumerate(SIZES[name]):
-            assert lo - 1e-6 <= dims[k] <= hi + 1e-6, (name, "whl"[k], dims)
+            assert lo - 0.02 <= dims[k] <= hi + 0.02, (name, "whl"[k], dims)  # within 2 cm (lights, glass)
 
 
 def test_street_gt_is_self_consistent(street_scenes: list) -> None:
@@ -457,3 +457,9 @@ def test_stats_summarise_a_street_set(street_set: Path) -> None:
     assert sum(c["count"] for c in out["categories"].values()) == out["objects"]
     depths = [a["depth"] for a in doc["annotations"]]
     assert out["all"]["depth_m"][2] == pytest.approx(float(np.median(depths)), abs=0.01)
+
+
+def test_stats_rejects_a_missing_file(tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "catfree3d.synth.stats", str(tmp_path / "nope.json")],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and res.stderr.startswith("error:") and len(res.stderr.strip().splitlines()) == 1

@@ -83,8 +83,8 @@ def _lights(p: Parts, rng: np.random.Generator, l: float, w: float, y0: float, y
     head = np.array([0.95, 0.95, 0.85]) * rng.uniform(0.8, 1.0)
     tail = np.array([0.75, 0.05, 0.05]) * rng.uniform(0.8, 1.1)
     for sz in (-1, 1):
-        _box(p, l / 2 - 0.01, sz * (w / 2 - 0.22), 0.03, 0.3, y0, y1, head)
-        _box(p, -l / 2 + 0.01, sz * (w / 2 - 0.15), 0.03, 0.22, y0, y1, tail)
+        _box(p, l / 2 - 0.015, sz * (w / 2 - 0.22), 0.03, 0.3, y0, y1, head)
+        _box(p, -l / 2 + 0.015, sz * (w / 2 - 0.15), 0.03, 0.22, y0, y1, tail)
 
 
 def car(rng: np.random.Generator) -> Parts:

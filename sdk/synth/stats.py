@@ -1,7 +1,7 @@
 """Summary statistics of a synthetic set, for docs/DATA.md: ``python -m catfree3d.synth.stats FILE.json``.
 
 Prints one JSON object: images per family (``scene`` field) and per image shape (width x height), objects per
-image, per-category counts (with the group), and 5 / 25 / 50 / 75 / 95th percentiles of the object depth (camera z
+image, per-category counts (with the group and the [min, max] of w, h and l), and 5 / 25 / 50 / 75 / 95th percentiles of the object depth (camera z
 of the box centre, m), the largest and smallest dimension (m), the height of the visible 2D box (``bbox2D_tight``,
 pixels) and the visibility, over all written objects and per category. The file is read and validated with
 :func:`catfree3d.data.load_omni3d`.
@@ -16,12 +16,19 @@ from pathlib import Path
 
 import numpy as np
 from catfree3d.data import IgnoreRules, load_omni3d
+from catfree3d.errors import InputError
 
 _Q = (5, 25, 50, 75, 95)
 
 
 def _pct(values: list[float]) -> list[float] | None:
     return [round(float(v), 2) for v in np.percentile(values, _Q)] if values else None
+
+
+def _ranges(group: list) -> list[list[float]]:
+    """[[min, max] of w, of h, of l] (m) over the objects."""
+    d = np.array([o.dimensions for o in group])
+    return [[round(float(d[:, k].min()), 2), round(float(d[:, k].max()), 2)] for k in range(3)]
 
 
 def summarise(path: str | Path) -> dict:
@@ -49,15 +56,19 @@ def summarise(path: str | Path) -> dict:
         "shapes": dict(Counter(f"{r.width}x{r.height}" for r in ds.images).most_common()),
         "groups": dict(Counter(o.group for o in objs)),
         "all": dist(objs),
-        "categories": {name: {"group": g[0].group, "count": len(g), **dist(g)}
+        "categories": {name: {"group": g[0].group, "count": len(g), "whl_range_m": _ranges(g), **dist(g)}
                        for name, g in sorted(by_cat.items(), key=lambda kv: -len(kv[1]))},
     }
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Print the statistics of each file named on the command line."""
-    for path in argv if argv is not None else sys.argv[1:]:
-        print(json.dumps(summarise(path)))
+    """Print the statistics of each file named on the command line (bad input: one line ``error: ...``, exit 2)."""
+    try:
+        for path in argv if argv is not None else sys.argv[1:]:
+            print(json.dumps(summarise(path)))
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":
