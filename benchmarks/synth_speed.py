@@ -3,7 +3,8 @@ outdoor >= 20 images/s at --size 384).
 
 Runs ``catfree3d.synth.writer.generate`` (scene sampling, rasterising, ground truth, photo look, JPEG + depth PNG
 encoding, atomic writes, JSON) into a temporary folder after a warm-up that loads the numba kernels, and times the
-stages of single images on the side. Prints one JSON object. Usage:
+stages of single images on the side. Prints one JSON object with images per second of wall time and of the
+process's CPU time (the latter varies less when other jobs share the machine). Usage:
 ``python benchmarks/synth_speed.py [--images 200] [--size 512] [--scene indoor|outdoor|mixed]``.
 """
 
@@ -37,9 +38,9 @@ def main() -> None:
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
         generate(tmp, 4, seed=args.seed + 1, size=args.size, scene=args.scene)  # warm-up: numba kernels
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         _, n_obj = generate(tmp, args.images, seed=args.seed, size=args.size, scene=args.scene)
-        total = time.perf_counter() - t0
+        total, cpu = time.perf_counter() - t0, time.process_time() - c0
     names = allowed_categories("train", scene=args.scene)
     t_scene, t_render = [], []
     for i in range(min(args.images, 50)):
@@ -53,6 +54,7 @@ def main() -> None:
     print(json.dumps({
         "scene": args.scene, "images": args.images, "size": args.size, "objects_per_image": round(n_obj / args.images, 2),
         "images_per_s": round(args.images / total, 1),
+        "images_per_cpu_s": round(args.images / cpu, 1),  # CPU time of this process: less noisy on a shared machine
         "median_ms": {"scene_sampling": round(1e3 * statistics.median(t_scene), 2),
                       "render_and_gt": round(1e3 * statistics.median(t_render), 2),
                       "whole_image_mean": round(1e3 * total / args.images, 2)},

@@ -453,7 +453,8 @@ def test_stats_summarise_a_street_set(street_set: Path) -> None:
     doc = json.loads((street_set / "test.json").read_text())
     out = summarise(street_set / "test.json")
     assert out["images"] == 5 and out["objects"] == len(doc["annotations"]) > 0
-    assert out["families"] == {"outdoor": 5} and sum(out["shapes"].values()) == 5
+    assert list(out["families"]) == ["outdoor"] and out["families"]["outdoor"]["images"] == 5
+    assert sum(out["shapes"].values()) == 5
     assert sum(c["count"] for c in out["categories"].values()) == out["objects"]
     depths = [a["depth"] for a in doc["annotations"]]
     assert out["all"]["depth_m"][2] == pytest.approx(float(np.median(depths)), abs=0.01)

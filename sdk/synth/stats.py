@@ -1,7 +1,7 @@
 """Summary statistics of a synthetic set, for docs/DATA.md: ``python -m catfree3d.synth.stats FILE.json``.
 
-Prints one JSON object: images per family (``scene`` field) and per image shape (width x height), objects per
-image, per-category counts (with the group and the [min, max] of w, h and l), and 5 / 25 / 50 / 75 / 95th percentiles of the object depth (camera z
+Prints one JSON object: per family (the images' ``scene`` field: ``indoor``, ``indoor_dense``, ``outdoor``) the
+images, objects per image and the distributions below; images per shape (width x height), objects per image, per-category counts (with the group and the [min, max] of w, h and l), and 5 / 25 / 50 / 75 / 95th percentiles of the object depth (camera z
 of the box centre, m), the largest and smallest dimension (m), the height of the visible 2D box (``bbox2D_tight``,
 pixels) and the visibility, over all written objects and per category. The file is read and validated with
 :func:`catfree3d.data.load_omni3d`.
@@ -36,6 +36,12 @@ def summarise(path: str | Path) -> dict:
     ds = load_omni3d(path, rules=IgnoreRules.none())
     raw = json.loads(Path(path).read_text(encoding="utf-8"))
     objs = ds.objects()
+    family = {r["id"]: r.get("scene", "indoor") for r in raw["images"]}
+    fam_objs: dict[str, list] = {}
+    per_image: dict[str, list] = {}
+    for rec in ds.images:
+        fam_objs.setdefault(family[rec.id], []).extend(rec.objects)
+        per_image.setdefault(family[rec.id], []).append(len(rec.objects))
     by_cat: dict[str, list] = {}
     for o in objs:
         by_cat.setdefault(o.category, []).append(o)
@@ -52,7 +58,9 @@ def summarise(path: str | Path) -> dict:
     return {
         "file": str(path), "images": len(ds.images), "objects": len(objs),
         "objects_per_image": round(len(objs) / max(len(ds.images), 1), 2),
-        "families": dict(Counter(r.get("scene", "indoor") for r in raw["images"])),
+        "families": {name: {"images": n, "objects_per_image": round(len(fam_objs[name]) / n, 2),
+                            "objects_per_image_pct": _pct(per_image[name]), **dist(fam_objs[name])}
+                     for name, n in Counter(family.values()).items()},
         "shapes": dict(Counter(f"{r.width}x{r.height}" for r in ds.images).most_common()),
         "groups": dict(Counter(o.group for o in objs)),
         "all": dist(objs),
