@@ -457,12 +457,14 @@ def _predict_all(
     detector = Detector3D(bundle, providers=providers, threads=threads)
     lines: list[str] = []
     assumed = False
+    outside: list[tuple[Path, int, tuple[str, ...]]] = []
     done = 0
     try:
         for plan in _progress(todo):
             job = _prepare(plan, depth, exif_orientation)
             doc, result = _run(detector, job, **run)
             assumed = assumed or doc["K_assumed"]
+            outside += [(plan.path, i, b.out_of_range) for i, b in enumerate(result) if b.out_of_range]
             if plan.path in outputs.viz:
                 write_image_atomic(outputs.viz[plan.path], _viz(job.rgb, result, job.K))
             if plan.path in outputs.json:
@@ -483,6 +485,16 @@ def _predict_all(
     if outputs.jsonl is not None:
         _emit("".join(lines), outputs.jsonl)
     _note_assumed(assumed)
+    _note_out_of_range(outside)
+
+
+def _note_out_of_range(outside: list[tuple[Path, int, tuple[str, ...]]]) -> None:
+    """Say on stderr (once per run) which boxes lie outside what the bundle was trained on."""
+    if outside:
+        path, i, reasons = outside[0]
+        more = f" (and {len(outside) - 1} more boxes)" if len(outside) > 1 else ""
+        print(f"note: {path}: box {i}{more}: outside the model's training range ({', '.join(reasons)}): an "
+              "extrapolation its confidence does not vouch for (out_of_range in the output)", file=sys.stderr)
 
 
 def _note_orientation(plans: list[_Plan], exif_orientation: str) -> None:
