@@ -58,7 +58,7 @@ def test_every_graph_is_stamped_and_dynamic(exported):
         assert meta["catfree3d.graph"] == name
         assert not any(n.op_type == "Pad" for n in model.graph.node)  # TF-SAME pads folded into Conv
     x_t = onnx.load(str(bundle / "denoise_step.onnx")).graph.input[0]
-    assert [d.dim_param or d.dim_value for d in x_t.type.tensor_type.shape.dim][2] == 11
+    assert [d.dim_param or d.dim_value for d in x_t.type.tensor_type.shape.dim][2] == len(pipe.spec.box_params.names)
     assert all(d.dim_param for d in x_t.type.tensor_type.shape.dim[:2])
 
 
@@ -67,7 +67,9 @@ def test_spec_carries_the_trained_values(exported):
     spec = pipe.spec
     assert np.array_equal(np.asarray(spec.diffusion.alphas_cumprod), model.alphas_cumprod)
     assert spec.dims["D"] == TINY["d_model"]
-    assert spec.box_params.scale == model.config.scale and spec.box_params.max_dims == model.config.max_dims
+    assert spec.box_params.scale == model.config.scale
+    assert spec.box_params.log_dims_range == model.config.log_dims_range and spec.box_params.encoding == "relative"
+    assert spec.training_ranges is not None and spec.training_ranges.depth_m == (0.5, 60.0)
 
 
 def _scene(size, n, seed):

@@ -33,14 +33,16 @@ class HalvingEngine:
         return x0, x0.sum(axis=-1)
 
 
-def _spec(box_params: int = 11, objective: str = "diffusion"):
+def _spec(box_params: int = 12, objective: str = "diffusion"):
     data = template_dict()
     T = data["diffusion"]["T"]
     data["diffusion"].update(alphas_cumprod=[1.0 - (t + 1) / (T + 1) for t in range(T)], objective=objective,
                              regress_t=7)
     data["dims"].update(D=4, C8=40, C16=112, C32=320)
-    names = data["box_params"]["names"] + [f"extra{i}" for i in range(box_params - 11)]
+    names = data["box_params"]["names"][:box_params]  # 11: the absolute encoding (format 1's), 12: relative
     data["box_params"]["names"] = names
+    if box_params == 11:
+        data["box_params"].update(encoding="absolute", max_dims=4.0)
     step = data["graphs"]["denoise_step"]
     for tensor in (step["inputs"][0], step["outputs"][0]):  # x_t, x0
         tensor["shape"][-1] = len(names)
@@ -66,8 +68,8 @@ def test_ddim_steps_follow_the_time_pairs_and_the_noise_order():
     pairs = time_pairs(spec.diffusion.T, 3, spec.sampling.time_pairs)
     assert [t for _, t in engine.calls] == [float(a) for a, _ in pairs]
     rng = np.random.default_rng(4)
-    x = rng.standard_normal((2, 3, 11))
-    noise = [rng.standard_normal((2, 3, 11)) for _ in range(3)]
+    x = rng.standard_normal((2, 3, 12))
+    noise = [rng.standard_normal((2, 3, 12)) for _ in range(3)]
     alphas = np.asarray(spec.diffusion.alphas_cumprod)
     for i, (t_now, t_next) in enumerate(pairs):
         x = ddim_step(x, x.astype(np.float32) / 2, t_now, t_next, alphas, 0.5, noise[i])
@@ -79,7 +81,7 @@ def test_the_regress_branch_is_one_pass_on_zeros_without_noise():
     rng = np.random.default_rng(1)
     state = rng.bit_generator.state
     out = Sampler(engine, _spec(objective="regress")).sample(_conditions(2), samples=4, steps=5, seed=rng)
-    assert engine.calls == [((2, 4, 11), 7.0)]
+    assert engine.calls == [((2, 4, 12), 7.0)]
     assert rng.bit_generator.state == state and np.all(out.params == 0)
 
 
