@@ -30,6 +30,7 @@ def main() -> None:
 
     import cv2
     import numpy as np
+
     from catfree3d.synth.render import render_scene
     from catfree3d.synth.scene import allowed_categories
     from catfree3d.synth.writer import generate, sample_any, scene_rng

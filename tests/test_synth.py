@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from catfree3d.runtime.geometry import box_corners, box_to_2d, project_points
 from catfree3d.synth.categories import (
     BY_NAME,

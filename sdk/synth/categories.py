@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from catfree3d.synth.materials import color, pattern, shade_of
 from catfree3d.synth.shapes import BOX, FRUSTUM, SPHERE, STRIPES, Parts, rot_x, rot_z
 
@@ -428,7 +429,7 @@ def traffic_cone(rng: np.random.Generator) -> Parts:
     r = s * 0.38
     _cyl(p, 0, 0, r, 0.03, h, orange, ratio=0.15)
     band = 0.03 + (h - 0.03) * np.array([0.45, 0.6])
-    k = lambda y: 1 - 0.85 * (y - 0.03) / (h - 0.03)
+    k = lambda y: 1 - 0.85 * (y - 0.03) / (h - 0.03)  # noqa: E731 - radius factor at height y
     _cyl(p, 0, 0, r * k(band[0]) + 0.003, band[0], band[1], color(rng, "white"), ratio=k(band[1]) / k(band[0]))
     return p
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import colorsys
 
 import numpy as np
+
 from catfree3d.synth.shapes import GRAIN, PLAIN
 
 #: family -> (hue range, saturation range, value range, pattern)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from catfree3d.synth.categories import RANDOM_OBJECT
 from catfree3d.synth.look import sample_look
 from catfree3d.synth.materials import color, shade_of

@@ -12,6 +12,7 @@ Category ids: the indoor categories and the random-object family keep their ids
 from __future__ import annotations
 
 import numpy as np
+
 from catfree3d.synth.categories import (
     BY_NAME,
     CATEGORY_NAMES,

@@ -9,6 +9,7 @@ The largest extent is log-uniform in 0.12-2.6 m. Same frame as the named categor
 from __future__ import annotations
 
 import numpy as np
+
 from catfree3d.synth.materials import FAMILIES, color, pattern, shade_of
 from catfree3d.synth.shapes import BOX, FRUSTUM, SPHERE, WEDGE, Parts, rot_y
 

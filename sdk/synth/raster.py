@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+
 from catfree3d.synth.shapes import CHECKER, GRAIN, STRIPES, TILES, WINDOWS
 
 _MODE_DEPTH, _MODE_COVER = 0, 1

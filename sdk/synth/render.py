@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from catfree3d.runtime.geometry import box_corners, box_to_2d
 from catfree3d.synth import raster
 from catfree3d.synth.look import develop

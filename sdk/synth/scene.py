@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from catfree3d.synth.categories import (
     AGAINST_WALL,
     BY_NAME,

@@ -15,6 +15,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
 

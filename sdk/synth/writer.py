@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from catfree3d import __version__
 from catfree3d.atomic import write_bytes_atomic
 from catfree3d.errors import InputError
