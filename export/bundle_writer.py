@@ -29,6 +29,7 @@ from catfree3d.export.model import CatFree3D
 from catfree3d.export.parity import check_graphs, check_pipeline
 from catfree3d.export.quantize import quantize_backbone
 from catfree3d.models_spec import Spec
+from catfree3d.paths import display_path
 from catfree3d.runtime.bundle import BUNDLE_FORMAT_VERSION, MANIFEST_NAME, META_CHECKPOINT, META_GRAPH, SPEC_NAME, \
     sha256_file
 from catfree3d.runtime.errors import InputError
@@ -135,15 +136,15 @@ def _git_commit() -> dict[str, Any]:
 
 
 def portable(value: Any) -> Any:
-    """JSON-safe copy of checkpoint records in which absolute paths are reduced to their file name (a bundle is
-    shipped: it must not carry the paths of the machine that trained it)."""
+    """JSON-safe copy of checkpoint records in which absolute paths are shown by :func:`catfree3d.paths.display_path`
+    (a bundle is shipped: it must not carry the paths of the machine that trained it)."""
     if isinstance(value, dict):
         return {str(k): portable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [portable(v) for v in value]
     if isinstance(value, (str, Path)):
         text = str(value)
-        return Path(text).name if os.path.isabs(text) else text
+        return display_path(text) if os.path.isabs(text) else text
     if isinstance(value, (np.generic,)):
         return value.item()
     if isinstance(value, (int, float, bool)) or value is None:

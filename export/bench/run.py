@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 from catfree3d.export.bench.machine import cpu_info, library_versions, load_average
 from catfree3d.errors import InputError
+from catfree3d.paths import display_path
 from catfree3d.runtime.bundle import Bundle, resolve_providers, sha256_file
 from catfree3d.runtime.preprocess import LetterboxTransform
 
@@ -52,16 +53,6 @@ class BenchOptions:
     scaling: bool = True
     scaling_repeats: int = 10
     int8: bool = True
-
-
-def display_path(path: Path) -> str:
-    """A path as a report may show it: relative to the working folder when inside it, else the name only (a
-    report is committed; it must not carry this machine's folders)."""
-    resolved = Path(path).resolve()
-    try:
-        return resolved.relative_to(Path.cwd().resolve()).as_posix()
-    except ValueError:
-        return resolved.name
 
 
 def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path:

@@ -2,8 +2,8 @@
 
 onnxruntime sizes its global thread pool once per process, so the coordinator (:mod:`catfree3d.export.bench.run`)
 starts one worker per thread count, with OMP_NUM_THREADS / OPENBLAS_NUM_THREADS / MKL_NUM_THREADS set to it and
-OMP_WAIT_POLICY=PASSIVE (torch's spinning OpenMP threads slow onnxruntime by ~40% otherwise; see docs/BENCH.md)
-in its environment before anything is imported.
+OMP_WAIT_POLICY=PASSIVE (otherwise torch's OpenMP threads spin-wait on the cores onnxruntime's pool needs) in its
+environment before anything is imported.
 
 For every (objects, steps) configuration the engines (onnxruntime fp32, the int8 variant, torch eager) run
 :meth:`catfree3d.runtime.sampler.Sampler.predict` (stage-timed) in turn within each repeat, the order rotating

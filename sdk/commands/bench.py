@@ -11,6 +11,7 @@ import typer
 
 from catfree3d.commands.progress import progress_bar
 from catfree3d.errors import InputError
+from catfree3d.paths import display_path
 
 
 def _ints(option: str, text: str) -> tuple[int, ...]:
@@ -54,7 +55,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Per-stage latency (median, p90) of the numpy + onnxruntime pipeline on a synthetic scene, with the
         machine, versions, peak memory, cold start and the backbone's GFLOP/s against a measured matmul peak."""
-        from catfree3d.export.bench.run import BenchOptions, display_path, run_bench
+        from catfree3d.export.bench.run import BenchOptions, run_bench
         from catfree3d.runtime.bundle import default_bundle_path
 
         options = BenchOptions(
