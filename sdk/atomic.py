@@ -22,7 +22,6 @@ import numpy as np
 
 from catfree3d.errors import InputError
 
-
 #: Names of this module's temporary files; group 1 is the writing process's id.
 _TEMP_NAME = re.compile(r"^\..+\.(\d+)-[0-9a-f]{12}\.tmp$")
 

@@ -24,8 +24,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.errors import InputError
-from catfree3d.inputs import (check_boxes, check_depths, check_K, check_K_for_image, check_proposals, check_sampling,
-                              default_intrinsics, depths_from_map, load_image, map_in_metres)
+from catfree3d.inputs import (
+    check_boxes,
+    check_depths,
+    check_K,
+    check_K_for_image,
+    check_proposals,
+    check_sampling,
+    default_intrinsics,
+    depths_from_map,
+    load_image,
+    map_in_metres,
+)
 from catfree3d.runtime.geometry import box_to_2d
 
 if TYPE_CHECKING:

@@ -46,9 +46,20 @@ def load_entries(inputs: Inputs, out: Path) -> tuple[list[ImageEntry], Path, dic
     """The session's images with their objects, the image root, and what the labels file holds for other images.
 
     Every input is validated first (InputError with the file and item); nothing is predicted here."""
-    from catfree3d.inputs import (DEFAULT_FOV_DEG, BoxSource, check_boxes, check_depths, check_K, default_intrinsics,
-                                  depths_from_map, list_images, load_depth_map, load_image, load_K,
-                                  parse_intrinsics)
+    from catfree3d.inputs import (
+        DEFAULT_FOV_DEG,
+        BoxSource,
+        check_boxes,
+        check_depths,
+        check_K,
+        default_intrinsics,
+        depths_from_map,
+        list_images,
+        load_depth_map,
+        load_image,
+        load_K,
+        parse_intrinsics,
+    )
 
     given = [n for n, v in (("--intrinsics", inputs.intrinsics), ("--K", inputs.K_file), ("--fov", inputs.fov))
              if v is not None]

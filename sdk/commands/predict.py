@@ -301,9 +301,8 @@ def predict(
     ),
 ) -> None:
     """Predict 3D boxes from an image, its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
-    from catfree3d.inputs import BoxSource, check_sampling
-
     from catfree3d.detector import DEPTH_KINDS
+    from catfree3d.inputs import BoxSource, check_sampling
 
     samples, steps, seed = _with_option(check_sampling, samples, steps, seed)
     if depth_kind not in DEPTH_KINDS:

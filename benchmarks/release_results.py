@@ -1,0 +1,126 @@
+"""The release's accuracy tables: every setting the real-world acceptance asks for, run with ``catfree3d eval``'s code.
+
+Splits (each optional): ``--outdoor`` (``catfree3d synth --scene outdoor --split test``), ``--indoor`` (the indoor
+test split), ``--mixed`` (``--scene mixed --split test``, for the confidence ranking) and ``--real`` (real photos,
+split by source dataset as in ``benchmarks/real_photos.py``). Methods: the bundle, the direct-regression bundle
+(``--regress-bundle``), the Unprojection baseline and the blind camera-aligned cube. Settings: GT centre depth,
+surface depth from the split's depth maps (``--depth-source map``), and the paper's 2D-box noise 0.05, 0.05.
+Writes ``results.json`` and ``RESULTS.md`` (Markdown tables) to ``--out``; every evaluation's own report stays in
+its sub-folder.
+
+    python benchmarks/release_results.py --bundle sdk/models/default --regress-bundle runs/regress_bundle \\
+        --outdoor data/outdoor/test.json --indoor data/synth/test.json --mixed data/mixed/test.json \\
+        --real path/to/real_mini.json --seeds 3 --out docs/results
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from catfree3d.atomic import write_text_atomic
+from catfree3d.evaluation.evaluate import EvalConfig, run_eval
+from catfree3d.evaluation.noise import BoxNoise
+from catfree3d.evaluation.report import fmt, md_table
+
+#: (row name, EvalConfig options) per split; "{bundle}" / "{regress}" select the bundle.
+SETTINGS = {
+    "outdoor": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"}),
+                ("regression, same data and budget", {"bundle": "regress"}),
+                ("unprojection (GT depth extent)", {"method": "unprojection"}), ("blind cube", {"method": "cube"})],
+    "indoor": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"}),
+               ("model, box noise 0.05, 0.05", {"box_noise": BoxNoise(0.05, 0.05)}),
+               ("regression, same data and budget", {"bundle": "regress"}),
+               ("unprojection (GT depth extent)", {"method": "unprojection"}), ("blind cube", {"method": "cube"})],
+    "mixed": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"})],
+}
+
+
+def run(split: str, data: Path, args: argparse.Namespace, seeds: int) -> list[dict]:
+    rows = []
+    for name, options in SETTINGS[split]:
+        options = dict(options)
+        which = options.pop("bundle", "bundle")
+        if which == "regress" and args.regress_bundle is None:
+            continue
+        bundle = args.regress_bundle if which == "regress" else args.bundle
+        slug = name.split(",")[0].split(" ")[0] + ("_map" if options.get("depth_source") == "map" else "") + (
+            "_boxnoise" if "box_noise" in options else "")
+        start = time.perf_counter()
+        summary = run_eval(EvalConfig(data=data, out=args.out / split / slug, bundle=bundle, seeds=seeds,
+                                      limit=args.limit, threads=args.threads, **options))
+        rows.append({"setting": name, "n_objects": summary["n_objects"], "average": summary["average"],
+                     "by_height": summary["by_height"], "confidence_spearman": summary["confidence_spearman"],
+                     "seconds": round(time.perf_counter() - start, 1)})
+        print(f"{split}: {name}: {fmt('iou3d', summary['average']['all']['iou3d'])}", flush=True)
+    return rows
+
+
+def split_table(rows: list[dict]) -> str:
+    body = []
+    for r in rows:
+        a = r["average"]
+        cells = [fmt(m, (a.get(g) or {}).get(m)) for g in ("seen", "novel", "all") for m in ("iou3d", "nhd")]
+        rho = r["confidence_spearman"]
+        body.append([r["setting"], r["n_objects"], *cells, "-" if rho is None else f"{rho:.2f}"])
+    return md_table(["setting", "objects", "seen IoU3D", "seen NHD", "novel IoU3D", "novel NHD", "all IoU3D",
+                     "all NHD", "Spearman(conf, IoU)"], body)
+
+
+def height_table(rows: list[dict]) -> str:
+    bins = rows[0]["by_height"]
+    labels = [f"{b['low']:.0f}-{b['high']:.0f} px" if b["high"] else f">= {b['low']:.0f} px" for b in bins]
+    body = [[r["setting"], *[fmt("iou3d", b["iou3d"]) for b in r["by_height"]]] for r in rows]
+    body.append(["objects", *[b["n"] for b in bins]])
+    return md_table(["IoU3D (%) by 2D box height"] + labels, body)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    for split in ("outdoor", "indoor", "mixed", "real"):
+        parser.add_argument(f"--{split}", type=Path, default=None)
+    parser.add_argument("--bundle", type=Path, default=None)
+    parser.add_argument("--regress-bundle", type=Path, default=None)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--limit", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    results: dict = {}
+    lines = ["# Release results", "",
+             "Prompts: GT 2D boxes and GT centre depths with the real K unless a row says otherwise; IoU3D in %, "
+             "NHD as a fraction of the GT diagonal, category averages (the paper's), mean over seeds; "
+             "Spearman: rank correlation of confidence and IoU3D across objects.", "",
+             f"Command: `python benchmarks/release_results.py` with `--seeds {args.seeds}`"
+             + (f" `--limit {args.limit}`" if args.limit else "") + " (module docstring).", ""]
+    for split in ("outdoor", "indoor", "mixed"):
+        data = getattr(args, split)
+        if data is None:
+            continue
+        rows = run(split, data, args, args.seeds)
+        results[split] = rows
+        lines += [f"## {split} test split (`{data.name}`)", "", split_table(rows), "", height_table(rows), ""]
+    if args.real is not None:
+        from real_photos import METHODS, split_by_source
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        real_rows = []
+        for source, path in {"all": args.real, **split_by_source(args.real, args.out / "real")}.items():
+            for method in METHODS:
+                summary = run_eval(EvalConfig(data=path, out=args.out / "real" / source / method, method=method,
+                                              bundle=args.bundle, seeds=10, image_root=args.real.parent))
+                avg = summary["average"]["all"]
+                real_rows.append([source, method, summary["n_objects"], fmt("iou3d", avg["iou3d"]),
+                                  fmt("nhd", avg["nhd"])])
+                results.setdefault("real", []).append({"source": source, "method": method, **avg,
+                                                       "per_category": summary["per_category"]})
+        lines += ["## Real photos (10 seeds)", "", md_table(["photos", "method", "objects", "IoU3D (%)", "NHD"],
+                                                            real_rows), ""]
+    write_text_atomic(args.out / "results.json", json.dumps(results, indent=2) + "\n")
+    write_text_atomic(args.out / "RESULTS.md", "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
