@@ -127,8 +127,7 @@ def cold_start(bundle: Path, image_size: int, objects: int, threads: int, runs: 
 
 def backbone_input(bundle: Bundle, image_size: int) -> tuple[int, int]:
     """(W, H) px of the backbone input for a square ``image_size`` image under the bundle's letterbox."""
-    image = bundle.spec.image
-    return LetterboxTransform.fit(image_size, image_size, image.input_long_side, image.stride).input_size
+    return LetterboxTransform.for_spec(image_size, image_size, bundle.spec.image).input_size
 
 
 def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] = lambda what, done, total: None
@@ -209,7 +208,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
         "settings": settings,
         "bundle": {"name": display_path(options.bundle), "checkpoint_sha256": bundle.checkpoint_sha256,
                    "objective": bundle.spec.diffusion.objective, "T": bundle.spec.diffusion.T,
-                   "letterbox_long_side": bundle.spec.image.input_long_side, "backbone_input": list(size),
+                   "letterbox_long_side": max(size), "backbone_input": list(size),
                    "variants": variants},
         "machine": cpu_info(), "load_average": {"before": load_before, "after": load_average()},
         "libraries": library_versions(),

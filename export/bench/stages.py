@@ -60,5 +60,5 @@ def make_scene(size: int, objects: int, seed: int = 0) -> Scene:
 
 
 def letterbox_spec(spec: Spec, long_side: int | None) -> ImageSpec:
-    """The spec's image section, with the letterbox long side replaced when ``long_side`` is given."""
-    return spec.image if long_side is None else replace(spec.image, input_long_side=int(long_side))
+    """The spec's image section, with a fixed letterbox long side (no pixel budget) when ``long_side`` is given."""
+    return spec.image if long_side is None else replace(spec.image, input_long_side=int(long_side), input_pixels=None)
