@@ -97,10 +97,10 @@ def cached_detector(tiny_bundle: Path) -> catfree3d.detector.Detector3D:
     pipeline = detector._pipeline
     encode, cache = pipeline.encode_image, {}
 
-    def encode_once(image_rgb: np.ndarray):
+    def encode_once(image_rgb: np.ndarray, *args, **kwargs):
         key = image_rgb.tobytes()
         if key not in cache:
-            cache[key] = encode(image_rgb)
+            cache[key] = encode(image_rgb, *args, **kwargs)
         return cache[key]
 
     pipeline.encode_image = encode_once

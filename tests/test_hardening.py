@@ -394,7 +394,8 @@ def test_a_successful_run_raises_no_warning(scene: Path, tiny_bundle: Path, cli)
         for intrinsics in ("3.2,3.2,-320,-240", "32000,32000,640,480"):
             code, stdout, stderr = cli(*predict_args(scene, tiny_bundle, boxes=scene / "extreme.json", K=None,
                                                      intrinsics=intrinsics))
-            assert (code, stderr) == (0, ""), stderr
+            notes = [line for line in stderr.splitlines() if not line.startswith("note: ")]
+            assert (code, notes) == (0, []), stderr  # only notes (here: outside the training range)
             assert all(v is not None for b in json.loads(stdout)["boxes"] for v in np.ravel(b["bbox3D_cam"]))
 
 
