@@ -28,6 +28,7 @@ from catfree3d.inputs import check_boxes, check_depths, check_K, default_intrins
 from catfree3d.runtime.geometry import box_to_2d
 
 if TYPE_CHECKING:
+    from catfree3d.boxes import Boxes3D
     from catfree3d.runtime.bundle import Bundle
 
 #: Decimal places kept by ``to_dict`` (1 micrometre, 1e-6 pixel): float noise below it cannot change the JSON.
@@ -47,6 +48,20 @@ def _json_value(x: Any) -> Any:
     if isinstance(x, float):
         return round(x, ROUND_DIGITS) + 0.0 if math.isfinite(x) else None
     return x
+
+
+def plain_json(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays (also inside lists, tuples and dicts) made plain Python, so that
+    ``json.dumps`` takes it (labels from detectors are often numpy integers or strings)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [plain_json(v) for v in value]
+    if isinstance(value, dict):
+        return {plain_json(k): plain_json(v) for k, v in value.items()}
+    return value
 
 
 def json_ready(a: np.ndarray | float) -> Any:
@@ -107,11 +122,14 @@ class Box3D:
     confidence: float  #: exp(-mu) > 0 of the chosen proposal; higher = more certain (ranks objects)
     label: Any = None  #: passed through from the input untouched
     proposals: tuple[Proposal, ...] | None = None  #: every sampled hypothesis when asked for
+    score: float | None = None  #: the 2D detector's score of the input box, passed through (None when not given)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready values (floats rounded to ROUND_DIGITS places; ``proposals`` only when present)."""
+        """JSON-ready values (floats rounded to ROUND_DIGITS places, numpy labels made plain; ``score`` and
+        ``proposals`` only when present)."""
         out: dict[str, Any] = {
-            "label": self.label,
+            "label": plain_json(self.label),
+            **({"score": json_ready(self.score)} if self.score is not None else {}),
             "bbox2D": json_ready(self.bbox2D),
             "depth": json_ready(self.depth),
             **_box_fields(self),
@@ -144,18 +162,32 @@ class Detector3D:
         bundle: str | os.PathLike[str] | Bundle | None = None,
         providers: Sequence[str] | None = None,
         threads: int | None = None,
+        variant: str | None = None,
     ) -> None:
         from catfree3d.runtime.bundle import Bundle, default_bundle_path
         from catfree3d.runtime.pipeline import Pipeline
 
         if not isinstance(bundle, Bundle):
-            bundle = Bundle.load(default_bundle_path() if bundle is None else bundle)
+            bundle = Bundle.load(default_bundle_path() if bundle is None else bundle, variant=variant)
+        elif variant is not None and bundle.variant != variant:
+            raise InputError(f"variant={variant!r}: the Bundle given was loaded as variant {bundle.variant!r}")
         self.bundle = bundle
         self._pipeline = Pipeline(bundle, providers=providers, threads=threads)
+        self._image: tuple[Any, np.ndarray] | None = None  # set_image: (features, (W, H))
+
+    @property
+    def providers(self) -> list[str]:
+        """The onnxruntime execution providers the sessions actually run on, in order (CPU last)."""
+        return list(self._pipeline.providers)
+
+    @property
+    def variant(self) -> str | None:
+        """The bundle variant in use (``"int8"``: the int8 backbone), None for the bundle's default graphs."""
+        return self.bundle.variant
 
     def predict(
         self,
-        image: str | os.PathLike[str] | np.ndarray,
+        image: str | os.PathLike[str] | np.ndarray | Any,
         boxes: Sequence[Sequence[float]] | np.ndarray,
         depth: float | Sequence[float] | np.ndarray,
         K: Sequence[Sequence[float]] | np.ndarray | None = None,
@@ -165,31 +197,87 @@ class Detector3D:
         steps: int = 1,
         seed: int = 0,
         return_proposals: bool = False,
-    ) -> list[Box3D]:
-        """One Box3D per input box, in input order.
+        scores: Sequence[float] | np.ndarray | None = None,
+        boxes_format: str = "xyxy",
+        image_format: str = "RGB",
+    ) -> Boxes3D:
+        """One Box3D per input box, in input order, as a :class:`catfree3d.boxes.Boxes3D`.
 
-        image: a path or an (H, W, 3) uint8 RGB array. boxes: (N, 4) xyxy pixels. depth: metres, a scalar for all
-        boxes or (N,). K: (3, 3) pinhole matrix; None assumes :func:`catfree3d.inputs.default_intrinsics`
-        (60 deg horizontal field of view, principal point at the centre). labels: N values passed through to
-        ``Box3D.label``. samples: proposals per object; steps: DDIM steps; seed: noise seed (same seed, same
-        result); return_proposals: keep every proposal in ``Box3D.proposals``.
+        image: a path, an (H, W, 3) uint8 array in ``image_format`` order (``"BGR"`` for OpenCV frames, e.g.
+        ``cv2.VideoCapture``; default ``"RGB"``) or a PIL image. boxes: (N, 4) pixels in ``boxes_format``:
+        ``"xyxy"`` (x1, y1, x2, y2), ``"xywh"`` (top-left x, y, width, height: COCO) or ``"cxcywh"`` (centre and
+        size). depth: metres, a scalar for all boxes or (N,). K: (3, 3) pinhole matrix; None assumes
+        :func:`catfree3d.inputs.default_intrinsics` (60 deg horizontal field of view, principal point at the
+        centre). labels / scores: N values passed through to ``Box3D.label`` / ``Box3D.score``. samples:
+        proposals per object; steps: DDIM steps; seed: noise seed (same seed, same result); return_proposals:
+        keep every proposal in ``Box3D.proposals``.
         """
-        rgb = load_image(image)
-        height, width = rgb.shape[:2]
-        xyxy = check_boxes(boxes, (width, height))
+        rgb = image_to_rgb(image, image_format)
+        return self._predict(rgb, None, boxes, depth, K, labels=labels, scores=scores, samples=samples,
+                             steps=steps, seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
+
+    def set_image(self, image: str | os.PathLike[str] | np.ndarray | Any, image_format: str = "RGB") -> None:
+        """Run the image backbone once on ``image`` (as in :meth:`predict`) and keep its features, so that
+        :meth:`predict_boxes` can prompt it many times (as segment-anything's ``SamPredictor.set_image``)."""
+        rgb = image_to_rgb(image, image_format)
+        self._image = (self._pipeline.encode_image(rgb), rgb.shape[1::-1])
+
+    def predict_boxes(
+        self,
+        boxes: Sequence[Sequence[float]] | np.ndarray,
+        depth: float | Sequence[float] | np.ndarray,
+        K: Sequence[Sequence[float]] | np.ndarray | None = None,
+        **options: Any,
+    ) -> Boxes3D:
+        """:meth:`predict` on the image of the last :meth:`set_image` (same options but ``image_format``; same
+        result as ``predict(image, boxes, ...)``). Each call runs only the prompt encoder and the sampler."""
+        if self._image is None:
+            raise InputError("predict_boxes: call set_image(image) first")
+        features, (width, height) = self._image
+        shape = (int(height), int(width))
+        return self._predict(None, (features, shape), boxes, depth, K, **options)
+
+    def _predict(
+        self,
+        rgb: np.ndarray | None,
+        encoded: tuple[Any, tuple[int, int]] | None,
+        boxes: Sequence[Sequence[float]] | np.ndarray,
+        depth: float | Sequence[float] | np.ndarray,
+        K: Sequence[Sequence[float]] | np.ndarray | None,
+        *,
+        labels: Sequence[Any] | None = None,
+        scores: Sequence[float] | np.ndarray | None = None,
+        samples: int = 10,
+        steps: int = 1,
+        seed: int = 0,
+        return_proposals: bool = False,
+        boxes_format: str = "xyxy",
+    ) -> Boxes3D:
+        """Shared by predict and predict_boxes: ``rgb`` (H, W, 3) or the (features, (H, W)) of set_image."""
+        from catfree3d.box_formats import to_xyxy
+        from catfree3d.boxes import Boxes3D
+
+        height, width = rgb.shape[:2] if rgb is not None else encoded[1]  # type: ignore[index]
+        xyxy = check_boxes(to_xyxy(boxes, boxes_format), (width, height))
         z = check_depths(depth, len(xyxy))
         K = default_intrinsics((width, height)) if K is None else check_K(K)
         labels = (None,) * len(xyxy) if labels is None else tuple(labels)
         if len(labels) != len(xyxy):
             raise InputError(f"labels: expected one label per box ({len(xyxy)}), got {len(labels)}")
+        score_list = _scores_of(scores, len(xyxy))
         samples = _int_at_least(samples, "samples", 1)
         steps = _int_at_least(steps, "steps", 1)
         seed = _int_at_least(seed, "seed", 0)
         if len(xyxy) == 0:
-            return []
-        pred = self._pipeline.predict(
-            rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed, return_proposals=return_proposals
-        )
+            return Boxes3D([], K, (width, height))
+        if rgb is not None:
+            pred = self._pipeline.predict(
+                rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed, return_proposals=return_proposals
+            )
+        else:
+            conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K)  # type: ignore[index]
+            drawn = self._pipeline.sample(conditions, samples=samples, steps=steps, seed=seed)
+            pred = self._pipeline.decode(drawn, z, K, (width, height), return_proposals)
         size = np.array([width, height], dtype=np.float64)
         proj = box_to_2d(pred.corners, K, size)[0]
         proposals: list[tuple[Proposal, ...] | None] = [None] * len(xyxy)
@@ -212,7 +300,7 @@ class Detector3D:
                 )
                 for i in range(len(xyxy))
             ]
-        return [
+        return Boxes3D([
             Box3D(
                 bbox2D=_frozen(xyxy[i], (4,)),
                 depth=float(z[i]),
@@ -224,6 +312,38 @@ class Detector3D:
                 confidence=float(pred.confidence[i]),
                 label=labels[i],
                 proposals=proposals[i],
+                score=score_list[i],
             )
             for i in range(len(xyxy))
-        ]
+        ], K, (width, height))
+
+
+#: Channel orders :func:`image_to_rgb` accepts for arrays.
+IMAGE_FORMATS = ("RGB", "BGR")
+
+
+def image_to_rgb(image: Any, image_format: str = "RGB") -> np.ndarray:
+    """An (H, W, 3) uint8 RGB array from a path (decoded by OpenCV), an (H, W, 3) uint8 array in
+    ``image_format`` channel order (``"RGB"`` or ``"BGR"``) or a PIL image (converted to RGB; duck-typed, PIL is
+    not a dependency). ``image_format`` applies to arrays only: files and PIL images know their channel order."""
+    if image_format not in IMAGE_FORMATS:
+        raise InputError(f"image_format: expected one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
+    if not isinstance(image, (np.ndarray, str, os.PathLike)) and callable(getattr(image, "convert", None)) \
+            and hasattr(image, "mode"):
+        image = np.asarray(image.convert("RGB"))
+    elif isinstance(image, np.ndarray) and image_format == "BGR":
+        return np.ascontiguousarray(load_image(image, "image (BGR)")[:, :, ::-1])
+    return load_image(image)
+
+
+def _scores_of(scores: Sequence[float] | np.ndarray | None, n: int) -> list[float | None]:
+    """Per-box 2D scores (None where absent or NaN): ``scores`` must give one number per box."""
+    if scores is None:
+        return [None] * n
+    try:
+        arr = np.asarray(scores, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError("scores: must be numbers, one per box") from None
+    if arr.shape != (n,):
+        raise InputError(f"scores: expected one score per box ({n}), got {arr.size}")
+    return [None if np.isnan(v) else float(v) for v in arr]

@@ -61,7 +61,8 @@ class BoxPrompts:
 
     boxes (N, 4) float64 xyxy pixels (not yet checked against the image); depths (N,) float64 metres, NaN where the
     file gives none; labels: N JSON values (None where absent); K (3, 3) float64 and image_size (W, H) from an
-    Omni3D image entry, or None; source: the name used in messages (file, plus the image key for mappings).
+    Omni3D image entry, or None; source: the name used in messages (file, plus the image key for mappings);
+    scores (N,) float64: a 2D detector's scores (NaN where absent), None when the file gives none.
     """
 
     boxes: np.ndarray
@@ -70,6 +71,7 @@ class BoxPrompts:
     K: np.ndarray | None
     source: str
     image_size: tuple[int, int] | None = None
+    scores: np.ndarray | None = None
 
     def check_image_size(self, image_size: tuple[int, int]) -> None:
         """InputError when the box file records another size (W, H) for this image than it has."""
@@ -290,7 +292,7 @@ def parse_box_list(data: object, source: str) -> BoxPrompts:
     """BoxPrompts from a list of [x1, y1, x2, y2] or of {"bbox": [...], "depth": z, "label": ...} objects."""
     if not isinstance(data, list):
         raise InputError(f"{source}: expected a list of boxes, got a JSON {type(data).__name__}")
-    boxes, depths, labels = [], [], []
+    boxes, depths, labels, scores = [], [], [], []
     for i, item in enumerate(data):
         where = f"{source}: box {i}"
         if isinstance(item, dict):
@@ -299,17 +301,30 @@ def parse_box_list(data: object, source: str) -> BoxPrompts:
             boxes.append(_box_of(item["bbox"], where))
             depths.append(_depth_of(item.get("depth"), where))
             labels.append(item.get("label"))
+            scores.append(_score_of(item.get("score"), where))
         else:
             boxes.append(_box_of(item, where))
             depths.append(math.nan)
             labels.append(None)
+            scores.append(math.nan)
+    score_array = np.array(scores, dtype=np.float64)
     return BoxPrompts(
         boxes=np.array(boxes, dtype=np.float64).reshape(-1, 4),
         depths=np.array(depths, dtype=np.float64),
         labels=tuple(labels),
         K=None,
         source=source,
+        scores=score_array if np.isfinite(score_array).any() else None,
     )
+
+
+def _score_of(value: object, where: str) -> float:
+    """A 2D detector's score of one box (NaN when absent)."""
+    if value is None:
+        return math.nan
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise InputError(f"{where}: score must be a finite number, got {json.dumps(value)[:40]}")
+    return float(value)
 
 
 def _omni3d_box(ann: dict, where: str) -> list[float]:

@@ -101,7 +101,7 @@ def test_path_array_scalar_depth_and_default_K(detector: Detector3D, image: np.n
     from_path = detector.predict(tmp_path / "im.png", BOXES.tolist(), 4.0)
     from_array = detector.predict(image, BOXES, np.full(3, 4.0), default_intrinsics((320, 240)))
     assert _dicts(from_path) == _dicts(from_array)
-    assert detector.predict(image, np.zeros((0, 4)), 1.0, K) == []
+    assert len(detector.predict(image, np.zeros((0, 4)), 1.0, K)) == 0
 
 
 def test_proposals(detector: Detector3D, image: np.ndarray) -> None:
