@@ -195,6 +195,7 @@ class Bundle:
         sessions = {}
         for name, file in self.graph_files.items():
             session = create_session(file, chosen, threads)
+            check_providers_loaded(session, chosen, file.name)
             check_session(session, self.spec.graphs[name], sizes, file.name)
             sessions[name] = session
         return sessions
@@ -257,6 +258,22 @@ def resolve_providers(requested: Sequence[str] | str | None) -> list[str]:
     if "CPUExecutionProvider" not in chosen:
         chosen.append("CPUExecutionProvider")
     return chosen
+
+
+def check_providers_loaded(session: ort.InferenceSession, chosen: Sequence[str], file: str) -> None:
+    """InputError when a requested provider is not among the session's active ones.
+
+    onnxruntime falls back to CPU silently when a provider's libraries fail to load (onnxruntime-gpu without a
+    matching CUDA / cuDNN, TensorRT without its runtime); asking for a provider must never run elsewhere unnoticed.
+    """
+    active = session.get_providers()
+    missing = [p for p in chosen if p not in active]
+    if missing:
+        raise InputError(
+            f"{file}: execution provider {missing[0]} did not load (onnxruntime {ort.__version__} fell back to "
+            f"{', '.join(active)}; its libraries, e.g. CUDA / cuDNN or TensorRT, are missing or mismatched); "
+            f"installed: {', '.join(ort.get_available_providers())}"
+        )
 
 
 _POOL_LOCK = threading.Lock()

@@ -2,7 +2,8 @@
 
 Output (one JSON document per image): ``image`` (the path as given), ``image_size`` [W, H] pixels, ``K`` (3x3),
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
-``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), and ``boxes``: one record per input box
+``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), ``variant`` (the bundle variant, null for
+the default graphs), ``providers`` (the onnxruntime execution providers that actually ran), and ``boxes``: one record per input box
 in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
 same inputs and seed give byte-identical output across runs and thread counts.
 
@@ -27,8 +28,9 @@ from catfree3d.errors import InputError
 if TYPE_CHECKING:
     import numpy as np
 
-    from catfree3d.detector import Box3D, Detector3D
-    from catfree3d.inputs import BoxSource
+    from catfree3d.boxes import Boxes3D
+    from catfree3d.detector import Detector3D
+    from catfree3d.box_formats import PromptSource
 
 #: Suffixes --viz may write.
 VIZ_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -97,11 +99,12 @@ class _Job:
     labels: tuple[Any, ...]
     K: np.ndarray
     K_source: str
+    scores: np.ndarray | None = None  #: (N,) the 2D detector's scores (NaN where none), None when the file has none
 
 
 def _prepare(
     image_path: Path,
-    source: BoxSource,
+    source: PromptSource,
     *,
     depth: float | None,
     depth_map: Path | None,
@@ -119,17 +122,17 @@ def _prepare(
     boxes = check_boxes(prompts.boxes, size, prompts.source)
     z = _resolve_depths(prompts.depths, boxes, prompts.source, depth, depth_map, size)
     K, K_source = _resolve_K(rgb, prompts.K, intrinsics, K_file, fov)
-    return _Job(image_path, rgb, boxes, z, prompts.labels, K, K_source)
+    return _Job(image_path, rgb, boxes, z, prompts.labels, K, K_source, prompts.scores)
 
 
 def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, all_proposals: bool
-         ) -> tuple[dict[str, Any], list[Box3D]]:
+         ) -> tuple[dict[str, Any], Boxes3D]:
     """The output document of one image and its boxes."""
     from catfree3d.detector import json_ready
 
     result = detector.predict(
         job.rgb, job.boxes, job.depths, job.K, labels=job.labels, samples=samples, steps=steps, seed=seed,
-        return_proposals=all_proposals,
+        return_proposals=all_proposals, scores=job.scores,
     )
     doc = {
         "image": str(job.path),
@@ -141,20 +144,16 @@ def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, a
         "steps": steps,
         "seed": seed,
         "checkpoint_sha256": detector.bundle.checkpoint_sha256,
+        "variant": detector.variant,
+        "providers": detector.providers,
         "boxes": [b.to_dict() for b in result],
     }
     return doc, result
 
 
-def _viz(rgb: np.ndarray, boxes: list[Box3D], K: np.ndarray) -> np.ndarray:
+def _viz(rgb: np.ndarray, boxes: Boxes3D, K: np.ndarray) -> np.ndarray:
     """The image with each box's projected cuboid, its front face and '<label> <confidence>' drawn."""
-    import numpy as np
-
-    from catfree3d.viz import draw_boxes
-
-    corners = np.array([b.bbox3D_cam for b in boxes]).reshape(-1, 8, 3)
-    labels = [f"{b.label} {b.confidence:.2g}" if b.label is not None else f"{b.confidence:.2g}" for b in boxes]
-    return draw_boxes(rgb, corners, K, labels=labels)
+    return boxes.plot(rgb, K)
 
 
 def _check_options(
@@ -227,24 +226,40 @@ def predict(
     viz: Optional[Path] = typer.Option(None, "--viz", help="Write a PNG/JPEG of the boxes (a folder for many images)."),
     all_proposals: bool = typer.Option(False, "--all-proposals", help="Include every sampled proposal per box."),
     jsonl: bool = typer.Option(False, "--jsonl", help="Many images: one JSON line per image (to --out or stdout)."),
+    boxes_format: str = typer.Option(
+        "auto", "--boxes-format", help="auto | xyxy | xywh | coco | yolo | voc | omni3d (auto refuses a file it "
+        "cannot identify unambiguously)."
+    ),
+    min_score: Optional[float] = typer.Option(None, "--min-score", help="Drop input boxes scored below this."),
+    variant: Optional[str] = typer.Option(None, "--variant", help="A bundle variant, e.g. int8 (its backbone)."),
 ) -> None:
     """Predict 3D boxes from an image, its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
     from catfree3d.atomic import write_image_atomic
+    from catfree3d.box_formats import open_boxes
     from catfree3d.detector import Detector3D
-    from catfree3d.inputs import BoxSource, list_images
+    from catfree3d.inputs import list_images
+    from catfree3d.video import is_video, predict_video
 
     _check_options(depth, depth_map, intrinsics, K_file, fov)
     inputs = dict(depth=depth, depth_map=depth_map, intrinsics=intrinsics, K_file=K_file, fov=fov)
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
+    model = dict(providers=provider_list, threads=threads, variant=variant)
+
+    if len(image) == 1 and is_video(Path(image[0])):
+        if depth_map is not None:
+            raise InputError("--depth-map: not supported for a video (give each box a depth, or --depth)")
+        predict_video(Path(image[0]), boxes, boxes_format, min_score, bundle=bundle, model=model, run=run, out=out,
+                      viz=viz, depth=depth, intrinsics=intrinsics, K_file=K_file, fov=fov)
+        return
 
     if not _is_batch(image):
         if out is not None and out.is_dir():
             raise InputError(f"--out: {out} is a folder; give a file name for one image")
         if viz is not None and viz.suffix.lower() not in VIZ_SUFFIXES:
             raise InputError(f"--viz: {viz}: give a {' / '.join(VIZ_SUFFIXES)} file name for one image")
-        job = _prepare(Path(image[0]), BoxSource(boxes), **inputs)
-        detector = Detector3D(bundle, providers=provider_list, threads=threads)
+        job = _prepare(Path(image[0]), open_boxes(boxes, boxes_format, min_score), **inputs)
+        detector = Detector3D(bundle, **model)
         doc, result = _run(detector, job, **run)
         _note_assumed(doc["K_assumed"])
         if viz is not None:
@@ -265,12 +280,12 @@ def predict(
         raise InputError("--viz: give a folder for many images (one <stem>.png each)")
     if depth_map is not None and not depth_map.is_dir():
         raise InputError("--depth-map: give a folder of <stem>.png / <stem>.npy maps for many images")
-    source = BoxSource(boxes)
+    source = open_boxes(boxes, boxes_format, min_score)
     for path in images:  # every image must have its boxes (and depth map) before the first one runs
         source.for_image(path)
         if depth_map is not None:
             _depth_map_of(depth_map, path)
-    detector = Detector3D(bundle, providers=provider_list, threads=threads)
+    detector = Detector3D(bundle, **model)
     docs: list[dict[str, Any]] = []
     assumed = False
     for path in _progress(images):
