@@ -89,13 +89,13 @@ def test_provider_that_fails_to_load_is_an_error_not_a_silent_cpu_run(
 
 def test_variant_is_recorded_and_unknown_variant_exits_2(scene: Path, tiny_bundle: Path, cli) -> None:
     (scene / "b.json").write_text(json.dumps(XYXY))
-    args = ("predict", scene / "000007.png", "--boxes", scene / "b.json", "--depth", 3, "--bundle", tiny_bundle)
-    manifest = json.loads((tiny_bundle / "manifest.json").read_text())
-    code, out, err = cli(*args, "--variant", "nope")
-    assert code == 2 and "variant 'nope' is not in this bundle" in err
-    for name in manifest.get("variants") or {}:
-        code, out, err = cli(*args, "--variant", name)
-        assert code == 0 and json.loads(out)["variant"] == name
+    args = ("predict", scene / "000007.png", "--boxes", scene / "b.json", "--depth", 3)
+    code, out, err = cli(*args, "--bundle", tiny_bundle, "--variant", "int8")
+    assert code == 2 and "variant 'int8' is not in this bundle; it has: none" in err
+    code, out, err = cli(*args, "--variant", "int8")  # the shipped bundle has an int8 backbone
+    assert code == 0 and json.loads(out)["variant"] == "int8"
+    fp32 = json.loads(cli(*args)[1])
+    assert fp32["variant"] is None and fp32["boxes"] != json.loads(out)["boxes"]
 
 
 def test_detector_variant_and_providers(tiny_bundle: Path) -> None:
