@@ -53,6 +53,10 @@ def eval_command(
         None, "--scale-bundle", help="--suite: a bundle trained with another signal scale (Table 4a; repeatable)."
     ),
     ablation_seeds: int = typer.Option(3, "--ablation-seeds", help="--suite: seeds of the ablation tables."),
+    predictions: Optional[Path] = typer.Option(
+        None, "--predictions", help="Score an Omni3D / Cube R-CNN results file (e.g. Boxes3D.to_omni3d records) "
+        "made elsewhere with the GT 2D boxes and depths as prompts, instead of running a model."
+    ),
 ) -> None:
     """Evaluate 3D boxes against ground truth (IoU3D, NHD, GIoU3D, AP3D), or run the paper's table suite."""
     from catfree3d.evaluation.evaluate import EvalConfig, run_eval
@@ -68,7 +72,7 @@ def eval_command(
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
-               "--variant": variant is not None}
+               "--variant": variant is not None, "--predictions": predictions is not None}
         if any(own.values()):
             raise InputError(f"--suite {suite} runs its own settings; drop {', '.join(k for k, v in own.items() if v)}")
         from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
@@ -82,7 +86,7 @@ def eval_command(
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
             box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
-            limit=limit, image_root=image_root, threads=threads,
+            limit=limit, image_root=image_root, threads=threads, predictions=predictions,
         )
         full = run_eval(config)
         result = {k: full[k] for k in ("setting", "n_images", "n_objects", "average", "randomness", "ap3d")}

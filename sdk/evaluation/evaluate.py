@@ -45,6 +45,7 @@ class EvalConfig:
     image_root: Path | None = None
     threads: int | None = None
     gallery: int = 5
+    predictions: Path | None = None  #: an Omni3D results file to score instead of running ``method``
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -57,6 +58,13 @@ class EvalConfig:
             raise InputError(f"--limit: must be >= 1, got {self.limit}")
         if self.depth_noise < 0:
             raise InputError(f"--depth-noise: must be >= 0, got {self.depth_noise}")
+        if self.predictions is not None:
+            own = {"--method": self.method != "model", "--box-noise": self.box_noise.active,
+                   "--depth-source": self.depth_source != "gt", "--variant": self.variant is not None,
+                   "--bundle": self.bundle is not None}
+            if any(own.values()):
+                raise InputError("--predictions scores a results file made with the GT prompts; drop "
+                                 + ", ".join(k for k, v in own.items() if v))
 
 
 def display_path(path: Path) -> str:
@@ -70,7 +78,11 @@ def load_eval_data(data: Path, image_root: Path | None) -> Omni3DDataset:
 
 
 def build_method(config: EvalConfig) -> tuple[Method, str]:
-    """The method named by ``config.method`` and a one-line description of it for the report."""
+    """The method named by ``config.method`` (or the ``--predictions`` file) and a one-line description of it."""
+    if config.predictions is not None:
+        from catfree3d.evaluation.external import PredictionsMethod
+
+        return PredictionsMethod(config.predictions), f"predictions read from `{display_path(config.predictions)}`"
     if config.method == "gt":
         return GroundTruthMethod(), "ground truth as prediction (plumbing check)"
     if config.method == "unprojection":
@@ -87,7 +99,7 @@ def run_eval(config: EvalConfig) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
-    setting = Setting(config.method, method, tuple(range(config.seeds)), config.box_noise, depth_noise)
+    setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, description=f"eval {config.method}")[setting.name]
     inference = time.perf_counter() - start
