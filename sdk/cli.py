@@ -12,7 +12,7 @@ import sys
 import typer
 
 from catfree3d import __version__
-from catfree3d.commands import bench, data, eval as eval_cmd, export, predict, synth, train
+from catfree3d.commands import bench, data, doctor, eval as eval_cmd, export, predict, synth, train
 from catfree3d.errors import BundleError, InputError
 
 app = typer.Typer(
@@ -37,7 +37,7 @@ def _root(
     """Category-agnostic 3D boxes from an image, 2D boxes, depth and intrinsics (CatFree3D)."""
 
 
-for _module in (predict, data, synth, train, export, eval_cmd, bench):
+for _module in (predict, data, synth, train, export, eval_cmd, bench, doctor):
     _module.register(app)
 
 
@@ -51,6 +51,17 @@ def main() -> None:
         if os.environ.get("CATFREE3D_DEBUG"):
             raise
         print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except ModuleNotFoundError as exc:
+        from catfree3d.extras import missing_extra_message
+
+        if os.environ.get("CATFREE3D_DEBUG"):
+            raise
+        message = missing_extra_message(exc, next((a for a in sys.argv[1:] if not a.startswith("-")), None))
+        if message is None:
+            print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            sys.exit(1)
+        print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
         if os.environ.get("CATFREE3D_DEBUG"):

@@ -104,8 +104,7 @@ def test_checkpoint_must_be_the_bundles(tiny, tmp_path):
     (tmp_path / "other.pt").write_bytes(b"another checkpoint")
     with pytest.raises(InputError, match="other.pt: not the checkpoint this bundle was exported from"):
         resolve_checkpoint(bundle, tmp_path / "other.pt")
-    with pytest.raises(InputError, match="pass --ckpt"):
-        resolve_checkpoint(bundle, None)  # the copied bundle's folder has no checkpoint beside it
+    assert resolve_checkpoint(bundle, None) is None  # none beside the copied bundle: torch from the config
 
 
 @pytest.fixture(scope="module")
@@ -200,3 +199,19 @@ def test_cli_reports_bad_input_in_one_line(tiny, tmp_path):
     assert result.returncode == 2 and result.stderr.strip().startswith("error: ") and "nothing" in result.stderr
     result = _cli("bench", "--bundle", str(tiny[0]), "--providers", "NoSuchProvider")
     assert result.returncode == 2 and "NoSuchProvider" in result.stderr and len(result.stderr.splitlines()) == 1
+
+
+def test_compare_torch_without_a_checkpoint_builds_torch_from_the_manifest(tiny, tmp_path, monkeypatch):
+    """A fresh clone has no last.pt: the torch side comes from the manifest's model_config (random head weights)."""
+    from catfree3d.export.bench.report import to_markdown
+    from catfree3d.export.bench.run import BenchOptions, run_bench
+
+    monkeypatch.chdir(tmp_path)  # no runs/ folder with the checkpoint here
+    options = BenchOptions(bundle=tiny[0], image_size=64, objects=(2,), samples=2, steps=(1,), threads=(1,),
+                           compare_torch=True, repeats=1, warmup=0, time_budget_s=None, scaling=False, int8=False)
+    result = run_bench(options)
+    assert result["settings"]["ckpt"] is None and result["settings"]["torch_weights"].startswith("random")
+    run = result["workers"][0]["runs"][0]
+    assert run["engines"]["torch"]["stages"]["total"]["median_ms"] > 0
+    assert run["ratios"]["torch_over_onnxruntime"] > 0
+    assert "torch eager weights: random head weights" in to_markdown(result)

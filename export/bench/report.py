@@ -87,6 +87,7 @@ def to_markdown(report: dict[str, Any]) -> str:
               f"{report['load_average']['before']} / {report['load_average']['after']}.",
               "- Libraries: " + ", ".join(f"{k} {v}" for k, v in lib.items()) + "; providers: "
               f"{', '.join(s['providers'])}.",
+              *([f"- torch eager weights: {s['torch_weights']}."] if s.get("torch_weights") else []),
               f"- Input: {s['image_size']}x{s['image_size']} image -> {size} backbone input (the bundle's "
               f"letterbox), {s['samples']} proposals; median (p90) ms over the repeats after {s['warmup']} warm-up "
               "runs, engines interleaved within each repeat.", ""]

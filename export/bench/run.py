@@ -25,6 +25,10 @@ from catfree3d.errors import InputError
 from catfree3d.runtime.bundle import Bundle, resolve_providers, sha256_file
 from catfree3d.runtime.preprocess import LetterboxTransform
 
+#: How the report describes the torch side's weights (``settings.torch_weights``).
+TORCH_WEIGHTS = {"checkpoint": "the bundle's training checkpoint",
+                 "random": "random head weights (ImageNet backbone) built from the bundle manifest's model_config: "
+                           "no checkpoint found; the same computation, so the same latency"}
 #: Fresh processes measured for the cold start (the report gives their median).
 COLD_STARTS = 3
 #: The issue's reference configuration: 5 objects, 1 DDIM step (10 proposals, 2 threads, 512 x 512 image).
@@ -63,10 +67,13 @@ def display_path(path: Path) -> str:
         return resolved.name
 
 
-def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path:
+def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path | None:
     """The training checkpoint the bundle was exported from: ``ckpt`` if given, else the manifest's checkpoint
     file name looked up in the bundle folder, beside it, and in the run folder of its training config (relative
-    to the working folder). Its sha256 must be the manifest's; InputError otherwise, naming the file."""
+    to the working folder). Its sha256 must be the manifest's; InputError otherwise, naming the file. None when
+    ``ckpt`` is None and no such file is found (a fresh clone): the torch side is then built from the manifest's
+    recorded model config with random head weights (:func:`catfree3d.export.bench.worker.torch_model`), which
+    times the same computation, since weights do not change latency."""
     want = bundle.checkpoint_sha256
     if ckpt is not None:
         if not Path(ckpt).is_file():
@@ -83,8 +90,11 @@ def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path:
     for candidate in candidates:
         if candidate.is_file() and sha256_file(candidate) == want:
             return candidate
-    raise InputError(f"{bundle.path.name}: no {name} with the manifest's sha256 {want[:12]} in "
-                     f"{', '.join(display_path(c.parent) for c in candidates)}; pass --ckpt")
+    if not isinstance((bundle.manifest.get("training") or {}).get("model_config"), dict):
+        raise InputError(f"{bundle.path.name}: no {name} with the manifest's sha256 {want[:12]} in "
+                         f"{', '.join(display_path(c.parent) for c in candidates)}, and the manifest records no "
+                         "model_config to build the torch side from; pass --ckpt")
+    return None
 
 
 def thread_env(threads: int) -> dict[str, str]:
@@ -210,6 +220,8 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
 
     settings = asdict(options)
     settings.update(bundle=display_path(options.bundle), ckpt=None if ckpt is None else display_path(ckpt),
+                    torch_weights=None if not options.compare_torch else TORCH_WEIGHTS["checkpoint" if ckpt else
+                                                                                       "random"],
                     providers=providers, headline={"objects": headline[0], "steps": headline[1]})
     scaling = next(({"threads": w["threads"], **w["scaling"]} for w in workers if w["scaling"]), None)
     report = {

@@ -103,6 +103,19 @@ def _paired_ratio(a: list[dict[str, float]], b: list[dict[str, float]], stage: s
     return float(np.median([_seconds(x, stage) / _seconds(y, stage) for x, y in zip(a, b)]))
 
 
+def torch_model(bundle: Any) -> Any:
+    """The torch model of the bundle manifest's recorded ``model_config`` and diffusion schedule, head weights
+    random (seed 0), eval mode: for timing torch when the training checkpoint is not at hand."""
+    import numpy as np
+    import torch
+
+    from catfree3d.export.model import CatFree3D, ModelConfig
+
+    torch.manual_seed(0)
+    config = ModelConfig.from_dict(bundle.manifest["training"]["model_config"])
+    return CatFree3D(config, np.asarray(bundle.spec.diffusion.alphas_cumprod)).eval()
+
+
 def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = lambda done, total: None
                ) -> dict[str, Any]:
     """Measure everything ``config`` asks for at one thread count (keys: bundle, ckpt, providers, threads,
@@ -128,7 +141,8 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
         from catfree3d.export.onnx_export import load_checkpoint
 
         torch.set_num_threads(threads)
-        engines["torch"] = TorchEngine(load_checkpoint(config["ckpt"])[0])
+        model = load_checkpoint(config["ckpt"])[0] if config["ckpt"] else torch_model(bundle)
+        engines["torch"] = TorchEngine(model)
     pipeline = Pipeline(bundle, config["providers"], threads)
 
     grid = [(n, s) for n in config["objects"] for s in config["steps"]]
