@@ -27,3 +27,12 @@ def missing_extra_message(exc: ModuleNotFoundError, command: str | None = None) 
         return None
     what = f"catfree3d {command}" if command else "this command"
     return f"{what} needs the '{extra}' extra ({module} is not installed): pip install 'catfree3d[{extra}]'"
+
+
+def require_modules(*modules: str) -> None:
+    """Import ``modules`` now, so that a missing extra stops a command before its work, not after it (the CLI
+    turns the ModuleNotFoundError into :func:`missing_extra_message`)."""
+    import importlib
+
+    for module in modules:
+        importlib.import_module(module)

@@ -53,6 +53,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Per-stage latency (median, p90) of the numpy + onnxruntime pipeline on a synthetic scene, with the
         machine, versions, peak memory, cold start and the backbone's GFLOP/s against a measured matmul peak."""
+        from catfree3d.extras import require_modules
+
+        require_modules("onnx", "matplotlib", *(["torch"] if compare_torch else []))  # the train extra
         from catfree3d.export.bench.run import BenchOptions, display_path, run_bench
         from catfree3d.runtime.bundle import default_bundle_path
 

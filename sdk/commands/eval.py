@@ -61,6 +61,9 @@ def eval_command(
     """Evaluate 3D boxes against ground truth (IoU3D, NHD, GIoU3D, AP3D), or run the paper's table suite."""
     from catfree3d.evaluation.evaluate import EvalConfig, run_eval
     from catfree3d.evaluation.noise import BoxNoise
+    from catfree3d.extras import require_modules
+
+    require_modules("scipy", "matplotlib")  # the metrics and plots: the eval extra
 
     sigma_scale, sigma_trans = parse_box_noise(box_noise)
     if samples is not None and samples < 1:
