@@ -315,6 +315,14 @@ def _json_format(data: object, source: str) -> str:
     return "xyxy"
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def detect_format(path: Path) -> str:
     """The format of the box file or folder ``path`` (one of FORMATS but ``auto``); InputError naming the
     candidates when it is not unambiguous."""
@@ -342,8 +350,8 @@ def detect_format(path: Path) -> str:
     try:
         data = json.loads(text)
     except json.JSONDecodeError:
-        first = text.strip().splitlines()[0] if text.strip() else ""
-        if first and len(first.split()) in (5, 6):
+        first = text.strip().splitlines()[0].split() if text.strip() else []
+        if len(first) in (5, 6) and all(_is_number(v) for v in first):
             raise InputError(f"{path}: looks like YOLO txt ('class cx cy w h'), not JSON: give --boxes-format yolo "
                              "or name the file .txt") from None
         return "xyxy"  # BoxSource reports the JSON error

@@ -128,3 +128,9 @@ def test_array_layouts() -> None:
     np.testing.assert_array_equal(to_xyxy(cxcywh, "cxcywh"), XYXY)
     with pytest.raises(InputError, match="boxes_format"):
         to_xyxy(XYXY, "yolo")
+
+
+def test_yolo_lines_in_a_json_named_file_are_refused_naming_yolo(tmp_path: Path) -> None:
+    path = _write(tmp_path / "labels.json", "0 0.5 0.5 0.2 0.3\n")
+    with pytest.raises(InputError, match="--boxes-format yolo"):
+        open_boxes(path)

@@ -3,8 +3,8 @@
 Output (one JSON document per image): ``image`` (the path as given), ``image_size`` [W, H] pixels, ``K`` (3x3),
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
 ``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), ``variant`` (the bundle variant, null for
-the default graphs), ``providers`` (the onnxruntime execution providers that actually ran), and ``boxes``: one record per input box
-in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
+the default graphs), ``providers`` (the onnxruntime execution providers that actually ran), and ``boxes``: one
+record per input box in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
 same inputs and seed give byte-identical output across runs and thread counts.
 
 Every input is validated before the model loads (for many images: every image's boxes and depth map before the
