@@ -23,7 +23,7 @@ Formats (``FORMATS``); every box comes out as (x1, y1, x2, y2) pixels of the ori
 
 COCO results match an image by ``image_id``: the image entry whose ``file_name`` is the image's (COCO annotation
 files), else an ``image_id`` equal to the image's file stem read as an integer (``000123.jpg`` is image 123), else
-the only image id of the file. ``min_score`` drops the boxes scored below it (boxes without a score are kept).
+an ``image_id`` that is the file name or stem as a string, else the only image id of the file. ``min_score`` drops the boxes scored below it (boxes without a score are kept).
 """
 
 from __future__ import annotations
@@ -164,8 +164,9 @@ class CocoSource:
             return self._file_ids[image.name]
         if image.stem.isdigit() and int(image.stem) in self._rows:
             return int(image.stem)
-        if image.stem in self._rows:
-            return image.stem
+        for key in (image.name, image.stem):  # string ids naming the file
+            if key in self._rows:
+                return key
         if len(self._rows) == 1 and not self._file_ids:
             return next(iter(self._rows))
         raise InputError(f"{self.path}: no image_id for image '{image.name}' (COCO ids are matched by the image "
