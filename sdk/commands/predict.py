@@ -4,8 +4,8 @@ Output (one JSON document per image): ``image`` (the path as given), ``image_siz
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
 ``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), ``variant`` (the bundle variant, null for
 the default graphs), ``providers`` (the onnxruntime execution providers that actually ran), and ``boxes``: one
-record per input box in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
-same inputs and seed give byte-identical output across runs and thread counts.
+record per input box in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed
+number of places, so the same inputs and seed give byte-identical output across runs and thread counts.
 
 Every input is validated before the model loads (for many images: every image's boxes and depth map before the
 first image runs); files are written atomically. With many images the model is loaded once; an image that fails
@@ -28,9 +28,9 @@ from catfree3d.errors import InputError
 if TYPE_CHECKING:
     import numpy as np
 
+    from catfree3d.box_formats import PromptSource
     from catfree3d.boxes import Boxes3D
     from catfree3d.detector import Detector3D
-    from catfree3d.box_formats import PromptSource
 
 #: Suffixes --viz may write.
 VIZ_SUFFIXES = (".png", ".jpg", ".jpeg")
