@@ -61,6 +61,10 @@ def to_xyxy(boxes: object, boxes_format: str, source: str = "boxes") -> np.ndarr
     """(N, 4) boxes in ``boxes_format`` (one of ARRAY_FORMATS) as (N, 4) float64 xyxy pixels (not yet checked)."""
     if boxes_format not in ARRAY_FORMATS:
         raise InputError(f"{source}: boxes_format must be one of {', '.join(ARRAY_FORMATS)}, got {boxes_format!r}")
+    if hasattr(boxes, "xyxy") or hasattr(boxes, "boxes"):
+        raise InputError(f"{source}: got a {type(boxes).__name__}; convert detector results with "
+                         "catfree3d.adapters.from_supervision(...) or from_ultralytics(...) and pass "
+                         "**detections.as_kwargs()")
     try:
         arr = np.array(boxes, dtype=np.float64)
     except (TypeError, ValueError):
