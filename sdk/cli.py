@@ -13,7 +13,7 @@ import sys
 import typer
 
 from catfree3d import __version__
-from catfree3d.commands import annotate, bench, data, export, predict, synth, train
+from catfree3d.commands import annotate, bench, data, doctor, export, predict, synth, train
 from catfree3d.commands import eval as eval_cmd
 from catfree3d.errors import BundleError, InputError
 
@@ -44,7 +44,7 @@ def _root(
     """Category-agnostic 3D boxes from an image, 2D boxes, depth and intrinsics (CatFree3D)."""
 
 
-for _module in (predict, data, synth, train, export, eval_cmd, bench, annotate):
+for _module in (predict, data, synth, train, export, eval_cmd, bench, doctor, annotate):
     _module.register(app)
 
 
@@ -67,6 +67,17 @@ def main() -> None:
         if os.environ.get("CATFREE3D_DEBUG"):
             raise
         print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except ModuleNotFoundError as exc:
+        from catfree3d.extras import missing_extra_message
+
+        if os.environ.get("CATFREE3D_DEBUG"):
+            raise
+        message = missing_extra_message(exc, next((a for a in sys.argv[1:] if not a.startswith("-")), None))
+        if message is None:
+            print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            sys.exit(1)
+        print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
         if os.environ.get("CATFREE3D_DEBUG"):

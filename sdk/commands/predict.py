@@ -2,9 +2,12 @@
 
 Output (one JSON document per image): ``image`` (the path as given), ``image_size`` [W, H] pixels, ``K`` (3x3),
 ``K_source`` (``--K``, ``--intrinsics``, ``--fov``, ``boxes file`` or ``assumed``) and ``K_assumed``,
-``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), and ``boxes``: one record per input box
-in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed number of places, so the
-same inputs and seed give byte-identical output across runs and thread counts.
+``samples`` / ``steps`` / ``seed``, ``checkpoint_sha256`` (the model's), ``variant`` (the bundle variant, null for
+the default graphs), ``providers`` (the onnxruntime execution providers that actually ran), and ``boxes``: one
+record per input box in input order (:meth:`catfree3d.detector.Box3D.to_dict`). Floats are rounded to a fixed
+number of places, so the same inputs and seed give byte-identical output across runs and thread counts.
+``--boxes-format`` reads the 2D boxes in the formats detectors write (:mod:`catfree3d.box_formats`); a video is
+read frame by frame (:mod:`catfree3d.video`).
 
 Every input is validated before the model loads: for many images, every image's header (size, pixel limit), boxes,
 depths, depth-map header and intrinsics before the first image runs. Every output path is checked against every
@@ -33,8 +36,10 @@ from catfree3d.errors import InputError
 if TYPE_CHECKING:
     import numpy as np
 
-    from catfree3d.detector import Box3D, Detector3D
-    from catfree3d.inputs import BoxPrompts, BoxSource, ImageHeader
+    from catfree3d.box_formats import PromptSource
+    from catfree3d.boxes import Boxes3D
+    from catfree3d.detector import Detector3D
+    from catfree3d.inputs import BoxPrompts, ImageHeader
 
 #: Suffixes --viz may write.
 VIZ_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -127,11 +132,12 @@ class _Job:
     labels: tuple[Any, ...]
     K: np.ndarray
     K_source: str
+    scores: np.ndarray | None = None  #: (N,) the 2D detector's scores (NaN where none), None when the file has none
 
 
 def _plan(
     image_path: Path,
-    source: BoxSource,
+    source: PromptSource,
     *,
     depth: float | None,
     depth_map: Path | None,
@@ -148,7 +154,7 @@ def _plan(
 
     header = read_image_header(image_path)
     size = header.size(exif_orientation)
-    prompts = source.for_image(image_path)
+    prompts = source.for_image(image_path, size)
     prompts.check_image_size(size)
     boxes = check_boxes(prompts.boxes, size, prompts.source)
     check_proposals(len(boxes), samples, prompts.source)
@@ -170,17 +176,18 @@ def _prepare(plan: _Plan, depth: float | None, exif_orientation: str) -> _Job:
     rgb = load_image(plan.path, exif_orientation=exif_orientation)
     z, kinds = _resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map,
                                plan.size, plan.depth_kind)
-    return _Job(plan.path, rgb, plan.boxes, z, kinds, plan.prompts.labels, plan.K, plan.K_source)
+    return _Job(plan.path, rgb, plan.boxes, z, kinds, plan.prompts.labels, plan.K, plan.K_source,
+                plan.prompts.scores)
 
 
 def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, all_proposals: bool
-         ) -> tuple[dict[str, Any], list[Box3D]]:
+         ) -> tuple[dict[str, Any], Boxes3D]:
     """The output document of one image and its boxes."""
     from catfree3d.detector import json_ready
 
     result = detector.predict(
         job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, labels=job.labels, samples=samples,
-        steps=steps, seed=seed, return_proposals=all_proposals,
+        steps=steps, seed=seed, return_proposals=all_proposals, scores=job.scores,
     )
     doc = {
         "image": str(job.path),
@@ -192,20 +199,16 @@ def _run(detector: Detector3D, job: _Job, samples: int, steps: int, seed: int, a
         "steps": steps,
         "seed": seed,
         "checkpoint_sha256": detector.bundle.checkpoint_sha256,
+        "variant": detector.variant,
+        "providers": detector.providers,
         "boxes": [b.to_dict() for b in result],
     }
     return doc, result
 
 
-def _viz(rgb: np.ndarray, boxes: list[Box3D], K: np.ndarray) -> np.ndarray:
+def _viz(rgb: np.ndarray, boxes: Boxes3D, K: np.ndarray) -> np.ndarray:
     """The image with each box's projected cuboid, its front face and '<label> <confidence>' drawn."""
-    import numpy as np
-
-    from catfree3d.viz import draw_boxes
-
-    corners = np.array([b.bbox3D_cam for b in boxes]).reshape(-1, 8, 3)
-    labels = [f"{b.label} {b.confidence:.2g}" if b.label is not None else f"{b.confidence:.2g}" for b in boxes]
-    return draw_boxes(rgb, corners, K, labels=labels)
+    return boxes.plot(rgb, K)
 
 
 def _check_options(
@@ -299,21 +302,39 @@ def predict(
     resume: bool = typer.Option(
         False, "--resume", help="Many images with an --out folder: skip images whose outputs exist and are complete."
     ),
+    boxes_format: str = typer.Option(
+        "auto", "--boxes-format", help="auto | xyxy | xywh | coco | yolo | voc | omni3d (auto refuses a file it "
+        "cannot identify unambiguously)."
+    ),
+    min_score: Optional[float] = typer.Option(None, "--min-score", help="Drop input boxes scored below this."),
+    variant: Optional[str] = typer.Option(None, "--variant", help="A bundle variant, e.g. int8 (its backbone)."),
 ) -> None:
-    """Predict 3D boxes from an image, its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
-    from catfree3d.inputs import BoxSource, check_sampling
-
+    """Predict 3D boxes from an image (or a video), its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
+    from catfree3d.box_formats import open_boxes
     from catfree3d.detector import DEPTH_KINDS
+    from catfree3d.inputs import check_sampling
+    from catfree3d.video import is_video, predict_video
 
     samples, steps, seed = _with_option(check_sampling, samples, steps, seed)
     if depth_kind not in DEPTH_KINDS:
         raise InputError(f"--depth-kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
     given_K = _check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
+    run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
+    provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
+    model = dict(providers=provider_list, threads=threads, variant=variant)
+    if len(image) == 1 and is_video(Path(image[0])):
+        if depth_map is not None:
+            raise InputError("--depth-map: not supported for a video (give each box a depth, or --depth)")
+        if resume:
+            raise InputError("--resume: only for many images with an --out folder, not for a video")
+        predict_video(Path(image[0]), boxes, boxes_format, min_score, bundle=bundle, model=model, run=run, out=out,
+                      viz=viz, depth=depth, depth_kind=depth_kind, given_K=given_K, fov=fov, K_file=K_file)
+        return
     batch = _is_batch(image)
     images = _batch_images(image, out, viz, depth_map, jsonl, resume) if batch else [Path(image[0])]
     if not batch:
         _check_single_outputs(out, viz, resume)
-    source = BoxSource(boxes)
+    source = open_boxes(boxes, boxes_format, min_score)
     plans = []
     for path in images:  # every image is checked before the first one runs
         per_image_map = _depth_map_of(depth_map, path) if batch and depth_map is not None else depth_map
@@ -323,13 +344,11 @@ def predict(
     _check_paths(plans, outputs, source, K_file, bundle)
     todo = [plan for plan in plans if not (resume and _complete(plan, outputs))]
     _note_orientation(plans, exif_orientation)
-    run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
-    provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
     with _locked(out if batch and not jsonl else None, viz if batch else None):
         for folder in {path.parent for _, path in outputs.labelled()}:
             remove_stale_temps(folder)
         if todo:
-            _predict_all(todo, outputs, bundle, provider_list, threads, run, depth, exif_orientation, jsonl)
+            _predict_all(todo, outputs, bundle, model, run, depth, exif_orientation, jsonl)
 
 
 def _with_option(check: Any, samples: int, steps: int, seed: int) -> tuple[int, int, int]:
@@ -400,21 +419,26 @@ def _outputs(plans: list[_Plan], out: Path | None, viz: Path | None, jsonl: bool
     return _Outputs(json_files, viz_files, out if jsonl else None)
 
 
-def _check_paths(plans: list[_Plan], outputs: _Outputs, source: BoxSource, K_file: Path | None,
+def _check_paths(plans: list[_Plan], outputs: _Outputs, source: PromptSource, K_file: Path | None,
                  bundle: Path | None) -> None:
     """No output is an input (images, box files, K, depth maps, bundle files) or another output; all writable."""
     from catfree3d.outputs import check_outputs
-    from catfree3d.runtime.bundle import default_bundle_path
 
     inputs: list[tuple[str, Path]] = [("image", p.path) for p in plans]
     inputs += [("--boxes", f) for f in dict.fromkeys(source.file_for(p.path) for p in plans)]
     inputs += [("--depth-map", p.depth_map) for p in plans if p.depth_map is not None]
-    if K_file is not None:
-        inputs.append(("--K", K_file))
+    check_outputs(outputs.labelled(), inputs + _fixed_inputs(K_file, bundle))
+
+
+def _fixed_inputs(K_file: Path | None, bundle: Path | None) -> list[tuple[str, Path]]:
+    """The input files every image of a run shares: the --K file and the bundle's files."""
+    from catfree3d.runtime.bundle import default_bundle_path
+
+    inputs = [("--K", K_file)] if K_file is not None else []
     bundle_dir = default_bundle_path() if bundle is None else bundle
     if bundle_dir.is_dir():
         inputs += [("--bundle", f) for f in sorted(bundle_dir.iterdir())]
-    check_outputs(outputs.labelled(), inputs)
+    return inputs
 
 
 def _complete(plan: _Plan, outputs: _Outputs) -> bool:
@@ -447,17 +471,18 @@ def _locked(*folders: Path | None) -> Iterator[None]:
 
 
 def _predict_all(
-    todo: list[_Plan], outputs: _Outputs, bundle: Path | None, providers: list[str] | None, threads: int | None,
-    run: dict[str, Any], depth: float | None, exif_orientation: str, jsonl: bool,
+    todo: list[_Plan], outputs: _Outputs, bundle: Path | None, model: dict[str, Any], run: dict[str, Any],
+    depth: float | None, exif_orientation: str, jsonl: bool,
 ) -> None:
-    """Load the model once and write every planned image's outputs; a failure keeps the finished ones."""
+    """Load the model once (``model``: Detector3D's providers, threads, variant) and write every planned image's
+    outputs; a failure keeps the finished ones."""
     from catfree3d.atomic import write_image_atomic
     from catfree3d.detector import Detector3D
 
-    detector = Detector3D(bundle, providers=providers, threads=threads)
+    detector = Detector3D(bundle, **model)
     lines: list[str] = []
     assumed = False
-    outside: list[tuple[Path, int, tuple[str, ...]]] = []
+    outside: list[tuple[str | Path, int, tuple[str, ...]]] = []
     done = 0
     try:
         for plan in _progress(todo):
@@ -488,7 +513,7 @@ def _predict_all(
     _note_out_of_range(outside)
 
 
-def _note_out_of_range(outside: list[tuple[Path, int, tuple[str, ...]]]) -> None:
+def _note_out_of_range(outside: list[tuple[str | Path, int, tuple[str, ...]]]) -> None:
     """Say on stderr (once per run) which boxes lie outside what the bundle was trained on."""
     if outside:
         path, i, reasons = outside[0]
