@@ -48,6 +48,7 @@ class EvalConfig:
     gallery: int = 5
     input_pixels: int | None = None
     input_long_side: int | None = None
+    predictions: Path | None = None  #: an Omni3D results file to score instead of running ``method``
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -64,6 +65,14 @@ class EvalConfig:
             raise InputError(f"--input-pixels: must be between 1024 and 16000000, got {self.input_pixels}")
         if self.input_long_side is not None and not 32 <= self.input_long_side <= 8192:
             raise InputError(f"--input-long-side: must be between 32 and 8192, got {self.input_long_side}")
+        if self.predictions is not None:
+            own = {"--method": self.method != "model", "--box-noise": self.box_noise.active,
+                   "--depth-source": self.depth_source != "gt", "--variant": self.variant is not None,
+                   "--bundle": self.bundle is not None, "--input-pixels": self.input_pixels is not None,
+                   "--input-long-side": self.input_long_side is not None}
+            if any(own.values()):
+                raise InputError("--predictions scores a results file made with the GT prompts; drop "
+                                 + ", ".join(k for k, v in own.items() if v))
 
 
 def display_path(path: Path) -> str:
@@ -77,7 +86,11 @@ def load_eval_data(data: Path, image_root: Path | None) -> Omni3DDataset:
 
 
 def build_method(config: EvalConfig) -> tuple[Method, str]:
-    """The method named by ``config.method`` and a one-line description of it for the report."""
+    """The method named by ``config.method`` (or the ``--predictions`` file) and a one-line description of it."""
+    if config.predictions is not None:
+        from catfree3d.evaluation.external import PredictionsMethod
+
+        return PredictionsMethod(config.predictions), f"predictions read from `{display_path(config.predictions)}`"
     if config.method == "gt":
         return GroundTruthMethod(), "ground truth as prediction (plumbing check)"
     if config.method == "unprojection":
@@ -114,7 +127,7 @@ def run_eval(config: EvalConfig) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
-    setting = Setting(config.method, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
+    setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
                       "map" if config.depth_source == "map" else "gt")
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, description=f"eval {config.method}")[setting.name]
