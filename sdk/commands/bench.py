@@ -59,7 +59,6 @@ def register(app: typer.Typer) -> None:
 
         require_modules("onnx", "matplotlib", *(["torch"] if compare_torch else []))  # the train extra
         from catfree3d.export.bench.run import BenchOptions, run_bench
-        from catfree3d.paths import display_path
         from catfree3d.runtime.bundle import default_bundle_path
 
         options = BenchOptions(
