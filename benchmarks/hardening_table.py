@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from catfree3d.inputs import MAX_BOXES, MAX_IMAGE_PIXELS, MAX_PROPOSALS
 from catfree3d.runtime.bundle import default_bundle_path, sha256_file
 
 W, H = 640, 480
@@ -76,6 +77,10 @@ def make_inputs(t: Path) -> None:
     (t / "K_fx_true.json").write_text('{"fx": true, "fy": 500, "cx": 320, "cy": 240}')
     (t / "depth_1e300.json").write_text('[{"bbox": [100, 120, 260, 300], "depth": 1e300}]')
     (t / "afile").write_text("x")
+    side = int(MAX_IMAGE_PIXELS ** 0.5)
+    cv2.imwrite(str(t / "50mp.png"), np.full((side, side, 3), 90, np.uint8))
+    xy = rng.uniform(0, side - 400, (MAX_BOXES, 2))
+    (t / "1000.json").write_text(json.dumps(np.concatenate([xy, xy + 300], axis=1).round(1).tolist()))
     from PIL import Image
 
     exif = Image.Exif()
@@ -140,6 +145,9 @@ def cases(t: Path) -> list[tuple[str, list[str]]]:
         ("bad 3rd image of a batch", ["predict", str(t / "bad_batch"), "--boxes", str(t / "boxes.json"),
                                       "--out", str(t / "res_bad")]),
         ("--threads 64", base + ["--threads", "64"]),
+        ("largest accepted: 50 MP image (a 0.1 MB PNG), 1,000 boxes x 20 samples",
+         ["predict", str(t / "50mp.png"), "--boxes", str(t / "1000.json"), "--depth", "3", "--samples",
+          str(MAX_PROPOSALS // MAX_BOXES), "--out", str(t / "largest.json")]),
         ("EXIF orientation 6, boxes in the stored frame", ["predict", str(t / "rot6.jpg"), "--boxes",
                                                            str(t / "raw_boxes.json"), "--depth", "3"]),
     ]
