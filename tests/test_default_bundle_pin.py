@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 7757fa2a (sdk/models/default).
-PREDICTION_SHA256 = "29f5368a8e366393fb0cde0b390425fca35d71f0e0b7d264d767026e724e3c2e"
+#: sha256 of the JSON below, from the bundle of checkpoint 3bed56c6 (sdk/models/default).
+PREDICTION_SHA256 = "b326b869c23edbf4393c94aa61176c89bcef75f0e0f270b3d6ddd2221599a268"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
