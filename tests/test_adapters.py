@@ -87,5 +87,5 @@ def test_adapter_output_feeds_the_detector(tiny_bundle: Path) -> None:
 def test_passing_a_detections_object_as_boxes_names_the_adapter(tiny_bundle: Path) -> None:
     from catfree3d import Detector3D
 
-    with pytest.raises(InputError, match=r"FakeDetections; convert .* from_supervision"):
+    with pytest.raises(InputError, match=r"FakeDetections; convert .*from_supervision"):
         Detector3D(tiny_bundle).predict(np.zeros((240, 320, 3), np.uint8), FakeDetections(), 3.0)
