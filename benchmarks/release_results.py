@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -105,11 +106,13 @@ def main() -> None:
     if args.real is not None:
         from real_photos import METHODS, split_by_source
 
-        args.out.mkdir(parents=True, exist_ok=True)
+        # the photos' own evaluation folders (galleries show the photos, whose licences forbid copying them) and the
+        # per-source annotation files go to a temporary folder, not to --out
+        scratch = Path(tempfile.mkdtemp(prefix="catfree3d-real-"))
         real_rows = []
-        for source, path in {"all": args.real, **split_by_source(args.real, args.out / "real")}.items():
+        for source, path in {"all": args.real, **split_by_source(args.real, scratch)}.items():
             for method in METHODS:
-                summary = run_eval(EvalConfig(data=path, out=args.out / "real" / source / method, method=method,
+                summary = run_eval(EvalConfig(data=path, out=scratch / source / method, method=method,
                                               bundle=args.bundle, seeds=10, image_root=args.real.parent))
                 avg = summary["average"]["all"]
                 real_rows.append([source, method, summary["n_objects"], fmt("iou3d", avg["iou3d"]),
