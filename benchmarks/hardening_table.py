@@ -154,16 +154,22 @@ def cases(t: Path) -> list[tuple[str, list[str]]]:
     return bad
 
 
+#: A small process that runs the command and writes its peak RSS (KiB) to argv[1]. Linux starts a child's peak RSS
+#: at its parent's RSS at fork time, so the command is launched from this small process, not from this script.
+LAUNCHER = ("import os, subprocess, sys; p = subprocess.Popen(sys.argv[2:]); _, status, usage = os.wait4(p.pid, 0); "
+            "open(sys.argv[1], 'w').write(str(usage.ru_maxrss)); sys.exit(os.waitstatus_to_exitcode(status))")
+
+
 def run(args: list[str], exe: str, t: Path) -> tuple[int, str, float]:
     """(exit code, stderr's first line with ``t`` shortened to $T, peak RSS MB) of ``catfree3d *args``."""
     env = {k: v for k, v in os.environ.items() if k != "CATFREE3D_DEBUG"}
-    proc = subprocess.Popen([exe, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
-    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
-    _, status, usage = os.wait4(proc.pid, 0)
-    lines = err.strip().splitlines()
+    rss_file = t / "rss.txt"
+    proc = subprocess.run([sys.executable, "-c", LAUNCHER, str(rss_file), exe, *args], stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, env=env)
+    lines = proc.stderr.decode(errors="replace").strip().splitlines()
     first = (lines[0] if lines else "").replace(str(t), "$T")
     more = f" (+{len(lines) - 1} lines)" if len(lines) > 1 else ""
-    return os.waitstatus_to_exitcode(status), first + more, usage.ru_maxrss / 1024
+    return proc.returncode, first + more, int(rss_file.read_text()) / 1024
 
 
 def main() -> None:
