@@ -432,7 +432,8 @@ def check_K(K: object, source: str = "K") -> np.ndarray:
         raise InputError(f"{source}: intrinsics have non-finite entries")
     if not np.array_equal(arr[2], [0.0, 0.0, 1.0]):
         raise InputError(f"{source}: the intrinsics' last row must be [0, 0, 1], got {arr[2].tolist()}")
-    det = float(np.linalg.det(arr))
+    (a, b, _), (c, d, _), _ = arr.tolist()  # last row (0, 0, 1): det = ad - bc, in Python floats (no overflow warning)
+    det = a * d - b * c
     if abs(det) < 1e-9:
         raise InputError(f"{source}: singular intrinsics matrix (det {det:g}; fx={arr[0, 0]:g}, fy={arr[1, 1]:g})")
     if arr[0, 0] <= 0 or arr[1, 1] <= 0:
