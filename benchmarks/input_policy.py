@@ -29,6 +29,7 @@ from catfree3d.data import load_omni3d
 from catfree3d.evaluation.evaluate import EvalConfig, letterbox_override, run_eval
 from catfree3d.evaluation.model_method import load_pipeline
 from catfree3d.evaluation.report import fmt, md_table
+from catfree3d.paths import display_path
 
 OPTIONS = {"long384": {"input_long_side": 384}, "budget147k": {}, "budget295k": {"input_pixels": 294912}}
 
@@ -78,8 +79,10 @@ def main() -> None:
     table = md_table(["option", "backbone ms"] + [f"IoU3D {lab} px" for lab in labels] + ["IoU3D (cat. avg)"],
                      rows + [counts])
     command = "python benchmarks/input_policy.py " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not None and k not in ("out",))
-    write_text_atomic(args.out / "report.md", f"# Input-size policy\n\n`{command} --out {args.out}`\n\n{table}\n\n"
+        f"--{k.replace('_', '-')} {display_path(v) if isinstance(v, Path) else v}"
+        for k, v in vars(args).items() if v is not None and k not in ("out",))
+    write_text_atomic(args.out / "report.md", f"# Input-size policy\n\n`{command} --out {display_path(args.out)}`\n\n"
+                      f"{table}\n\n"
                       "![accuracy per 2D box height against latency](input_policy.png)\n")
     write_text_atomic(args.out / "input_policy.json", json.dumps(results, indent=2) + "\n")
     _plot(results, labels, args.out / "input_policy.png")
