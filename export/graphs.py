@@ -166,6 +166,19 @@ def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: Orde
             output_names=list(graph.output_names), opset_version=OPSET, dynamo=True,
             dynamic_shapes=dynamic_shapes(spec, graph), external_data=False, verbose=False)
     proto = program.model_proto
+    strip_source_info(proto)
     stamp(proto, metadata)
     onnx.checker.check_model(proto)
     return proto
+
+
+def strip_source_info(proto: onnx.ModelProto) -> None:
+    """Drop what the exporter records of the exporting machine's source tree: per-node stack traces and source
+    locations (``metadata_props``, ``doc_string``) of the graph and its functions. A bundle is shipped: it must not
+    carry the paths of the machine that built it, and onnxruntime reads neither."""
+    graphs = [proto.graph] + [f for f in proto.functions]
+    for g in graphs:
+        for node in g.node:
+            node.doc_string = ""
+            del node.metadata_props[:]
+    proto.graph.doc_string = ""

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import onnx
 
-from catfree3d.export.graphs import stamp
+from catfree3d.export.graphs import stamp, strip_source_info
 from catfree3d.export.parity import ParityError
 from catfree3d.models_spec import Spec
 from catfree3d.runtime.bundle import create_session
@@ -71,6 +71,7 @@ def quantize_backbone(fp32_path: Path, folder: Path, spec: Spec, images: list[np
                         calibrate_method=CalibrationMethod.MinMax)
         proto = onnx.load(str(quant))
     del proto.metadata_props[:]
+    strip_source_info(proto)
     stamp(proto, metadata)
     onnx.save_model(proto, target)
 

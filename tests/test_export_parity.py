@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,6 +61,17 @@ def test_every_graph_is_stamped_and_dynamic(exported):
     x_t = onnx.load(str(bundle / "denoise_step.onnx")).graph.input[0]
     assert [d.dim_param or d.dim_value for d in x_t.type.tensor_type.shape.dim][2] == len(pipe.spec.box_params.names)
     assert all(d.dim_param for d in x_t.type.tensor_type.shape.dim[:2])
+
+
+def test_graphs_carry_no_path_of_the_exporting_machine(exported):
+    import torch as torch_module
+
+    bundle, _, _, pipe = exported
+    here = str(Path(__file__).resolve().parents[1]).encode()
+    packages = str(Path(torch_module.__file__).resolve().parents[1]).encode()  # site-packages
+    for graph in pipe.spec.graphs.values():
+        data = (bundle / graph.file).read_bytes()
+        assert here not in data and packages not in data, graph.file
 
 
 def test_spec_carries_the_trained_values(exported):
