@@ -69,14 +69,14 @@ def export_backbone(path: Path) -> None:
 
 
 def _ort_runner(path: Path) -> Callable[[np.ndarray], list[np.ndarray]]:
-    """image (1,3,H,W) float32 -> [feat8, feat16, feat32] by onnxruntime on one thread (no spinning)."""
-    import onnxruntime as ort
+    """image (1,3,H,W) float32 -> [feat8, feat16, feat32] by onnxruntime on the process's shared thread pool
+    (one thread in a cache worker process; whatever pool the process already has otherwise)."""
+    from catfree3d.runtime.bundle import create_session
 
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # shared cores: do not spin
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    try:
+        session = create_session(path, ["CPUExecutionProvider"], threads=1)
+    except InputError:  # the process already runs a pool of another size (a cache built in-process)
+        session = create_session(path, ["CPUExecutionProvider"])
     return lambda image: session.run(None, {"image": image})
 
 

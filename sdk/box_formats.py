@@ -38,7 +38,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from catfree3d.errors import InputError
-from catfree3d.inputs import (MAX_JSON_BYTES, BoxPrompts, BoxSource, check_count, read_file_bytes, read_json,
+from catfree3d.inputs import (MAX_JSON_BYTES, BoxPrompts, BoxSource, check_count, parse_json_text, read_file_bytes,
+                              read_json,
                               real_array)
 
 #: The values of ``--boxes-format`` (``auto`` detects one of the others).
@@ -361,19 +362,17 @@ def detect_format(path: Path) -> str:
         return "voc"
     if suffix == ".txt":
         return "yolo"
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    text = _read_text(path)
+    text = _read_text(path)  # a regular file of at most MAX_JSON_BYTES, else InputError naming the problem
     if text.lstrip().startswith("<"):
         return "voc"
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError:
+        data = parse_json_text(text.encode("utf-8"), str(path))  # nesting and number limits as for any JSON
+    except InputError:
         first = text.strip().splitlines()[0].split() if text.strip() else []
         if len(first) in (5, 6) and all(_is_number(v) for v in first):
             raise InputError(f"{path}: looks like YOLO txt ('class cx cy w h'), not JSON: give --boxes-format yolo "
                              "or name the file .txt") from None
-        return "xyxy"  # BoxSource reports the JSON error
+        raise
     return _json_format(data, str(path))
 
 

@@ -247,9 +247,9 @@ def _count_backbone_calls(pipeline) -> list[int]:
     calls = [0]
     encode = pipeline.encode_image
 
-    def counted(image):
+    def counted(image, *args, **kwargs):
         calls[0] += 1
-        return encode(image)
+        return encode(image, *args, **kwargs)
 
     pipeline.encode_image = counted
     return calls

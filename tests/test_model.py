@@ -66,7 +66,7 @@ def test_format2_prompt_holds_no_metres_and_marks_surface_depths() -> None:
 @pytest.mark.parametrize("template", ["relative", "absolute"])
 def test_box_parameters_round_trip(template: str) -> None:
     bp = spec().box_params if template == "relative" else load_spec(
-        Path(__file__).parent / "data" / "spec_format1.json").box_params
+        Path(__file__).parent / "fixtures" / "spec_format1.json").box_params
     center, dims, R = _boxes(6, 5)
     boxes = np.tile([100.0, 80.0, 180.0, 200.0], (6, 1))
     surface = np.array([True, False] * 3)

@@ -93,7 +93,7 @@ def test_invalid_fields_are_named(path, value, message):
 def test_format1_bundle_spec_still_loads():
     from pathlib import Path
 
-    old = json.loads((Path(__file__).parent / "data" / "spec_format1.json").read_text())  # the first release
+    old = json.loads((Path(__file__).parent / "fixtures" / "spec_format1.json").read_text())  # the first release
     spec = parse_spec(old, trained=True)
     assert spec.format_version == 1 and spec.box_params.encoding == "absolute" and spec.image.input_pixels is None
     assert spec.sampling.time_pairs == "linspace_floor"  # the prose sentence of format 1 names the one rule
