@@ -192,16 +192,20 @@ def test_a_bundle_spec_size_beyond_its_limit_is_refused(tiny_bundle: Path, tmp_p
         Bundle.load(bundle)
 
 
+#: A small process that runs the command and prints its peak RSS (KiB) on stdout. Linux starts a child's peak RSS
+#: at its parent's RSS at fork time (and keeps it across exec), so the command must not be forked from this test
+#: process, which may hold gigabytes by the time the suite gets here.
+_LAUNCHER = ("import os, subprocess, sys; p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL); "
+             "_, status, usage = os.wait4(p.pid, 0); print(usage.ru_maxrss); sys.exit(os.waitstatus_to_exitcode(status))")
+
+
 def _peak_rss_mb(args: list[str]) -> tuple[int, str, float]:
     """Run ``catfree3d *args`` in a fresh process: (exit code, stderr, peak RSS in MB of that process)."""
     code = "import sys; from catfree3d.cli import main; sys.argv = ['catfree3d'] + sys.argv[1:]; main()"
     env = {k: v for k, v in os.environ.items() if k != "CATFREE3D_DEBUG"}
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env=env)
-    stderr = proc.stderr.read().decode() if proc.stderr else ""
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, stderr, usage.ru_maxrss / 1024
+    proc = subprocess.run([sys.executable, "-c", _LAUNCHER, sys.executable, "-c", code, *args], capture_output=True,
+                          env=env)
+    return proc.returncode, proc.stderr.decode(), int(proc.stdout.decode().split()[-1]) / 1024
 
 
 def test_peak_memory_of_inputs_up_to_10_mb_stays_under_2_gb(tmp_path: Path) -> None:
