@@ -86,18 +86,18 @@ class OnnxHeader:
 def read_onnx_header(data: bytes) -> OnnxHeader:
     """Parse ``ir_version`` (field 1), ``opset_import`` (8) and ``metadata_props`` (14) of a serialized ModelProto.
 
-    Protobuf wire format, top level only (the graph, field 7, is skipped unread). Raises ValueError on bytes that
+    Protobuf wire format, top level only (the graph, field 7, is skipped unread: views, no copies). Raises ValueError on bytes that
     are not a ModelProto.
     """
     ir_version, opsets, metadata = 0, {}, {}
-    for number, value in _fields(data):
+    for number, value in _message_fields(memoryview(data)):
         if number == 1 and isinstance(value, int):
             ir_version = value
-        elif number == 8 and isinstance(value, bytes):
-            sub = dict(_fields(value))
+        elif number == 8 and isinstance(value, memoryview):
+            sub = dict(_message_fields(value))
             opsets[bytes(sub.get(1, b"")).decode()] = int(sub.get(2, 0))
-        elif number == 14 and isinstance(value, bytes):
-            sub = dict(_fields(value))
+        elif number == 14 and isinstance(value, memoryview):
+            sub = dict(_message_fields(value))
             metadata[bytes(sub.get(1, b"")).decode()] = bytes(sub.get(2, b"")).decode()
     if ir_version <= 0:
         raise ValueError("no ir_version: not an ONNX model")
@@ -115,30 +115,6 @@ def _varint(data: bytes, pos: int) -> tuple[int, int]:
         if not byte & 0x80:
             return result, pos
         shift += 7
-
-
-def _fields(data: bytes):
-    """Yield (field number, int | bytes) for each field of one protobuf message."""
-    pos = 0
-    view = memoryview(data)
-    while pos < len(data):
-        key, pos = _varint(data, pos)
-        number, wire = key >> 3, key & 7
-        if wire == 0:
-            value, pos = _varint(data, pos)
-            yield number, value
-        elif wire == 2:
-            length, pos = _varint(data, pos)
-            if pos + length > len(data):
-                raise ValueError("truncated field")
-            yield number, bytes(view[pos:pos + length]) if number != 7 else b""
-            pos += length
-        elif wire == 1:
-            pos += 8
-        elif wire == 5:
-            pos += 4
-        else:
-            raise ValueError(f"unsupported protobuf wire type {wire}")
 
 
 #: Where ONNX TensorProtos sit, by message kind: field number -> kind of the sub-message (onnx.proto3).

@@ -38,9 +38,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from catfree3d.errors import InputError
-from catfree3d.inputs import (MAX_JSON_BYTES, BoxPrompts, BoxSource, check_count, parse_json_text, read_file_bytes,
-                              read_json,
-                              real_array)
+from catfree3d.inputs import (MAX_JSON_BYTES, BoxPrompts, BoxSource, box_array, check_count, parse_json_text,
+                              read_file_bytes, read_json)
 
 #: The values of ``--boxes-format`` (``auto`` detects one of the others).
 FORMATS = ("auto", "xyxy", "xywh", "coco", "yolo", "voc", "omni3d")
@@ -75,13 +74,7 @@ def to_xyxy(boxes: object, boxes_format: str, source: str = "boxes") -> object:
                          "**detections.as_kwargs()")
     if boxes_format == "xyxy":
         return boxes
-    if isinstance(boxes, (np.ndarray, list, tuple)):
-        check_count(len(boxes), source)
-    arr = real_array(boxes, source, max_ndim=2)
-    if arr.ndim == 1 and arr.size == 0:
-        arr = arr.reshape(0, 4)
-    if arr.ndim != 2 or arr.shape[1] != 4:
-        raise InputError(f"{source}: boxes must be shaped (N, 4), got {arr.shape}")
+    arr = box_array(boxes, source)
     if boxes_format == "xywh":
         arr[:, 2:] += arr[:, :2]
     elif boxes_format == "cxcywh":

@@ -368,19 +368,26 @@ def check_proposals(n_boxes: int, samples: int, source: str) -> None:
                          f"the limit of {MAX_PROPOSALS} per image (use fewer --samples or split the boxes)")
 
 
-def check_boxes(boxes: object, image_size: tuple[int, int], source: str = "boxes") -> np.ndarray:
-    """Validate 2D boxes against an image of ``image_size`` = (W, H) pixels; returns (N, 4) float64 xyxy.
-
-    At most ``MAX_BOXES`` boxes; each must have 4 finite real numbers, x2 > x1, y2 > y1 and overlap the image
-    [-0.5, W-0.5] x [-0.5, H-0.5].
-    """
+def box_array(boxes: object, source: str, layout: str = "") -> np.ndarray:
+    """``boxes`` as an (N, 4) float64 array (at most ``MAX_BOXES`` rows of real numbers; an empty list gives
+    (0, 4)); InputError naming ``source`` and the expected ``layout`` otherwise."""
     if isinstance(boxes, (np.ndarray, list, tuple)):
         check_count(len(boxes), source)
     arr = real_array(boxes, source, max_ndim=2)
     if arr.ndim == 1 and arr.size == 0:
         arr = arr.reshape(0, 4)
     if arr.ndim != 2 or arr.shape[1] != 4:
-        raise InputError(f"{source}: boxes must be shaped (N, 4) as [x1, y1, x2, y2], got {arr.shape}")
+        raise InputError(f"{source}: boxes must be shaped (N, 4){' ' + layout if layout else ''}, got {arr.shape}")
+    return arr
+
+
+def check_boxes(boxes: object, image_size: tuple[int, int], source: str = "boxes") -> np.ndarray:
+    """Validate 2D boxes against an image of ``image_size`` = (W, H) pixels; returns (N, 4) float64 xyxy.
+
+    At most ``MAX_BOXES`` boxes; each must have 4 finite real numbers, x2 > x1, y2 > y1 and overlap the image
+    [-0.5, W-0.5] x [-0.5, H-0.5].
+    """
+    arr = box_array(boxes, source, "as [x1, y1, x2, y2]")
     width, height = image_size
     for i, (x1, y1, x2, y2) in enumerate(arr):
         if not np.all(np.isfinite(arr[i])):
