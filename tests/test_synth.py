@@ -414,7 +414,7 @@ def test_street_set_files_load_and_depth_scale_round_trips(street_set: Path) -> 
         assert (depth[ok] * rec.depth_scale).max() > 100.0 or not ok.all()
     mixed = load_omni3d(street_set / "train.json")
     kinds = {r["scene"] for r in json.loads((street_set / "train.json").read_text())["images"]}
-    assert kinds <= {"outdoor", "indoor_dense"} and len(mixed.images) == 8
+    assert kinds <= {"outdoor", "indoor_dense", "indoor"} and len(mixed.images) == 8
     for r in json.loads((street_set / "train.json").read_text())["images"]:
         assert r["depth_scale"] == (1 / 256 if r["scene"] == "outdoor" else 0.001)
 
@@ -440,11 +440,11 @@ def test_cli_synth_scene_option(tmp_path: Path) -> None:
     assert res.returncode == 2 and "sofa" in res.stderr
 
 
-def test_mixed_picks_streets_and_dense_rooms_per_image() -> None:
-    kinds = [make_scene(5, "val", i, 48, scene="mixed")[0].kind for i in range(40)]
+def test_mixed_picks_streets_dense_and_plain_rooms_per_image() -> None:
+    kinds = [make_scene(5, "val", i, 48, scene="mixed")[0].kind for i in range(60)]
     share = kinds.count("outdoor") / len(kinds)
-    assert set(kinds) == {"outdoor", "indoor_dense"} and 0.35 <= share <= 0.75
-    again = [make_scene(5, "val", i, 48, scene="mixed")[0].kind for i in range(0, 40, 7)]
+    assert set(kinds) == {"outdoor", "indoor_dense", "indoor"} and 0.35 <= share <= 0.75
+    again = [make_scene(5, "val", i, 48, scene="mixed")[0].kind for i in range(0, 60, 7)]
     assert again == kinds[::7]  # each image's family depends on its own seed only
 
 

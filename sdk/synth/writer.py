@@ -33,8 +33,10 @@ SPLITS = ("train", "val", "test")
 JPEG_QUALITY = 92
 #: Depth map units (metres per uint16 step): rooms in millimetres, street images 1/256 m (to 255.99 m).
 DEPTH_SCALE = {"indoor": 0.001, "indoor_dense": 0.001, "outdoor": 1.0 / 256.0}
-#: Share of street images in ``--scene mixed`` (the rest: dense rooms).
+#: Share of street images in ``--scene mixed`` (the rest: rooms).
 OUTDOOR_SHARE = 0.55
+#: Share of dense rooms among the rooms of ``--scene mixed`` (the rest: plain rooms, square images of ``size``).
+DENSE_SHARE = 0.6
 _CAT_ID = {name: i for i, name in enumerate(ALL_NAMES)}
 
 
@@ -45,8 +47,8 @@ def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
 
 def sample_any(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...], scene: str) -> Scene:
     """A scene of family ``scene`` (indoor | outdoor | mixed) drawing from ``names``; ``mixed`` picks a street (with
-    probability OUTDOOR_SHARE) or a dense room with the generator's first draw (a family without allowed names is
-    never picked)."""
+    probability OUTDOOR_SHARE) or a room with the generator's first draw (a family without allowed names is never
+    picked), and a room is dense with probability DENSE_SHARE (the second draw), else plain."""
     if scene == "indoor":
         return sample_scene(rng, size, split, names)
     indoor = tuple(c for c in names if c in CATEGORY_NAMES)
@@ -56,7 +58,7 @@ def sample_any(rng: np.random.Generator, size: int, split: str, names: tuple[str
     street = rng.random() < OUTDOOR_SHARE
     if street and outdoor or not indoor:
         return sample_street_scene(rng, size, split, outdoor)
-    return sample_scene(rng, size, split, indoor, dense=True)
+    return sample_scene(rng, size, split, indoor, dense=bool(rng.random() < DENSE_SHARE))
 
 
 def make_scene(seed: int, split: str, index: int, size: int, categories: tuple[str, ...] | None = None,
