@@ -35,6 +35,12 @@ class TrainConfig:
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
     same mu gradient, but the box term weighted by eta_i / mean(eta) (detached), so the box gradient does not
     shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).
+    ``init_from``: start from the trained weights of a bundle folder or a checkpoint (catfree3d.export.warm_start)
+    instead of a random initialisation (fine-tuning; the model config must be the same).
+    Multiple-hypothesis options (diffusion): ``wta_weight`` adds that weight times the winner-takes-all term, the
+    mean over objects of the smallest box error among the object's ``n_train`` noisy copies (which share one t), so
+    the copies may spread over the modes; ``t_power`` draws t = floor(T u^t_power), u ~ U(0, 1): 1 is the paper's
+    uniform t, above 1 weights the low-noise end, where a model must use x_t (multi-step DDIM then refines).
     """
 
     data: str = ""
@@ -71,6 +77,9 @@ class TrainConfig:
     val_samples: int = 10
     log_every: int = 20
     checkpoint_minutes: float = 3.0
+    init_from: str | None = None
+    wta_weight: float = 0.0
+    t_power: float = 1.0
     model: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -78,6 +87,9 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")
+        if not (self.wta_weight >= 0 and self.t_power > 0):
+            raise InputError(f"training options: wta_weight must be >= 0 and t_power > 0, got {self.wta_weight} "
+                             f"and {self.t_power}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable dict of every field."""

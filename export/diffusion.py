@@ -41,6 +41,7 @@ def training_loss(
     corners_of: Callable[[torch.Tensor], torch.Tensor],
     lambda_reg: float,
     normalize_weights: bool = True,
+    wta_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss, averaged over the head's stages: mean_i eta_i chamfer_i / diag + lambda_reg mean_i mu_i.
 
@@ -51,6 +52,8 @@ def training_loss(
     (detached) and mu learns from eta_i * chamfer_i with the chamfer detached: mu has the paper's gradient (optimum
     log(chamfer / lambda_reg)), the boxes keep the paper's relative weighting, but their gradient scale no longer
     collapses by exp(-mu) ~ 1/100 once mu has grown (which stalls Adam for ~1/(1-beta2) steps).
+    ``wta_weight`` > 0 adds wta_weight * mean_n min_i chamfer_{n,i} (every stage): the best of an object's P
+    copies is pulled to the GT alone, so the copies need not all sit at the conditional mean.
     Returns the loss and floats for the log (last stage's mean chamfer/diag, mean mu).
     """
     diag = (gt_corners[:, 6] - gt_corners[:, 0]).norm(dim=-1)  # v0 -> v6 is a space diagonal
@@ -64,4 +67,6 @@ def training_loss(
         loss = box_term + mu_term + lambda_reg * mu.mean()
     else:
         loss = torch.stack([(eta * e).mean() for e in errs]).mean() + lambda_reg * mu.mean()
+    if wta_weight > 0:
+        loss = loss + wta_weight * torch.stack([e.min(dim=1).values.mean() for e in errs]).mean()
     return loss, {"chamfer": float(err.detach().mean()), "mu": float(mu.detach().mean())}

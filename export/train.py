@@ -38,6 +38,7 @@ from catfree3d.export.diffusion import q_sample, training_loss
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
+from catfree3d.export.warm_start import initial_weights
 
 CHECKPOINT = "last.pt"
 
@@ -65,11 +66,15 @@ def lr_factor(step: int, tcfg: TrainConfig) -> float:
 
 def noisy_inputs(batch: Batch, mcfg: ModelConfig, tcfg: TrainConfig, alphas: torch.Tensor,
                  rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x_t (N,P,12), t (N,)): diffusion noise on n_train copies of x0 at t ~ U{0..T-1}, or x_t = 0 (regress)."""
+    """(x_t (N,P,12), t (N,)): diffusion noise on n_train copies of x0 at t = floor(T u^t_power), u ~ U(0, 1)
+    (uniform over 0..T-1 for t_power 1), or x_t = 0 (regress)."""
     n, p = batch.x0.shape
     if mcfg.objective == "regress":
         return torch.zeros(n, 1, p), torch.full((n,), float(mcfg.regress_t))
-    t = torch.from_numpy(rng.integers(0, mcfg.T, size=n))
+    if tcfg.t_power == 1.0:
+        t = torch.from_numpy(rng.integers(0, mcfg.T, size=n))
+    else:
+        t = torch.from_numpy(np.minimum((mcfg.T * rng.random(n) ** tcfg.t_power).astype(np.int64), mcfg.T - 1))
     eps = torch.from_numpy(rng.standard_normal((n, tcfg.n_train, p))).float()
     x0 = batch.x0[:, None, :].expand(n, tcfg.n_train, p)
     return q_sample(x0, t, eps, alphas), t.float()
@@ -202,6 +207,9 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
         torch.set_rng_state(checkpoint["rng"])
         step, metrics, elapsed_before = checkpoint["step"], checkpoint["metrics"], checkpoint["elapsed_s"]
         say(f"resumed from {ckpt_path} at step {step}")
+    elif tcfg.init_from:
+        net.load_state_dict(initial_weights(tcfg.init_from, mcfg), strict=False)
+        say(f"initialised from the trained weights of {tcfg.init_from}")
     model = nn.parallel.DistributedDataParallel(trainable) if world > 1 else trainable
     alphas = torch.from_numpy(net.alphas_cumprod)
     sampler = Sampler(table, cache, tcfg)
@@ -242,7 +250,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
             x_t, t = noisy_inputs(batch, mcfg, tcfg, alphas, rng)
             outputs, mu = model(batch, x_t, t)
             loss, parts = training_loss(outputs, mu, batch.corners, lambda x0: batch_corners(batch, x0, mcfg),
-                                        tcfg.lambda_reg, tcfg.eta_weighting == "normalized")
+                                        tcfg.lambda_reg, tcfg.eta_weighting == "normalized", tcfg.wta_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:

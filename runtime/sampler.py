@@ -34,6 +34,7 @@ from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
 from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
 from catfree3d.runtime.prompts import make_prompt
+from catfree3d.runtime.spread import proposal_spread
 
 #: A stage timer: ``with clock("backbone"): ...``.
 Clock = Callable[[str], ContextManager[None]]
@@ -119,8 +120,10 @@ class Samples:
 @dataclass(frozen=True)
 class Prediction:
     """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
-    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, B). ``proposals`` (when asked for) holds
-    params (N, P, B), mu (N, P), confidence (N, P) and corners (N, P, 8, 3) of every proposal.
+    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, B), and how far the object's proposals scatter
+    around it (:func:`catfree3d.runtime.spread.proposal_spread`): ``spread_m`` (N,) m and ``spread_deg`` (N,)
+    degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence (N, P) and corners
+    (N, P, 8, 3) of every proposal.
     ``out_of_range`` (N,) lists, per object, why the input or result lies outside what the bundle was trained on
     (empty: inside; see :func:`range_flags`)."""
 
@@ -131,6 +134,8 @@ class Prediction:
     confidence: np.ndarray
     mu: np.ndarray
     params: np.ndarray
+    spread_m: np.ndarray
+    spread_deg: np.ndarray
     proposals: dict[str, np.ndarray] | None = None
     out_of_range: tuple[tuple[str, ...], ...] = ()
 
@@ -239,20 +244,23 @@ class Sampler:
     def decode(self, samples: Samples, prompts: ObjectPrompts, return_proposals: bool = False,
                clock: Clock = no_clock) -> Prediction:
         """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame) under the
-        objects' ``prompts`` (``Conditions.prompts``); flag results outside the bundle's training ranges."""
+        objects' ``prompts`` (``Conditions.prompts``), with the proposals' spread around it; flag results outside
+        the bundle's training ranges."""
         bp = self.spec.box_params
         with clock("selection"):
             params, mu = select_min_mu(samples.params, samples.mu)
         with clock("decode"):
             center, dims, R = box_params.decode(bp, params, *prompts.frame())
             corners = box_corners(center, dims, R)
+            pc, pd, pR = box_params.decode(bp, samples.params, *prompts.frame())
+            all_corners = box_corners(pc, pd, pR)
+            spread_m, spread_deg = proposal_spread(corners, R, all_corners, pR)
             proposals = None
             if return_proposals:
-                pc, pd, pR = box_params.decode(bp, samples.params, *prompts.frame())
                 proposals = {"params": samples.params, "mu": samples.mu, "confidence": np.exp(-samples.mu),
-                             "corners": box_corners(pc, pd, pR)}
+                             "corners": all_corners}
             flags = range_flags(self.spec, prompts, dims)
-        return Prediction(center, dims, R, corners, np.exp(-mu), mu, params, proposals, flags)
+        return Prediction(center, dims, R, corners, np.exp(-mu), mu, params, spread_m, spread_deg, proposals, flags)
 
     def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,

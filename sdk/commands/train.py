@@ -14,7 +14,7 @@ import typer
 from catfree3d.errors import InputError
 
 _OVERRIDES = ("max_train_images", "flip", "steps", "max_minutes", "objective", "seed", "threads", "cache_threads",
-              "n_train", "images_per_step", "lr", "val_every", "cache")
+              "n_train", "images_per_step", "lr", "val_every", "cache", "init_from")
 
 
 def register(app: typer.Typer) -> None:
@@ -43,6 +43,7 @@ def register(app: typer.Typer) -> None:
         val_every: Optional[int] = typer.Option(None, "--val-every", help="Validate every N steps."),
         max_train_images: Optional[int] = typer.Option(None, "--max-train-images", help="Use the first N images."),
         flip: Optional[bool] = typer.Option(None, "--flip/--no-flip", help="Mirror augmentation (caches mirrored maps)."),
+        init_from: Optional[Path] = typer.Option(None, "--init-from", help="Fine-tune: start from a bundle's (or checkpoint's) trained weights."),
     ) -> None:
         """Train on cached backbone features; prints the final metrics as JSON."""
         from catfree3d.export.config import TrainConfig
@@ -60,7 +61,7 @@ def register(app: typer.Typer) -> None:
         given = dict(steps=steps, max_minutes=max_minutes, objective=objective, seed=seed, threads=threads,
                      cache_threads=cache_threads, n_train=n_train, images_per_step=images_per_step, lr=lr,
                      val_every=val_every, cache=str(cache) if cache else None, max_train_images=max_train_images,
-                     flip=flip)
+                     flip=flip, init_from=str(init_from) if init_from else None)
         values.update({k: v for k, v in given.items() if v is not None and k in _OVERRIDES})
         model = dict(values.get("model", {}))
         for key, value in (("scale", scale), ("d_model", d_model), ("stages", stages)):

@@ -1,0 +1,101 @@
+"""Warm start: the trained weights of a shipped bundle (or of a checkpoint) as the start of a new training run.
+
+A bundle keeps the prompt encoder's and the denoiser's weights inside its fp32 ONNX graphs, but the exporter
+renames some of them (a Linear weight becomes a transposed ``val_<n>`` initializer of a MatMul). The mapping is
+recovered numerically, not from names: the same model, its parameters filled with distinct random values, is
+exported with this torch's exporter, and each parameter is found as the initializer holding exactly its values
+(as stored, transposed or reshaped); that initializer of the bundle then gives the trained values. The
+exporter's initializer names are deterministic for one model config and one torch version, so the bundle must
+come from the same torch version and model config (checked, InputError naming what differs).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+from onnx import numpy_helper
+
+from catfree3d.errors import InputError
+from catfree3d.export.graphs import EXAMPLE_SIZES, WRAPPERS, example_inputs, export_graph, scene_inputs
+from catfree3d.export.model import CatFree3D, ModelConfig
+from catfree3d.runtime.bundle import Bundle
+
+#: The graphs that hold trained weights (the backbone is frozen and comes from its package).
+TRAINED_GRAPHS = ("prompt_encoder", "denoise_step")
+
+
+def initial_weights(source: str | Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
+    """{parameter name: tensor} of ``prompt_encoder.*`` and ``denoiser.*`` (names as in ``CatFree3D``) from a
+    bundle folder or a ``.pt`` checkpoint trained with model config ``mcfg``."""
+    path = Path(source)
+    if path.is_file():
+        return _from_checkpoint(path, mcfg)
+    if path.is_dir():
+        return _from_bundle(path, mcfg)
+    raise InputError(f"{path}: init_from: neither a bundle folder nor a checkpoint file")
+
+
+def _check_config(where: str, saved: dict | None, mcfg: ModelConfig) -> None:
+    if not isinstance(saved, dict):
+        raise InputError(f"{where}: records no model config to check against")
+    ours = mcfg.to_dict()
+    differ = sorted(k for k in ours if k != "objective" and saved.get(k) != ours[k])
+    if differ:
+        raise InputError(f"{where}: init_from: its model config differs in {', '.join(differ)}")
+
+
+def _trained(name: str) -> bool:
+    return name.startswith(("prompt_encoder.", "denoiser."))
+
+
+def _from_checkpoint(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
+    checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+    _check_config(str(path), checkpoint.get("config"), mcfg)
+    return {k: v for k, v in checkpoint["model"].items() if _trained(k)}
+
+
+def _from_bundle(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
+    bundle = Bundle.load(path)
+    _check_config(str(path), bundle.manifest.get("training", {}).get("model_config"), mcfg)
+    made_with = bundle.manifest.get("versions", {}).get("torch")
+    if made_with != torch.__version__:
+        raise InputError(f"{path}: init_from: exported with torch {made_with}, this is torch {torch.__version__} "
+                         "(the weight names of the graphs depend on the exporter)")
+    probe = CatFree3D(mcfg).eval()
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for name, p in probe.named_parameters():
+            if _trained(name):
+                p.copy_(torch.randn(p.shape, generator=gen))
+    sp = bundle.spec
+    scene = scene_inputs(sp, EXAMPLE_SIZES, seed=0)
+    out: dict[str, torch.Tensor] = {}
+    for graph_name in TRAINED_GRAPHS:
+        graph = sp.graphs[graph_name]
+        fresh = _initializers(export_graph(WRAPPERS[graph_name](probe), sp, graph, example_inputs(graph, scene), {}))
+        shipped = _initializers(onnx.load_from_string(bundle.graph_bytes[graph_name]))
+        prefix = "prompt_encoder." if graph_name == "prompt_encoder" else "denoiser."
+        for name, p in probe.named_parameters():
+            if name.startswith(prefix):
+                out[name] = _find(name, p.detach().numpy(), fresh, shipped, str(path))
+    return out
+
+
+def _initializers(proto: onnx.ModelProto) -> dict[str, np.ndarray]:
+    return {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+
+
+def _find(name: str, value: np.ndarray, fresh: dict[str, np.ndarray], shipped: dict[str, np.ndarray],
+          where: str) -> torch.Tensor:
+    """The shipped values of parameter ``name``, located by ``value`` among the probe graph's initializers."""
+    for key, arr in fresh.items():
+        if arr.size != value.size or key not in shipped or shipped[key].shape != arr.shape:
+            continue
+        if np.array_equal(arr.reshape(value.shape), value):
+            return torch.from_numpy(shipped[key].reshape(value.shape).copy())
+        if arr.ndim == 2 and value.ndim == 2 and np.array_equal(arr.T, value):
+            return torch.from_numpy(shipped[key].T.copy())
+    raise InputError(f"{where}: init_from: weight {name} not found in the graphs (another exporter?)")
