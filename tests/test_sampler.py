@@ -102,3 +102,23 @@ def test_min_mu_selection_takes_each_objects_smallest_mu():
 def test_bad_settings_are_input_errors(kwargs, message):
     with pytest.raises(InputError, match=message):
         Sampler(HalvingEngine(), _spec()).sample(_conditions(1), **kwargs)
+
+
+def test_proposal_spread_is_zero_for_agreeing_or_symmetric_proposals_and_grows_with_scatter() -> None:
+    from catfree3d.runtime.geometry import box_corners
+    from catfree3d.runtime.spread import HALF_TURNS, proposal_spread
+
+    rng = np.random.default_rng(0)
+    center, dims = np.array([[0.5, 0.2, 6.0]]), np.array([[0.8, 1.0, 2.0]])
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    R = (q * np.sign(np.linalg.det(q)))[None]
+    corners = box_corners(center, dims, R)
+    turned = np.stack([R[0] @ h for h in HALF_TURNS])[None]  # (1, 4, 3, 3): the same box, other axes
+    same = np.broadcast_to(corners[:, None], (1, 4, 8, 3))
+    m, d = proposal_spread(corners, R, box_corners(np.repeat(center, 4, 0), np.repeat(dims, 4, 0), turned[0])[None],
+                           turned)
+    assert np.allclose(m, 0, atol=1e-9) and np.allclose(d, 0, atol=1e-5)
+    for scale, previous in ((0.05, 0.0), (0.2, None)):
+        moved = same + rng.normal(0, scale, (1, 4, 1, 3))
+        m, _ = proposal_spread(corners, R, moved, np.broadcast_to(R[:, None], (1, 4, 3, 3)))
+        assert m[0] > 0.5 * scale

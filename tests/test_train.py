@@ -139,3 +139,64 @@ def test_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == ["error: training option objective must be one of diffusion, regress, "
                                                "got 'guess'"]
+
+
+def test_init_from_checkpoint_starts_from_its_weights(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    first = tmp_path / "first"
+    train(_config(tiny_data, first, steps=30, val=None))
+    trained = torch.load(first / "last.pt", weights_only=False)["model"]
+    second = tmp_path / "second"
+    train(_config(tiny_data, second, steps=1, val=None, lr=0.0, init_from=str(first / "last.pt")))
+    again = torch.load(second / "last.pt", weights_only=False)["model"]
+    keys = [k for k in trained if k.startswith(("prompt_encoder.", "denoiser."))]
+    assert keys and all(torch.equal(trained[k], again[k]) for k in keys)  # lr 0: the weights are the initial ones
+    assert json.loads((second / "config.json").read_text())["init_from"] == str(first / "last.pt")
+    from catfree3d.errors import InputError
+
+    with pytest.raises(InputError, match="differs in d_model"):
+        train(_config(tiny_data, tmp_path / "third", steps=1, val=None, init_from=str(first / "last.pt"),
+                      model={**TINY_MODEL, "d_model": 48}))
+
+
+def test_init_from_the_default_bundle_reproduces_its_graphs() -> None:
+    """The weights read back from the shipped bundle's ONNX graphs give the graphs' outputs in torch."""
+    from catfree3d.export.graphs import EXAMPLE_SIZES, WRAPPERS, example_inputs, scene_inputs
+    from catfree3d.export.model import CatFree3D, ModelConfig
+    from catfree3d.export.warm_start import TRAINED_GRAPHS, initial_weights
+    import catfree3d
+    from catfree3d.runtime.bundle import Bundle, create_session
+
+    bundle = Bundle.load(Path(catfree3d.__file__).parent / "models" / "default")
+    mcfg = ModelConfig.from_dict(bundle.manifest["training"]["model_config"])
+    net = CatFree3D(mcfg).eval()
+    weights = initial_weights(bundle.path, mcfg)
+    assert set(weights) == {k for k, _ in net.named_parameters() if k.startswith(("prompt_encoder.", "denoiser."))}
+    net.load_state_dict(weights, strict=False)
+    scene = scene_inputs(bundle.spec, EXAMPLE_SIZES, seed=1)
+    for name in TRAINED_GRAPHS:
+        inputs = example_inputs(bundle.spec.graphs[name], scene)
+        session = create_session(bundle.graph_bytes[name], ["CPUExecutionProvider"])
+        want = session.run(None, {k: v.numpy() for k, v in inputs.items()})
+        with torch.no_grad():
+            got = WRAPPERS[name](net)(*inputs.values())
+        got = got if isinstance(got, tuple) else (got,)
+        for w, g in zip(want, got):
+            np.testing.assert_allclose(g.numpy(), w, atol=1e-4)
+
+
+def test_wta_term_and_t_power() -> None:
+    from catfree3d.errors import InputError
+    from catfree3d.export.diffusion import training_loss
+
+    gt = torch.tensor([[[x, y, z] for x in (0.0, 1.0) for y in (0.0, 1.0) for z in (0.0, 1.0)]])  # (1, 8, 3)
+    copies = torch.stack([gt[0] + 0.0, gt[0] + 0.5])[None]  # (1, 2, 8, 3): one copy exact, one off
+
+    def loss(wta: float) -> float:
+        return float(training_loss([torch.zeros(1, 2, 12)], torch.zeros(1, 2), gt, lambda x0: copies, 0.05,
+                                   wta_weight=wta)[0])
+
+    assert loss(1.0) == pytest.approx(loss(0.0))  # the best copy is exact: the min term adds nothing
+    copies = copies + 0.1
+    assert loss(1.0) > loss(0.0)
+    with pytest.raises(InputError, match="t_power"):
+        TrainConfig(t_power=0.0)
