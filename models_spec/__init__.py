@@ -21,17 +21,22 @@ from typing import Any, Mapping
 
 from catfree3d.models_spec.fields import FieldReader, SpecError
 
-__all__ = ["DTYPES", "GRAPH_NAMES", "READABLE_FORMAT_VERSIONS", "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
+__all__ = ["DTYPES", "GRAPH_NAMES", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES", "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
            "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "DiffusionSpec", "GraphSpec", "ImageSpec", "ParitySpec", "SamplingSpec",
            "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec", "parse_spec", "template_dict"]
 
 #: The spec format this code writes. Format 1 (the first bundles) is still read: its ``sampling.time_pairs`` was a
 #: prose sentence describing the one rule there was, read as ``"linspace_floor"``.
-SPEC_FORMAT_VERSION = 2
+SPEC_FORMAT_VERSION = 3
 #: Every spec format this code reads. Format 1: the paper's absolute box parameters and a metric prompt; format 2
 #: adds the named time-pair rule, the tap channels as fixed dims, the scale-equivariant ``relative`` box encoding,
-#: the ``surface`` prompt, the pixel-budget letterbox (``image.input_pixels``) and the bundle's ``training_ranges``.
-READABLE_FORMAT_VERSIONS = (1, 2)
+#: the ``surface`` prompt, the pixel-budget letterbox (``image.input_pixels``) and the bundle's ``training_ranges``;
+#: format 3 adds the named resize rule ``image.resize`` (formats 1 and 2 resize by the ``"area"`` rule).
+READABLE_FORMAT_VERSIONS = (1, 2, 3)
+#: Named letterbox resize rules (``image.resize``; catfree3d.runtime.preprocess implements them). ``area``:
+#: cv2.INTER_AREA when shrinking, INTER_LINEAR when growing; ``linear``: INTER_LINEAR always (as YOLO-family
+#: letterboxes do), 5-10x faster than INTER_AREA at non-integer shrink factors.
+RESIZE_RULES = ("area", "linear")
 #: Box-parameter encodings (see catfree3d.runtime.box_params) and the number of parameters each has.
 BOX_ENCODINGS = {"absolute": 11, "relative": 12}
 #: Named DDIM time-pair rules (``sampling.time_pairs``); :func:`catfree3d.runtime.ddim.time_pairs` implements them.
@@ -101,7 +106,8 @@ class ImageSpec:
 
     Resize: with ``input_pixels`` None the long side becomes ``input_long_side`` px (format 1); otherwise the
     image gets about ``input_pixels`` pixels (a pixel budget: a 3.3:1 frame keeps 1.8x more rows than with a fixed
-    long side, at the same cost) with its long side at most ``input_long_side`` px.
+    long side, at the same cost) with its long side at most ``input_long_side`` px. ``resize``: the named
+    interpolation rule (:data:`RESIZE_RULES`).
     """
 
     channel_order: str
@@ -111,6 +117,7 @@ class ImageSpec:
     normalize_mean: float
     normalize_std: float
     input_pixels: int | None = None
+    resize: str = "area"
 
 
 @dataclass(frozen=True)
@@ -247,6 +254,7 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         normalize_std=r.number(im, "image.normalize_std", positive=True),
         input_pixels=(r.integer(im, "image.input_pixels", minimum=1024)
                       if version >= 2 and im.get("input_pixels") is not None else None),
+        resize=r.choice(im, "image.resize", RESIZE_RULES) if version >= 3 else "area",
     )
     if image.input_long_side % image.stride:
         r.fail("image.input_long_side", f"{image.input_long_side} is not a multiple of stride {image.stride}")

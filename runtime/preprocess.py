@@ -1,6 +1,7 @@
 """Letterbox preprocessing for the backbone, with the transform recorded so boxes and K map both ways.
 
-The image is resized keeping its aspect ratio (cv2.INTER_AREA when shrinking, INTER_LINEAR when growing): to about
+The image is resized keeping its aspect ratio by the spec's named rule ``image.resize`` (``linear``: cv2.INTER_LINEAR;
+``area``, formats 1 and 2: cv2.INTER_AREA when shrinking, INTER_LINEAR when growing): to about
 ``image.input_pixels`` pixels with the long side at most ``image.input_long_side`` (the pixel budget of format-2
 specs: a wide frame keeps more rows at the same cost), or, without ``input_pixels``, so that its long side becomes
 ``image.input_long_side``. It is then padded at the bottom and right with ``image.pad_value`` to multiples
@@ -106,8 +107,8 @@ def letterbox(image_rgb: np.ndarray, image_spec: ImageSpec) -> tuple[np.ndarray,
     if tf.resized_size == tf.original_size:
         resized = image_rgb
     else:
-        shrink = tf.resized_size[0] < width
-        resized = cv2.resize(image_rgb, tf.resized_size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        area = image_spec.resize == "area" and tf.resized_size[0] < width
+        resized = cv2.resize(image_rgb, tf.resized_size, interpolation=cv2.INTER_AREA if area else cv2.INTER_LINEAR)
     pad_w, pad_h = tf.input_size[0] - tf.resized_size[0], tf.input_size[1] - tf.resized_size[1]
     padded = cv2.copyMakeBorder(resized, 0, pad_h, 0, pad_w, cv2.BORDER_CONSTANT, value=(image_spec.pad_value,) * 3)
     return padded, tf

@@ -386,3 +386,21 @@ def test_importing_the_geometry_loads_no_onnxruntime():
     code = ("import sys, catfree3d.runtime.geometry, catfree3d.runtime.ddim; "
             "assert 'onnxruntime' not in sys.modules and 'cv2' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_letterbox_interpolation_follows_the_spec_resize_rule() -> None:
+    """Format-3 specs name the rule; ``linear`` is cv2.INTER_LINEAR, ``area`` (formats 1 and 2) INTER_AREA."""
+    from dataclasses import replace
+
+    import cv2
+
+    from catfree3d.models_spec import load_spec
+    from catfree3d.runtime.preprocess import letterbox
+
+    image_spec = load_spec().image
+    assert image_spec.resize == "linear"
+    img = np.random.default_rng(3).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    for rule, interp in (("linear", cv2.INTER_LINEAR), ("area", cv2.INTER_AREA)):
+        padded, tf = letterbox(img, replace(image_spec, resize=rule))
+        w, h = tf.resized_size
+        np.testing.assert_array_equal(padded[:h, :w], cv2.resize(img, (w, h), interpolation=interp))

@@ -23,7 +23,7 @@ def test_template_loads_with_the_documented_contract():
     assert spec.graphs["denoise_step"].output_names == ("x0", "mu")
     assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
     assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 12
-    assert spec.format_version == 2 and spec.box_params.encoding == "relative" and spec.training_ranges is None
+    assert spec.format_version == 3 and spec.image.resize == "linear" and spec.box_params.encoding == "relative" and spec.training_ranges is None
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
     assert spec.sampling.time_pairs == "linspace_floor"
     assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None, "C8": None, "C16": None, "C32": None}
@@ -65,11 +65,12 @@ def _set(data: dict, path: str, value) -> dict:
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        ("format_version", 3, r"format_version: this catfree3d reads formats 1, 2, the file has 3"),
+        ("format_version", 4, r"format_version: this catfree3d reads formats 1, 2, 3, the file has 4"),
         ("box_params.encoding", "polar", r"box_params.encoding: expected one of absolute, relative"),
         ("box_params.names", list("abcdefghijk"), r"box_params.names: the relative encoding has 12 names, got 11"),
         ("box_params.log_dims_range", 0, r"box_params.log_dims_range: must be > 0"),
         ("image.input_pixels", 10, r"image.input_pixels: must be >= 1024"),
+        ("image.resize", "cubic", r"image.resize: expected one of area, linear"),
         ("training_ranges", {"depth_m": [1, 0.5], "box_px": [1, 2], "dims_m": [1, 2]},
          r"training_ranges.depth_m: expected low < high"),
         ("sampling.time_pairs", "linspace", r"sampling.time_pairs: expected one of linspace_floor, got 'linspace'"),
@@ -96,6 +97,7 @@ def test_format1_bundle_spec_still_loads():
     old = json.loads((Path(__file__).parent / "fixtures" / "spec_format1.json").read_text())  # the first release
     spec = parse_spec(old, trained=True)
     assert spec.format_version == 1 and spec.box_params.encoding == "absolute" and spec.image.input_pixels is None
+    assert spec.image.resize == "area"  # formats 1 and 2 were trained on INTER_AREA shrinking
     assert spec.sampling.time_pairs == "linspace_floor"  # the prose sentence of format 1 names the one rule
     assert spec.graphs["backbone"].outputs[2].resolve(spec.sizes(H=64, W=96)) == (1, 320, 2, 3)
     old["box_params"]["max_dims"] = [1.0, 2.0]
