@@ -9,21 +9,22 @@ from __future__ import annotations
 
 import numpy as np
 
-#: The object-frame half-turns that map a box onto itself (identity first).
-HALF_TURNS = np.array([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])])
+#: The object-frame half-turns that map a box onto itself (identity first), as the diagonals of their matrices.
+HALF_TURNS = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
 
 def corner_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Symmetric Chamfer distance (...,) m between corner sets a, b (..., 8, 3): the mean over both sets of each
     corner's distance to the nearest corner of the other."""
-    d = np.linalg.norm(a[..., :, None, :] - b[..., None, :, :], axis=-1)  # (..., 8, 8)
+    diff = a[..., :, None, :] - b[..., None, :, :]  # (..., 8, 8, 3)
+    d = np.sqrt(np.einsum("...k,...k->...", diff, diff))
     return 0.5 * (d.min(axis=-1).mean(axis=-1) + d.min(axis=-2).mean(axis=-1))
 
 
 def rotation_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest rotation angle (...,) degrees taking rotation a to b (..., 3, 3) up to the box's half-turns."""
-    rel = np.swapaxes(a, -1, -2) @ b  # (..., 3, 3)
-    traces = np.stack([np.trace(rel @ h, axis1=-2, axis2=-1) for h in HALF_TURNS], axis=-1)
+    diag = np.einsum("...ji,...ji->...i", a, b)  # the diagonal of a^T b, (..., 3)
+    traces = diag @ HALF_TURNS.T  # trace(a^T b H) for each half-turn H = diag(h), (..., 4)
     cos = np.clip((traces.max(axis=-1) - 1.0) / 2.0, -1.0, 1.0)
     return np.degrees(np.arccos(cos))
 

@@ -113,7 +113,7 @@ def test_proposal_spread_is_zero_for_agreeing_or_symmetric_proposals_and_grows_w
     q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
     R = (q * np.sign(np.linalg.det(q)))[None]
     corners = box_corners(center, dims, R)
-    turned = np.stack([R[0] @ h for h in HALF_TURNS])[None]  # (1, 4, 3, 3): the same box, other axes
+    turned = np.stack([R[0] @ np.diag(h) for h in HALF_TURNS])[None]  # (1, 4, 3, 3): the same box, other axes
     same = np.broadcast_to(corners[:, None], (1, 4, 8, 3))
     m, d = proposal_spread(corners, R, box_corners(np.repeat(center, 4, 0), np.repeat(dims, 4, 0), turned[0])[None],
                            turned)
