@@ -23,7 +23,7 @@ from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
-from catfree3d.evaluation.noise import BoxNoise
+from catfree3d.box_noise import BoxNoise
 from catfree3d.evaluation.report import fmt, md_table
 
 #: (row name, EvalConfig options) per split; "{bundle}" / "{regress}" select the bundle.

@@ -17,7 +17,7 @@ import numpy as np
 
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.evaluation.model_method import load_pipeline
-from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.evaluation.context import ImageContext
 
 SCALES = (0.2, 5.0)
 

@@ -20,8 +20,8 @@ import torch
 from catfree3d.data import Omni3DDataset
 from catfree3d.depth_prompts import record_depth_map, surface_depths
 from catfree3d.errors import InputError
-from catfree3d.evaluation.noise import BoxNoise, perturb_boxes
-from catfree3d.evaluation.prompts import gt_box_2d
+from catfree3d.box_noise import BoxNoise, perturb_boxes
+from catfree3d.gt_prompts import gt_box_2d
 from catfree3d.export.config import TrainConfig, spec
 from catfree3d.export.features import FeatureCache
 from catfree3d.export.model import ModelConfig

@@ -11,10 +11,11 @@ Box files (:class:`BoxSource`), one of:
 - a list of boxes ``[[x1, y1, x2, y2], ...]``;
 - a list of objects ``[{"bbox": [x1, y1, x2, y2], "depth": z, "label": ...}, ...]`` (``depth`` and ``label``
   optional; labels are passed through untouched, the model never reads them);
-- an Omni3D-style file (``images`` + ``annotations``): the image's annotations in file order, each giving
-  ``bbox2D_tight`` (else ``bbox2D_trunc``, else ``bbox2D_proj``: the first one present and not all -1),
-  ``depth`` (else ``center_cam[2]``) and ``category_name`` as the label; the image entry's ``K`` is used when no
-  intrinsics are given;
+- an Omni3D-style file (``images`` + ``annotations``): the image's annotations in file order, each giving its
+  2D box by the GT rule training and evaluation share (:mod:`catfree3d.gt_prompts`: ``bbox2D_tight``, else
+  ``bbox2D_proj`` clipped to the image entry's ``width`` x ``height``, else the same computed from ``bbox3D_cam``
+  and the image's ``K``; a box of all -1 is absent), ``depth`` (else ``center_cam[2]``) and ``category_name`` as
+  the label; the image entry's ``K`` is used when no intrinsics are given;
 - for many images: a JSON object mapping image file names (or stems) to one of the lists above, an Omni3D file
   covering them all (images matched by file name), or a folder with one such JSON per image (``<stem>.json``).
 
@@ -57,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from catfree3d.errors import InputError
+from catfree3d.gt_prompts import prompt_box_2d
 
 #: Horizontal field of view (degrees) assumed when no intrinsics are given (a common phone / webcam lens).
 DEFAULT_FOV_DEG = 60.0
@@ -64,8 +66,6 @@ DEFAULT_FOV_DEG = 60.0
 DEPTH_REGION_FRACTION = 0.5
 #: Image file suffixes picked up when predicting on a folder or glob of images.
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
-#: Box fields of an Omni3D annotation, in the order they are tried.
-OMNI3D_BOX_FIELDS = ("bbox2D_tight", "bbox2D_trunc", "bbox2D_proj")
 
 #: Largest accepted files, bytes: JSON (boxes, K), images, depth maps.
 MAX_JSON_BYTES = 64 << 20
@@ -614,12 +614,28 @@ def _score_of(value: object, where: str) -> float:
     return float(value)
 
 
-def _omni3d_box(ann: dict, where: str) -> list[float]:
-    for key in OMNI3D_BOX_FIELDS:
-        value = ann.get(key)
-        if value is not None and not (isinstance(value, list) and all(v == -1 for v in value)):
-            return _box_of(value, f"{where}: {key}")
-    raise InputError(f"{where}: none of {', '.join(OMNI3D_BOX_FIELDS)} is present")
+def _omni3d_xyxy(ann: dict, key: str, where: str) -> np.ndarray:
+    """An annotation's 2D box ``key`` (4,) xyxy px; NaN where absent (missing, null or all -1)."""
+    value = ann.get(key)
+    if value is None or (isinstance(value, list) and all(v == -1 for v in value)):
+        return np.full(4, np.nan)
+    return np.array(_box_of(value, f"{where}: {key}"), dtype=np.float64)
+
+
+def _omni3d_box(ann: dict, where: str, K: np.ndarray | None, size: tuple[int, int] | None) -> list[float]:
+    """An annotation's 2D prompt box by the GT rule (:func:`catfree3d.gt_prompts.prompt_box_2d`), in an image of
+    ``size`` (W, H) px (None: not recorded) with intrinsics K (3, 3) (None: not recorded)."""
+    tight, proj = _omni3d_xyxy(ann, "bbox2D_tight", where), _omni3d_xyxy(ann, "bbox2D_proj", where)
+    corners = ann.get("bbox3D_cam")
+    if corners is not None:
+        corners = real_array(corners, f"{where}: bbox3D_cam", max_ndim=2)
+        if corners.shape != (8, 3) or not np.isfinite(corners).all():
+            raise InputError(f"{where}: bbox3D_cam: expected 8 finite [x, y, z] corners, got shape {corners.shape}")
+    box = prompt_box_2d(tight, proj, corners, K, size)
+    if box is None:
+        raise InputError(f"{where}: no 2D box: give bbox2D_tight, or bbox2D_proj with the image's width and height, "
+                         "or bbox3D_cam with the image's width, height and K")
+    return box[0].tolist()
 
 
 def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
@@ -627,6 +643,16 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
     images, anns = data.get("images"), data.get("annotations")
     if not isinstance(images, list) or not isinstance(anns, list):
         raise InputError(f'{source}: an Omni3D file needs "images" and "annotations" lists')
+    entries: list[tuple[dict, str, np.ndarray | None, tuple[int, int] | None]] = []
+    for j, img in enumerate(images):
+        if not isinstance(img, dict) or not isinstance(img.get("file_path"), str):
+            raise InputError(f'{source}: image {j}: expected an object with a "file_path"')
+        where = f"{source}: image {img.get('id', j)}"
+        K = check_K(img["K"], f"{where}: K") if img.get("K") is not None else None
+        size = (img.get("width"), img.get("height"))
+        entries.append((img, where, K, size if all(isinstance(v, int) and not isinstance(v, bool) for v in size)
+                        else None))
+    frames = {img.get("id"): (K, size) for img, _, K, size in entries}
     names = {c.get("id"): c.get("name") for c in data.get("categories") or [] if isinstance(c, dict)}
     by_image: dict[object, list[tuple[list[float], float, Any]]] = {}
     for j, ann in enumerate(anns):
@@ -637,23 +663,20 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
         if depth is None and isinstance(ann.get("center_cam"), list) and len(ann["center_cam"]) == 3:
             depth = ann["center_cam"][2]
         label = ann.get("category_name", names.get(ann.get("category_id")))
-        by_image.setdefault(ann.get("image_id"), []).append((_omni3d_box(ann, where), _depth_of(depth, where), label))
+        K, size = frames.get(ann.get("image_id"), (None, None))
+        by_image.setdefault(ann.get("image_id"), []).append((_omni3d_box(ann, where, K, size), _depth_of(depth, where),
+                                                             label))
     out: dict[str, BoxPrompts] = {}
-    for j, img in enumerate(images):
-        if not isinstance(img, dict) or not isinstance(img.get("file_path"), str):
-            raise InputError(f'{source}: image {j}: expected an object with a "file_path"')
-        where = f"{source}: image {img.get('id', j)}"
+    for img, where, K, size in entries:
         items = by_image.get(img.get("id"), [])
         check_count(len(items), where)
-        K = check_K(img["K"], f"{where}: K") if img.get("K") is not None else None
-        size = (img.get("width"), img.get("height"))
         out[img["file_path"]] = BoxPrompts(
             boxes=np.array([b for b, _, _ in items], dtype=np.float64).reshape(-1, 4),
             depths=np.array([z for _, z, _ in items], dtype=np.float64),
             labels=tuple(label for _, _, label in items),
             K=K,
             source=where,
-            image_size=size if all(isinstance(v, int) and not isinstance(v, bool) for v in size) else None,
+            image_size=size,
         )
     return out
 

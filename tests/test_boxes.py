@@ -117,7 +117,7 @@ def test_omni3d_round_trip_through_eval_predictions(tmp_path: Path, tiny_bundle:
     from catfree3d import Detector3D
     from catfree3d.cli import main
     from catfree3d.evaluation.evaluate import load_eval_data
-    from catfree3d.evaluation.prompts import ImageContext, sampler_seed
+    from catfree3d.evaluation.context import ImageContext, sampler_seed
 
     data = _write_set(tmp_path, [
         [_annotation(0, 0, 0, [0.0, 0.2, 5.0], [1.0, 2.0, 3.0], np.eye(3)),

@@ -15,8 +15,8 @@ from catfree3d.data import load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
 from catfree3d.evaluation.methods import BlindCubeMethod, GroundTruthMethod, UnprojectionMethod
-from catfree3d.evaluation.noise import MIN_BOX_PX, BoxNoise, perturb_boxes
-from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.box_noise import MIN_BOX_PX, BoxNoise, perturb_boxes
+from catfree3d.evaluation.context import ImageContext
 from catfree3d.evaluation.runner import Setting, run_settings
 from catfree3d.evaluation.scores import average_precision, score, summarize
 from catfree3d.runtime.geometry import box_corners, box_to_2d
@@ -309,7 +309,7 @@ def test_model_method_and_paper_suite_with_a_random_weight_bundle(synth_set: Pat
 
 
 def test_noisy_depth_is_a_relative_log_normal_error() -> None:
-    from catfree3d.evaluation.noise import perturb_depths
+    from catfree3d.box_noise import perturb_depths
 
     z = np.full(40000, 4.0)
     noisy = perturb_depths(z, 0.1, np.random.default_rng(2))

@@ -24,6 +24,7 @@ from catfree3d.inputs import (
     load_K,
     parse_intrinsics,
 )
+from catfree3d.runtime.geometry import box_corners, box_to_2d
 
 K_OK = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
 
@@ -227,25 +228,38 @@ def test_box_file_omni3d_real_mini(real_mini: Path) -> None:
 
 
 def test_box_file_omni3d_fallbacks(tmp_path: Path) -> None:
+    """The GT rule of catfree3d.gt_prompts: tight, else proj clipped to the image, else computed from the 3D box;
+    bbox2D_trunc is never read."""
+    corners = box_corners(np.array([0.0, 0.0, 2.0]), np.array([0.4, 0.4, 0.4]), np.eye(3))
     data = {
-        "images": [{"id": 3, "file_path": "images/s.jpg", "K": K_OK}, {"id": 4, "file_path": "images/t.jpg"}],
+        "images": [{"id": 3, "file_path": "images/s.jpg", "K": K_OK, "width": 640, "height": 480},
+                   {"id": 4, "file_path": "images/t.jpg", "width": 100, "height": 50},
+                   {"id": 5, "file_path": "images/v.jpg"}],
         "categories": [{"id": 1, "name": "lamp"}],
         "annotations": [
             {"image_id": 3, "category_id": 1, "bbox2D_tight": [-1, -1, -1, -1], "bbox2D_proj": [1, 2, 3, 4],
              "center_cam": [0, 0, 2.5]},
-            {"image_id": 4, "bbox2D_trunc": [5, 6, 7, 8], "depth": 1.0},
+            {"image_id": 3, "bbox3D_cam": corners.tolist(), "bbox2D_trunc": [5, 6, 7, 8], "depth": 2.0},
+            {"image_id": 4, "bbox2D_trunc": [5, 6, 7, 8], "bbox2D_proj": [-20, 10, 130, 40], "depth": 1.0},
+            {"image_id": 5, "bbox2D_tight": [5, 6, 7, 8], "depth": 1.0},
         ],
     }
     source = BoxSource(_write_json(tmp_path / "o.json", data))
     s = source.for_image("s.jpg")
-    assert s.boxes.tolist() == [[1, 2, 3, 4]] and s.depths.tolist() == [2.5] and s.labels == ("lamp",)
-    s.check_image_size((640, 480))  # no size recorded: nothing to check
+    _, computed = box_to_2d(corners, np.array(K_OK, dtype=np.float64), np.array([640.0, 480.0]))
+    assert s.boxes[0].tolist() == [1, 2, 3, 4] and s.depths.tolist() == [2.5, 2.0] and s.labels == ("lamp", None)
+    np.testing.assert_allclose(s.boxes[1], computed)
+    source.for_image("v.jpg").check_image_size((640, 480))  # no size recorded: nothing to check
     t = source.for_image("elsewhere/t.jpg")
-    assert t.boxes.tolist() == [[5, 6, 7, 8]] and t.K is None
+    assert t.boxes.tolist() == [[-0.5, 10, 99.5, 40]] and t.K is None
     with pytest.raises(InputError, match=r"o\.json: no entry for image 'u\.jpg'"):
         source.for_image("u.jpg")
-    data["annotations"].append({"image_id": 4, "id": 99, "depth": 1.0})
-    with pytest.raises(InputError, match=r"o\.json: annotation 99: none of bbox2D_tight"):
+    data["annotations"].append({"image_id": 4, "id": 99, "bbox3D_cam": corners.tolist(), "depth": 1.0})
+    with pytest.raises(InputError, match=r"o\.json: annotation 99: no 2D box: give bbox2D_tight"):
+        BoxSource(_write_json(tmp_path / "o.json", data))
+    del data["images"][0]["width"]
+    data["annotations"] = data["annotations"][:1]
+    with pytest.raises(InputError, match=r"o\.json: annotation 0: no 2D box: .* bbox2D_proj with the image's width"):
         BoxSource(_write_json(tmp_path / "o.json", data))
 
 

@@ -13,6 +13,7 @@ from typing import Optional
 
 import typer
 
+from catfree3d.commands.progress import progress_bar
 from catfree3d.errors import InputError
 
 SUITES = ("paper",)
@@ -67,7 +68,7 @@ def eval_command(
 ) -> None:
     """Evaluate 3D boxes against ground truth (IoU3D, NHD, GIoU3D, AP3D), or run the paper's table suite."""
     from catfree3d.evaluation.evaluate import EvalConfig, run_eval
-    from catfree3d.evaluation.noise import BoxNoise
+    from catfree3d.box_noise import BoxNoise
     from catfree3d.extras import require_modules
 
     require_modules("scipy", "matplotlib")  # the metrics and plots: the eval extra
@@ -88,11 +89,13 @@ def eval_command(
             raise InputError(f"--suite {suite} runs its own settings; drop {', '.join(k for k, v in own.items() if v)}")
         from catfree3d.evaluation.paper_tables import SuiteConfig, run_paper_suite
 
-        result = run_paper_suite(
-            SuiteConfig(data=data, out=out, bundle=bundle, regress_bundle=regress_bundle,
-                        scale_bundles=tuple(scale_bundle or ()), seeds=seeds,
-                        ablation_seeds=ablation_seeds, limit=limit, image_root=image_root, threads=threads)
-        )
+        with progress_bar("paper suite") as bar:
+            result = run_paper_suite(
+                SuiteConfig(data=data, out=out, bundle=bundle, regress_bundle=regress_bundle,
+                            scale_bundles=tuple(scale_bundle or ()), seeds=seeds,
+                            ablation_seeds=ablation_seeds, limit=limit, image_root=image_root, threads=threads),
+                lambda done, total: bar.update(done=done, total=total),
+            )
     else:
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
@@ -100,7 +103,8 @@ def eval_command(
             limit=limit, image_root=image_root, threads=threads, input_pixels=input_pixels,
             input_long_side=input_long_side, predictions=predictions,
         )
-        full = run_eval(config)
+        with progress_bar(f"eval {method}") as bar:
+            full = run_eval(config, lambda done, total: bar.update(done=done, total=total))
         result = {k: full[k] for k in ("setting", "n_images", "n_objects", "average", "randomness", "ap3d")}
         result["seconds"] = full["meta"]["seconds"]
     result["out"] = str(out)

@@ -3,39 +3,23 @@
 from __future__ import annotations
 
 import json
-import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import typer
 
+from catfree3d.commands.progress import Bar, progress_bar
 
-@contextmanager
-def _progress(total: int, description: str) -> Iterator:
-    """A wrapper of an iterator that advances a rich progress bar on stderr (only when stderr is a TTY)."""
-    if not sys.stderr.isatty():
-        yield lambda it: it
-        return
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=Console(stderr=True)) as bar:
-        task = bar.add_task(description, total=total)
+def _counting(bar: Bar) -> Callable[[Iterable], Iterator]:
+    """A wrapper of the rendered images' iterator that moves ``bar`` on by one per image."""
 
-        def wrap(it: Iterator) -> Iterator:
-            for item in it:
-                bar.advance(task)
-                yield item
+    def wrap(items: Iterable) -> Iterator:
+        for done, item in enumerate(items, 1):
+            bar.update(done=done)
+            yield item
 
-        yield wrap
+    return wrap
 
 
 def register(app: typer.Typer) -> None:
@@ -59,8 +43,8 @@ def register(app: typer.Typer) -> None:
         from catfree3d.synth.writer import generate
 
         names = tuple(c.strip() for c in categories.split(",") if c.strip()) if categories else None
-        with _progress(images, f"synth {split}") as wrap:
+        with progress_bar(f"synth {split}", total=images) as bar:
             path, n_obj = generate(out, images, seed=seed, size=size, split=split, categories=names, workers=workers,
-                                   progress=wrap, scene=scene)
+                                   progress=_counting(bar), scene=scene)
         summary = {"json": str(path), "images": images, "objects": n_obj, "split": split}
         typer.echo(json.dumps(summary if scene == "indoor" else {**summary, "scene": scene}))

@@ -17,9 +17,9 @@ from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.evaluation import plots
 from catfree3d.evaluation.methods import METHODS, BlindCubeMethod, GroundTruthMethod, Method, UnprojectionMethod
-from catfree3d.evaluation.noise import BoxNoise
+from catfree3d.box_noise import BoxNoise
 from catfree3d.evaluation.report import eval_report, write_json
-from catfree3d.evaluation.runner import Setting, run_settings
+from catfree3d.evaluation.runner import Progress, Setting, run_settings
 from catfree3d.evaluation.scores import score, summarize
 from catfree3d.models_spec import ImageSpec
 
@@ -122,15 +122,16 @@ def letterbox_override(image: ImageSpec, input_pixels: int | None, input_long_si
     return replace(image, input_pixels=int(input_pixels), input_long_side=max(cap, image.stride))
 
 
-def run_eval(config: EvalConfig) -> dict:
-    """Run one evaluation and write its outputs; returns the JSON-ready summary (with ``meta``)."""
+def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
+    """Run one evaluation and write its outputs; returns the JSON-ready summary (with ``meta``).
+    ``progress(done, total)`` is told after each image."""
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
                       "map" if config.depth_source == "map" else "gt")
     start = time.perf_counter()
-    pred = run_settings(dataset, [setting], config.limit, description=f"eval {config.method}")[setting.name]
+    pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
     if not pred.categories:
         raise InputError(f"{config.data}: no evaluated objects (all images empty or every object ignored)")

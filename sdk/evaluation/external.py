@@ -5,11 +5,11 @@ evaluation writes): ``image_id``, ``bbox`` [x, y, w, h] px (the 2D box the 3D bo
 (the confidence AP3D ranks by), and the 3D box as ``center_cam`` (m) + ``dimensions`` [w, h, l] (m) + ``pose``
 (or ``R_cam``; 3x3 object -> camera), else ``bbox3D`` (8 corners, camera frame, Omni3D order).
 
-The evaluation prompts with the GT 2D boxes (:mod:`catfree3d.evaluation.prompts`), so each evaluated GT object is
+The evaluation prompts with the GT 2D boxes (:mod:`catfree3d.evaluation.context`), so each evaluated GT object is
 paired with the record of its image whose ``bbox`` overlaps its GT prompt box most (2D IoU, one record per object,
 greedy in decreasing IoU), and at least ``MIN_IOU_2D``. An evaluated object with no such record is an error: the
 file then was not made with the evaluation's prompts. Boxes are rebuilt from centre, size and rotation (the rotation
-made exactly orthonormal) rather than from rounded corners, as for the GT (see :mod:`catfree3d.evaluation.prompts`).
+made exactly orthonormal) rather than from rounded corners, as for the GT (see :func:`catfree3d.gt_prompts.gt_corners`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from catfree3d.errors import InputError
 from catfree3d.evaluation.methods import MethodOutput
-from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.evaluation.context import ImageContext
 from catfree3d.inputs import read_json
 from catfree3d.runtime.geometry import box_corners
 

@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.evaluation.context import ImageContext
 from catfree3d.runtime.geometry import box_corners, unproject
 
 METHODS = ("model", "unprojection", "cube", "gt")

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from catfree3d.evaluation.methods import MethodOutput
-from catfree3d.evaluation.prompts import ImageContext
+from catfree3d.evaluation.context import ImageContext
 from catfree3d.models_spec import ImageSpec
 from catfree3d.runtime.bundle import Bundle, default_bundle_path
 from catfree3d.runtime.pipeline import Pipeline

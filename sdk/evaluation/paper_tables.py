@@ -4,7 +4,7 @@ Settings (all prompted with GT 2D boxes and GT depth, as the paper's Sec. 5.1):
 
 - ``unprojection``: the Sec. 5.2 baseline; ``model``: the bundle at its defaults (spec sampling: 10 proposals,
   1 DDIM step) over ``seeds`` seeds (Tables 2, 5, 7, 8); ``regress`` when ``--regress-bundle`` is given.
-- Table 4b (DDIM steps 3 and 5), 4c (N_eval 1 and 100) and 6 (box noise, :mod:`catfree3d.evaluation.noise`):
+- Table 4b (DDIM steps 3 and 5), 4c (N_eval 1 and 100) and 6 (box noise, :mod:`catfree3d.box_noise`):
   ``ablation_seeds`` seeds each; their 1-step / N_eval 10 / noise-free rows are the main run restricted to the
   same first ``ablation_seeds`` seeds (seed k draws the same noise in every setting), so rows compare like with
   like.
@@ -26,9 +26,9 @@ from catfree3d.errors import InputError
 from catfree3d.evaluation import plots
 from catfree3d.evaluation.evaluate import display_path, load_eval_data
 from catfree3d.evaluation.methods import UnprojectionMethod
-from catfree3d.evaluation.noise import BoxNoise
+from catfree3d.box_noise import BoxNoise
 from catfree3d.evaluation.report import fmt, md_table, write_json
-from catfree3d.evaluation.runner import Predictions, Setting, run_settings
+from catfree3d.evaluation.runner import Predictions, Progress, Setting, run_settings
 from catfree3d.evaluation.scores import Scores, score, summarize
 
 # The paper's published numbers (3DV 2025; SUN RGB-D test set, GT 2D boxes + GT depth; IoU in %).
@@ -116,8 +116,9 @@ def _first_seeds(pred: Predictions, scores: Scores, k: int) -> tuple[Predictions
     return pred, Scores(scores.iou3d[:k], scores.nhd[:k], giou)
 
 
-def run_paper_suite(config: SuiteConfig) -> dict:
-    """Run the suite, write ``README.md``, ``metrics.json`` and figures to ``config.out``; returns a short summary."""
+def run_paper_suite(config: SuiteConfig, progress: Progress | None = None) -> dict:
+    """Run the suite, write ``README.md``, ``metrics.json`` and figures to ``config.out``; returns a short summary.
+    ``progress(done, total)`` is told after each image."""
     from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 
     dataset = load_eval_data(config.data, config.image_root)
@@ -126,7 +127,7 @@ def run_paper_suite(config: SuiteConfig) -> dict:
     scaled = [load_pipeline(b, config.threads)[0] for b in config.scale_bundles]
     settings = suite_settings(config, pipeline, regress, scaled)
     start = time.perf_counter()
-    preds = run_settings(dataset, settings, config.limit, description="paper suite")
+    preds = run_settings(dataset, settings, config.limit, progress)
     run_seconds = time.perf_counter() - start
     full = {"unprojection", "model", "regress"}
     summaries, scored = {}, {}
@@ -307,7 +308,7 @@ def suite_report(summaries: dict, meta: dict, config: SuiteConfig) -> str:
               md_table(["sigma_scale", "sigma_trans", "IoU3D (%)", "NHD", "paper IoU3D (%)", "paper NHD"], rows), "",
               "The supplementary's equations, read in image-normalised units: w' = w + N(0, sigma_scale^2), "
               "x' = x + N(0, sigma_trans^2 w) with x, w divided by the image width (y, h by the height); "
-              "see catfree3d.evaluation.noise. In these units a scale sigma is a larger perturbation than the "
+              "see catfree3d.box_noise. In these units a scale sigma is a larger perturbation than the "
               "same translation sigma for any box narrower than the image (0.05 W vs 0.05 sqrt(w/W) W).", ""]
 
     methods = [n for n in ("unprojection", "model", "regress") if n in summaries]

@@ -13,7 +13,7 @@ import numpy as np
 
 from catfree3d.atomic import write_bytes_atomic
 from catfree3d.data import ImageRecord
-from catfree3d.evaluation.prompts import read_image_rgb
+from catfree3d.evaluation.context import read_image_rgb
 from catfree3d.evaluation.runner import Predictions
 from catfree3d.evaluation.scores import Scores
 

@@ -7,18 +7,16 @@ that depends only on (seed, image), so all settings and methods see the same noi
 
 from __future__ import annotations
 
-import sys
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from catfree3d.data import Omni3DDataset
 from catfree3d.evaluation.methods import Method
-from catfree3d.evaluation.noise import BoxNoise
-from catfree3d.evaluation.prompts import ImageContext, image_rng, sampler_seed
+from catfree3d.box_noise import BoxNoise
+from catfree3d.evaluation.context import ImageContext, image_rng, sampler_seed
 
 
 @dataclass(frozen=True)
@@ -107,41 +105,30 @@ class _Accumulator:
         )
 
 
-@contextmanager
-def progress_bar(total: int, description: str) -> Iterator:
-    """A callable ``advance(n=1)`` drawing a rich progress bar on stderr when it is a TTY (a no-op otherwise)."""
-    if not sys.stderr.isatty():
-        yield lambda n=1: None
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
+#: A progress callback: ``progress(done, total)`` images, called after each image.
+Progress = Callable[[int, int], None]
 
 
 def run_settings(
-    dataset: Omni3DDataset, settings: Sequence[Setting], limit: int | None = None, description: str = "eval"
+    dataset: Omni3DDataset, settings: Sequence[Setting], limit: int | None = None, progress: Progress | None = None
 ) -> dict[str, Predictions]:
     """Run every setting on the first ``limit`` images (all when None) of ``dataset``; results by setting name.
 
     Images without evaluated objects are skipped. Each image's context (and so its cached features) lives
-    only while that image is processed.
+    only while that image is processed. ``progress(done, total)`` is told after each image.
     """
     names = [s.name for s in settings]
     if len(set(names)) != len(names):
         raise ValueError(f"setting names must be unique, got {names}")
     images = dataset.images if limit is None else dataset.images[:limit]
     acc = {s.name: _Accumulator(s) for s in settings}
-    with progress_bar(len(images), description) as advance:
-        for record in images:
-            ctx = ImageContext.from_record(record)
-            if ctx.objects:
-                for setting in settings:
-                    _run_one(ctx, setting, acc[setting.name])
-            advance()
+    for done, record in enumerate(images, 1):
+        ctx = ImageContext.from_record(record)
+        if ctx.objects:
+            for setting in settings:
+                _run_one(ctx, setting, acc[setting.name])
+        if progress is not None:
+            progress(done, len(images))
     return {name: a.finish() for name, a in acc.items()}
 
 

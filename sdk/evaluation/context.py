@@ -1,15 +1,16 @@
-"""The evaluation's prompts: the GT 2D box and depth of every evaluated object of an image, optionally corrupted.
+"""The evaluation's per-image context: the GT 2D box and depth of every evaluated object of an image, optionally
+corrupted, and the image's shared work.
 
 As in the paper's evaluation, each evaluated object (an object not ``ignore``d by the data's rules) is prompted
-with its ground-truth 2D box and depth. The 2D box is ``bbox2D_tight`` where the annotation has one, else
-``bbox2D_proj`` clipped to the image (Omni3D's ``bbox2D_trunc`` definition), else the same computed from the 3D
-corners; :attr:`ImageContext.box_source` records which, per object. The depth is the GT ``depth``
-(camera z of the 3D box centre, metres).
+with its ground-truth 2D box (the one rule of :mod:`catfree3d.gt_prompts`, which training shares;
+:attr:`ImageContext.box_source` records the source per object) and depth: the GT ``depth`` (camera z of the 3D
+box centre, metres).
 
-GT boxes are rebuilt from ``center_cam``, ``dimensions`` and ``R_cam`` (R projected onto the nearest rotation)
-rather than read from ``bbox3D_cam``: files round their numbers (``catfree3d synth`` writes 6 decimals), and the
-metrics reject corners that are not a box to 1e-6 of its diagonal, which would score a small object's own GT box
-as invalid. The loader has already checked ``bbox3D_cam`` against the rebuilt corners (1e-3 of the diagonal).
+GT boxes are rebuilt from ``center_cam``, ``dimensions`` and ``R_cam`` (R projected onto the nearest rotation;
+:func:`catfree3d.gt_prompts.gt_corners`) rather than read from ``bbox3D_cam``: files round their numbers
+(``catfree3d synth`` writes 6 decimals), and the metrics reject corners that are not a box to 1e-6 of its
+diagonal, which would score a small object's own GT box as invalid. The loader has already checked
+``bbox3D_cam`` against the rebuilt corners (1e-3 of the diagonal).
 """
 
 from __future__ import annotations
@@ -19,35 +20,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from catfree3d.box_noise import BoxNoise, perturb_boxes, perturb_depths
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.depth_prompts import record_depth_map, surface_depths
 from catfree3d.errors import InputError
-from catfree3d.evaluation.noise import BoxNoise, perturb_boxes, perturb_depths
-from catfree3d.runtime.geometry import box_corners, box_to_2d
+from catfree3d.gt_prompts import gt_box_2d, gt_corners
 
-#: Names of the 2D box sources, in order of preference.
-BOX_SOURCES = ("tight", "proj_clipped", "computed")
 _MASK = (1 << 64) - 1  # SeedSequence takes non-negative integers
-
-
-def gt_box_2d(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, str]:
-    """The GT 2D prompt box (4,) xyxy px of an object and its source: ``bbox2D_tight`` ("tight"), else
-    ``bbox2D_proj`` clipped to the image ("proj_clipped"), else the clipped projection of the 3D box ("computed").
-    Training and evaluation both prompt with it."""
-    if np.all(np.isfinite(obj.bbox2D_tight)):
-        return obj.bbox2D_tight.copy(), "tight"
-    W, H = size
-    hi = np.array([W, H, W, H], dtype=np.float64) - 0.5
-    if np.all(np.isfinite(obj.bbox2D_proj)):
-        return np.clip(obj.bbox2D_proj, -0.5, hi), "proj_clipped"
-    _, trunc = box_to_2d(obj.bbox3D_cam, K, np.array(size, dtype=np.float64))
-    return trunc, "computed"
-
-
-def gt_corners(obj: Object3D) -> np.ndarray:
-    """The GT corners (8, 3) m rebuilt from the object's centre, dims and R (made exactly orthonormal)."""
-    U, _, Vt = np.linalg.svd(obj.R_cam)
-    return box_corners(obj.center_cam, obj.dimensions, U @ Vt)
 
 
 @dataclass

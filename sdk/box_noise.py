@@ -1,4 +1,4 @@
-"""Prompt corruption for robustness studies: the paper's 2D-box noise model and a relative depth noise.
+"""Prompt corruption shared by training and evaluation: the paper's 2D-box noise model and a relative depth noise.
 
 The box noise is the supplementary material's equations (Sec. "Noise on 2D Box"), implemented literally::
 
