@@ -18,7 +18,8 @@ from catfree3d.export.graphs import WRAPPERS, example_inputs, scene_inputs
 from catfree3d.export.model import CatFree3D
 from catfree3d.export.torch_engine import TorchEngine
 from catfree3d.models_spec import Spec
-from catfree3d.runtime.bundle import Bundle, create_session
+from catfree3d.runtime.bundle import Bundle
+from catfree3d.runtime.sessions import create_session
 from catfree3d.runtime.pipeline import Pipeline
 from catfree3d.runtime.sampler import Sampler
 

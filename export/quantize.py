@@ -18,7 +18,7 @@ import onnx
 from catfree3d.export.graphs import stamp, strip_source_info
 from catfree3d.export.parity import ParityError
 from catfree3d.models_spec import Spec
-from catfree3d.runtime.bundle import create_session
+from catfree3d.runtime.sessions import create_session
 from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.preprocess import preprocess
 

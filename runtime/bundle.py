@@ -27,16 +27,17 @@ import hashlib
 import json
 import os
 import stat
-import threading
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import onnxruntime as ort
 
-from catfree3d.models_spec import GraphSpec, Spec, SpecError, TensorSpec, parse_spec
+from catfree3d.models_spec import Spec, SpecError, parse_spec
 from catfree3d.runtime.errors import BundleError, InputError
+from catfree3d.runtime.onnx_proto import external_data_locations, read_onnx_header
+from catfree3d.runtime.sessions import check_providers_loaded, check_session, create_session, resolve_providers
 
 #: The manifest format this code reads and the exporter writes.
 BUNDLE_FORMAT_VERSION = 1
@@ -45,8 +46,6 @@ SPEC_NAME = "spec.json"
 #: metadata_props keys stamped into every graph by the exporter.
 META_CHECKPOINT = "catfree3d.checkpoint_sha256"
 META_GRAPH = "catfree3d.graph"
-#: numpy dtype names of the spec -> onnxruntime type strings.
-_ORT_TYPES = {"float32": "tensor(float)"}
 #: Largest bundle files read, bytes: the manifest, the spec, a graph (protobuf's own limit is 2 GiB).
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_SPEC_BYTES = 16 << 20
@@ -56,8 +55,6 @@ MAX_BUNDLE_JSON_DEPTH = 32
 #: Upper bounds of the spec sizes that drive allocations: (section, key) -> largest accepted value.
 SPEC_LIMITS = {("image", "input_long_side"): 4096, ("image", "stride"): 256, ("sampling", "samples"): 1024,
                ("sampling", "steps"): 1000, ("diffusion", "T"): 100_000, ("dims", "*"): 65536}
-#: onnxruntime log severity: 4 = fatal only (its errors surface as one-line BundleErrors instead).
-ORT_LOG_SEVERITY = 4
 
 
 def default_bundle_path() -> Path:
@@ -72,110 +69,6 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-@dataclass(frozen=True)
-class OnnxHeader:
-    """The top-level fields of an ONNX ModelProto that a bundle check needs (read without the onnx package)."""
-
-    ir_version: int
-    opsets: dict[str, int]
-    metadata: dict[str, str]
-
-
-def read_onnx_header(data: bytes) -> OnnxHeader:
-    """Parse ``ir_version`` (field 1), ``opset_import`` (8) and ``metadata_props`` (14) of a serialized ModelProto.
-
-    Protobuf wire format, top level only (the graph, field 7, is skipped unread: views, no copies). Raises ValueError on bytes that
-    are not a ModelProto.
-    """
-    ir_version, opsets, metadata = 0, {}, {}
-    for number, value in _message_fields(memoryview(data)):
-        if number == 1 and isinstance(value, int):
-            ir_version = value
-        elif number == 8 and isinstance(value, memoryview):
-            sub = dict(_message_fields(value))
-            opsets[bytes(sub.get(1, b"")).decode()] = int(sub.get(2, 0))
-        elif number == 14 and isinstance(value, memoryview):
-            sub = dict(_message_fields(value))
-            metadata[bytes(sub.get(1, b"")).decode()] = bytes(sub.get(2, b"")).decode()
-    if ir_version <= 0:
-        raise ValueError("no ir_version: not an ONNX model")
-    return OnnxHeader(ir_version, opsets, metadata)
-
-
-def _varint(data: bytes, pos: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        if pos >= len(data):
-            raise ValueError("truncated varint")
-        byte = data[pos]
-        pos += 1
-        result |= (byte & 0x7F) << shift
-        if not byte & 0x80:
-            return result, pos
-        shift += 7
-
-
-#: Where ONNX TensorProtos sit, by message kind: field number -> kind of the sub-message (onnx.proto3).
-_TENSOR_PATHS = {
-    "model": {7: "graph", 25: "function"},
-    "graph": {1: "node", 5: "tensor", 15: "sparse"},
-    "node": {5: "attribute"},
-    "attribute": {5: "tensor", 6: "graph", 10: "tensor", 11: "graph", 22: "sparse", 23: "sparse"},
-    "function": {7: "node"},
-    "sparse": {1: "tensor", 2: "tensor"},
-}
-#: TensorProto fields: external_data (13, key/value entries) and data_location (14; 1 = EXTERNAL).
-_TENSOR_EXTERNAL_DATA, _TENSOR_DATA_LOCATION = 13, 14
-
-
-def _message_fields(data: memoryview):
-    """Yield (field number, int | memoryview) for each field of one protobuf message (no copies)."""
-    pos = 0
-    while pos < len(data):
-        key, pos = _varint(data, pos)
-        number, wire = key >> 3, key & 7
-        if wire == 0:
-            value, pos = _varint(data, pos)
-            yield number, value
-        elif wire == 2:
-            length, pos = _varint(data, pos)
-            if pos + length > len(data):
-                raise ValueError("truncated field")
-            yield number, data[pos:pos + length]
-            pos += length
-        elif wire in (1, 5):
-            pos += 8 if wire == 1 else 4
-        else:
-            raise ValueError(f"unsupported protobuf wire type {wire}")
-
-
-def external_data_locations(model: bytes) -> set[str]:
-    """The external-data file names of every tensor of a serialized ModelProto (initializers, sparse
-    initializers, constant attributes, subgraphs and functions); empty when all data is inside the graph."""
-    found: set[str] = set()
-    stack = [("model", memoryview(model))]
-    while stack:
-        kind, data = stack.pop()
-        if kind == "tensor":
-            location = None
-            for number, value in _message_fields(data):
-                if number == _TENSOR_DATA_LOCATION and value == 1:
-                    location = location or "?"
-                elif number == _TENSOR_EXTERNAL_DATA and isinstance(value, memoryview):
-                    entry = {k: bytes(v).decode(errors="replace") for k, v in _message_fields(value)
-                             if isinstance(v, memoryview)}
-                    if entry.get(1) == "location":
-                        location = entry.get(2, "?")
-            if location is not None:
-                found.add(location)
-            continue
-        children = _TENSOR_PATHS[kind]
-        for number, value in _message_fields(data):
-            if number in children and isinstance(value, memoryview):
-                stack.append((children[number], value))
-    return found
 
 
 @dataclass(frozen=True)
@@ -220,12 +113,7 @@ class Bundle:
         files = manifest["files"]
         if SPEC_NAME not in files:
             raise BundleError(f"{MANIFEST_NAME}: does not list {SPEC_NAME}")
-        spec_data = _verified_bytes(root, SPEC_NAME, files[SPEC_NAME], MAX_SPEC_BYTES)
-        try:
-            spec = parse_spec(_parse_json(spec_data, SPEC_NAME), source=SPEC_NAME, trained=True)
-        except SpecError as exc:
-            raise BundleError(str(exc)) from None
-        check_spec_sizes(spec)
+        spec = _parse_bundle_spec(_verified_bytes(root, SPEC_NAME, files[SPEC_NAME], MAX_SPEC_BYTES))
 
         graph_files = {name: g.file for name, g in spec.graphs.items()}
         if variant is not None:
@@ -283,6 +171,26 @@ class Bundle:
             check_session(session, self.spec.graphs[name], sizes, file.name)
             sessions[name] = session
         return sessions
+
+
+def read_spec(path: str | Path) -> Spec:
+    """The trained spec of the bundle folder ``path``, parsed and size-checked but not yet verified against the
+    manifest (:meth:`Bundle.load` does that before anything runs): for the sampling defaults a caller needs
+    while it checks its inputs, before the model loads. BundleError as :meth:`Bundle.load` raises them."""
+    root = Path(path)
+    if not root.is_dir():
+        raise BundleError(f"{root}: bundle folder not found")
+    return _parse_bundle_spec(_read_bundle_file(root / SPEC_NAME, MAX_SPEC_BYTES))
+
+
+def _parse_bundle_spec(data: bytes) -> Spec:
+    """A bundle's spec from the bytes of its ``spec.json``: parsed as a trained spec, sizes within SPEC_LIMITS."""
+    try:
+        spec = parse_spec(_parse_json(data, SPEC_NAME), source=SPEC_NAME, trained=True)
+    except SpecError as exc:
+        raise BundleError(str(exc)) from None
+    check_spec_sizes(spec)
+    return spec
 
 
 def _is_sha256(value: object) -> bool:
@@ -381,131 +289,3 @@ def check_spec_sizes(spec: Spec) -> None:
     if spec.image.input_long_side < spec.image.stride:
         raise BundleError(f"{SPEC_NAME}: image.input_long_side {spec.image.input_long_side} is below the stride "
                           f"{spec.image.stride}")
-
-
-def resolve_providers(requested: Sequence[str] | str | None) -> list[str]:
-    """Execution providers for a session: CPU by default; each requested one must be installed.
-
-    Names may be given in full (``"CUDAExecutionProvider"``) or short (``"cuda"``); CPU is appended as the
-    fallback for nodes another provider cannot run. An unavailable provider raises InputError listing those present.
-    """
-    available = ort.get_available_providers()
-    if requested is None:
-        return ["CPUExecutionProvider"]
-    names = [requested] if isinstance(requested, str) else list(requested)
-    by_short = {p.lower().removesuffix("executionprovider"): p for p in available}
-    chosen = []
-    for name in names:
-        full = name if name in available else by_short.get(name.lower().removesuffix("executionprovider"))
-        if full is None:
-            raise InputError(f"execution provider {name!r} is not available; available: {', '.join(available)}")
-        chosen.append(full)
-    if "CPUExecutionProvider" not in chosen:
-        chosen.append("CPUExecutionProvider")
-    return chosen
-
-
-def check_providers_loaded(session: ort.InferenceSession, chosen: Sequence[str], file: str) -> None:
-    """InputError when a requested provider is not among the session's active ones.
-
-    onnxruntime falls back to CPU silently when a provider's libraries fail to load (onnxruntime-gpu without a
-    matching CUDA / cuDNN, TensorRT without its runtime); asking for a provider must never run elsewhere unnoticed.
-    """
-    active = session.get_providers()
-    missing = [p for p in chosen if p not in active]
-    if missing:
-        raise InputError(
-            f"{file}: execution provider {missing[0]} did not load (onnxruntime {ort.__version__} fell back to "
-            f"{', '.join(active)}; its libraries, e.g. CUDA / cuDNN or TensorRT, are missing or mismatched); "
-            f"installed: {', '.join(ort.get_available_providers())}"
-        )
-
-
-_POOL_LOCK = threading.Lock()
-#: Intra-op size this process's global ORT pool was created with (0 = ORT's default); absent until then.
-_POOL: dict[str, int] = {}
-
-
-def available_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
-def shared_thread_pool(threads: int | None) -> int | None:
-    """Create (once per process) the global ORT thread pool every catfree3d session runs on.
-
-    onnxruntime can size the global pool only once per process, and once it exists every session must use it.
-    ``threads=None`` takes the pool as it is (created with ORT's default size, one thread per physical core, if
-    none exists); an explicit count that differs from the existing pool's raises InputError. Returns the pool's
-    intra-op thread count (None for ORT's default).
-    """
-    if threads is not None and (not isinstance(threads, int) or isinstance(threads, bool) or threads < 1):
-        raise InputError(f"threads must be a positive integer or None, got {threads!r}")
-    if threads is not None and threads > available_cpus():
-        raise InputError(f"threads={threads}: more than the {available_cpus()} CPUs this process may use")
-    with _POOL_LOCK:
-        if "intra" not in _POOL:
-            try:
-                ort.set_global_thread_pool_sizes(intra_op_num_threads=threads or 0, inter_op_num_threads=1)
-            except Exception as exc:  # noqa: BLE001 - ORT raises its own Fail type when pools already exist
-                if "already been created" not in str(exc):
-                    raise
-            _POOL["intra"] = threads or 0
-        existing = _POOL["intra"]
-    if threads is not None and threads != existing:
-        raise InputError(f"threads={threads}: this process's onnxruntime thread pool already runs "
-                         f"{existing or 'the default number of'} threads and onnxruntime sizes it once per process; "
-                         "pass the same count or None, or use another process")
-    return existing or None
-
-
-def create_session(model: str | Path | bytes, providers: Sequence[str], threads: int | None = None,
-                   label: str | None = None) -> ort.InferenceSession:
-    """An InferenceSession on the shared global thread pool (see :func:`shared_thread_pool`).
-
-    Every ORT session of a process that uses catfree3d must be made here: once the global pool exists,
-    onnxruntime refuses sessions with their own threads. onnxruntime's own log is silenced (``ORT_LOG_SEVERITY``);
-    load failures raise BundleError naming the file (``label``, else the path's name).
-    """
-    shared_thread_pool(threads)
-    ort.set_default_logger_severity(ORT_LOG_SEVERITY)
-    options = ort.SessionOptions()
-    options.use_per_session_threads = False
-    options.log_severity_level = ORT_LOG_SEVERITY
-    try:
-        source = model if isinstance(model, bytes) else str(model)
-        return ort.InferenceSession(source, options, providers=list(providers))
-    except Exception as exc:  # noqa: BLE001 - ORT's load errors have several types; report one line
-        label = label or ("model bytes" if isinstance(model, bytes) else Path(model).name)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise BundleError(f"{label}: onnxruntime cannot load it ({first})") from None
-
-
-def _type_ok(ort_type: str, spec: TensorSpec) -> bool:
-    return ort_type == _ORT_TYPES[spec.dtype]
-
-
-def check_session(session: ort.InferenceSession, graph: GraphSpec, sizes: Mapping[str, int], file: str) -> None:
-    """Inputs and outputs of a session against the spec: names in order, dtypes, ranks, fixed and dynamic axes.
-
-    A spec int (or a fixed symbol in ``sizes``, like D) must be that int in the graph; a dynamic symbol (N, P, H,
-    H/8 ...) must be a dynamic axis. Raises BundleError naming the file and the tensor.
-    """
-    for kind, actual, expected in (("inputs", session.get_inputs(), graph.inputs),
-                                   ("outputs", session.get_outputs(), graph.outputs)):
-        names = [a.name for a in actual]
-        if names != [e.name for e in expected]:
-            raise BundleError(f"{file}: {kind} are {names}, the spec says {[e.name for e in expected]}")
-        for a, e in zip(actual, expected):
-            if not _type_ok(a.type, e):
-                raise BundleError(f"{file}: {a.name} has type {a.type}, the spec says {e.dtype}")
-            if len(a.shape) != len(e.shape):
-                raise BundleError(f"{file}: {a.name} has rank {len(a.shape)}, the spec says {list(e.shape)}")
-            for axis, (got, want) in enumerate(zip(a.shape, e.shape)):
-                fixed = want if isinstance(want, int) else sizes.get(want)
-                if fixed is not None and got != fixed:
-                    raise BundleError(f"{file}: {a.name} axis {axis} is {got}, the spec says {want} = {fixed}")
-                if fixed is None and isinstance(got, int):
-                    raise BundleError(f"{file}: {a.name} axis {axis} is fixed at {got}, the spec says dynamic {want}")

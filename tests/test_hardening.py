@@ -585,7 +585,7 @@ def test_stale_temporary_files_are_removed_and_live_ones_kept(scene: Path, tiny_
 
 
 def test_threads_beyond_the_cpus_are_refused(scene: Path, tiny_bundle: Path, cli) -> None:
-    from catfree3d.runtime.bundle import available_cpus
+    from catfree3d.runtime.sessions import available_cpus
 
     one_line_error(*cli(*predict_args(scene, tiny_bundle, threads=available_cpus() + 1)),
                    f"threads={available_cpus() + 1}: more than the {available_cpus()} CPUs this process may use")

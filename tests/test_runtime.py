@@ -19,11 +19,12 @@ import pytest
 
 from catfree3d.errors import BundleError, InputError
 from catfree3d.models_spec import load_spec
-from catfree3d.runtime.bundle import (Bundle, default_bundle_path, read_onnx_header, resolve_providers,
-                                      sha256_file, shared_thread_pool)
+from catfree3d.runtime.bundle import Bundle, default_bundle_path, sha256_file
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.geometry import project_points
+from catfree3d.runtime.onnx_proto import read_onnx_header
 from catfree3d.runtime.preprocess import LetterboxTransform, letterbox, preprocess
+from catfree3d.runtime.sessions import resolve_providers, shared_thread_pool
 
 SPEC = load_spec()
 K0 = np.array([[500.0, 0.0, 319.5], [0.0, 480.0, 241.0], [0.0, 0.0, 1.0]])

@@ -79,7 +79,7 @@ def matmul_peak(providers: Sequence[str] | None = None, size: int = PEAK_SIZE, r
     the process's shared pool (create it first, with the benchmark's thread count)."""
     from onnx import TensorProto, helper, numpy_helper
 
-    from catfree3d.runtime.bundle import create_session, resolve_providers
+    from catfree3d.runtime.sessions import create_session, resolve_providers
 
     rng = np.random.default_rng(0)
     a = rng.standard_normal((size, size)).astype(np.float32)

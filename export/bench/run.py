@@ -23,7 +23,8 @@ from typing import Any, Callable
 from catfree3d.errors import InputError
 from catfree3d.export.bench.machine import cpu_info, library_versions, load_average
 from catfree3d.paths import display_path
-from catfree3d.runtime.bundle import Bundle, resolve_providers, sha256_file
+from catfree3d.runtime.bundle import Bundle, sha256_file
+from catfree3d.runtime.sessions import resolve_providers
 from catfree3d.runtime.preprocess import LetterboxTransform
 
 #: How the report describes the torch side's weights (``settings.torch_weights``).
