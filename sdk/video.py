@@ -164,8 +164,9 @@ def predict_video(
     the model frame by frame. ``model``: Detector3D's providers, threads and variant; ``run``: samples, steps,
     seed, all_proposals; ``given_K``: (K, source, name) from --intrinsics / --K (see the predict command)."""
     from catfree3d.box_formats import _with_min_score, open_boxes
-    from catfree3d.commands.predict import (_dumps, _emit, _fixed_inputs, _Job, _note_assumed, _note_out_of_range,
-                                            _resolve_depths, _resolve_K, _run)
+    from catfree3d.commands.predict import run_image
+    from catfree3d.commands.predict_inputs import Job, resolve_depths, resolve_K
+    from catfree3d.commands.predict_outputs import dumps, emit, fixed_inputs, note_assumed, note_out_of_range
     from catfree3d.detector import Detector3D
     from catfree3d.inputs import BoxPrompts, check_boxes, check_pixels, check_proposals
     from catfree3d.outputs import check_outputs
@@ -187,11 +188,11 @@ def predict_video(
     for frame, prompts in ([(-1, every)] if every is not None else per_frame.items()):
         xyxy = check_boxes(prompts.boxes, size, prompts.source)
         check_proposals(len(xyxy), run["samples"], prompts.source)
-        z, kinds = _resolve_depths(prompts.depths, xyxy, prompts.source, depth, None, size, depth_kind)
+        z, kinds = resolve_depths(prompts.depths, xyxy, prompts.source, depth, None, size, depth_kind)
         checked[frame] = (prompts, xyxy, z, kinds)
-    K, K_source, _ = _resolve_K(size, None, str(boxes), given_K, fov)
+    K, K_source, _ = resolve_K(size, None, str(boxes), given_K, fov)
     outputs = [(label, path) for label, path in (("--out", out), ("--viz", viz)) if path is not None]
-    check_outputs(outputs, [("video", video), ("--boxes", boxes), *_fixed_inputs(K_file, bundle)])
+    check_outputs(outputs, [("video", video), ("--boxes", boxes), *fixed_inputs(K_file, bundle)])
     detector = Detector3D(bundle, **model)
     writer = VideoWriterAtomic(viz, reader.fps, size) if viz is not None else None
     lines: list[str] = []
@@ -201,10 +202,10 @@ def predict_video(
         for index, seconds, rgb in reader.frames():
             prompts, xyxy, z, kinds = checked.get(-1 if every is not None else index,
                                                   (empty, np.zeros((0, 4)), np.zeros(0), ()))
-            job = _Job(video, rgb, xyxy, z, kinds, prompts.labels, K, K_source, prompts.scores)
-            doc, result = _run(detector, job, **run)
+            job = Job(video, rgb, xyxy, z, kinds, prompts.labels, K, K_source, prompts.scores)
+            doc, result = run_image(detector, job, **run)
             outside += [(f"{video}: frame {index}", i, b.out_of_range) for i, b in enumerate(result) if b.out_of_range]
-            text = _dumps({"frame": index, "time_s": round(seconds, 6), **doc}, True)
+            text = dumps({"frame": index, "time_s": round(seconds, 6), **doc}, True)
             if out is None:
                 sys.stdout.write(text)
                 sys.stdout.flush()
@@ -222,6 +223,6 @@ def predict_video(
     if writer is not None:
         writer.close()
     if out is not None:
-        _emit("".join(lines), out)
-    _note_assumed(K_source == "assumed")
-    _note_out_of_range(outside)
+        emit("".join(lines), out)
+    note_assumed(K_source == "assumed")
+    note_out_of_range(outside)

@@ -353,3 +353,38 @@ def test_readme_first_command_on_the_default_bundle(tmp_path: Path, cli, monkeyp
     assert [b["label"] for b in doc["boxes"]] == [b["label"] for b in json.loads((EXAMPLES / "boxes.json").read_text())]
     assert all(0.02 < min(b["dimensions"]) and max(b["dimensions"]) < 10.0 for b in doc["boxes"])
     assert cv2.imread(str(tmp_path / "scene_viz.png")).shape == (512, 512, 3)
+
+
+def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, scene: Path, cli) -> None:
+    """`catfree3d predict` and Detector3D take samples / steps from the bundle's spec; --samples / --steps win."""
+    import hashlib
+
+    from catfree3d.runtime.bundle import default_bundle_path
+
+    if not (default_bundle_path() / "manifest.json").is_file():
+        pytest.skip("the default bundle is not installed")
+    bundle = tmp_path / "bundle"
+    shutil.copytree(default_bundle_path(), bundle)
+    spec = json.loads((bundle / "spec.json").read_text())
+    spec["sampling"].update(samples=3, steps=2)
+    spec_bytes = json.dumps(spec, indent=2).encode()
+    (bundle / "spec.json").write_bytes(spec_bytes)
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest["files"]["spec.json"].update(size=len(spec_bytes), sha256=hashlib.sha256(spec_bytes).hexdigest())
+    (bundle / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    args = ("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--K", scene / "K.json", "--depth", 4.0)
+
+    code, own, stderr = cli(*args, "--bundle", bundle)
+    assert (code, stderr) == (0, "")
+    doc = json.loads(own)
+    assert (doc["samples"], doc["steps"]) == (3, 2)
+    assert all(len(b["proposals"]) == 3 for b in json.loads(cli(*args, "--bundle", bundle, "--all-proposals")[1])["boxes"])
+    code, explicit, _ = cli(*args, "--samples", 3, "--steps", 2)
+    assert code == 0 and json.loads(explicit) == doc
+    code, overridden, _ = cli(*args, "--bundle", bundle, "--samples", 5, "--steps", 1)
+    assert code == 0 and (json.loads(overridden)["samples"], json.loads(overridden)["steps"]) == (5, 1)
+
+    rgb = cv2.cvtColor(cv2.imread(str(scene / "im.png")), cv2.COLOR_BGR2RGB)
+    from_bundle = catfree3d.detector.Detector3D(bundle).predict(rgb, [[40, 50, 120, 170]], 3.0, K,
+                                                                return_proposals=True)
+    assert len(from_bundle[0].proposals) == 3

@@ -33,10 +33,10 @@ class Candidate:
 class Predictor:
     """Predictions for the boxes of one image at a time, backbone features cached per image key.
 
-    ``bundle``: a bundle folder or None for the shipped one; ``threads``: onnxruntime threads; ``samples`` and
-    ``seed`` as in ``catfree3d predict``. Thread-safe."""
+    ``bundle``: a bundle folder or None for the shipped one; ``threads``: onnxruntime threads; ``samples``
+    (None: the bundle's spec default) and ``seed`` as in ``catfree3d predict``. Thread-safe."""
 
-    def __init__(self, bundle: str | Path | None = None, threads: int | None = None, samples: int = 10,
+    def __init__(self, bundle: str | Path | None = None, threads: int | None = None, samples: int | None = None,
                  seed: int = 0) -> None:
         from catfree3d.runtime.bundle import Bundle, default_bundle_path
         from catfree3d.runtime.pipeline import Pipeline

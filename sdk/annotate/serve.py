@@ -85,7 +85,7 @@ class Opened:
 
 
 def open_session(inputs: Inputs, out: Path, *, export: Path | None = None, bundle: Path | None = None,
-                 threads: int | None = None, samples: int = 10, seed: int = 0) -> Opened:
+                 threads: int | None = None, samples: int | None = None, seed: int = 0) -> Opened:
     """Validate the inputs, lock ``out``, read what it holds, load the detector; nothing is written yet."""
     if out.is_dir():
         raise InputError(f"--out: {out} is a folder; give the labels file name (e.g. labels.json)")

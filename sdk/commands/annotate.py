@@ -35,7 +35,9 @@ def annotate(
     port: int = typer.Option(8321, "--port", help="Port (0: any free port)."),
     allow_remote: bool = typer.Option(False, "--allow-remote", help="Allow a --host other machines can reach."),
     bundle: Optional[Path] = typer.Option(None, "--bundle", help="Model bundle folder (default: the shipped one)."),
-    samples: int = typer.Option(10, "--samples", help="Proposals sampled per object."),
+    samples: Optional[int] = typer.Option(
+        None, "--samples", help="Proposals sampled per object (default: the bundle's spec)."
+    ),
     seed: int = typer.Option(0, "--seed", help="Noise seed."),
     threads: Optional[int] = typer.Option(None, "--threads", help="onnxruntime intra-op threads."),
 ) -> None:
