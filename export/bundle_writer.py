@@ -23,6 +23,7 @@ import onnxruntime as ort
 import torch
 
 import catfree3d
+from catfree3d.atomic import replace_dir
 from catfree3d.export.contract import filled_spec
 from catfree3d.export.graphs import EXAMPLE_SIZES, OPSET, WRAPPERS, example_inputs, export_graph, scene_inputs
 from catfree3d.export.model import CatFree3D
@@ -162,14 +163,3 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
-
-
-def replace_dir(staging: Path, out: Path) -> None:
-    """Move the finished folder ``staging`` to ``out``: an old ``out`` is renamed aside first and removed last."""
-    old = None
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-        os.replace(out, old / out.name)
-    os.replace(staging, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
-import os
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -33,6 +32,7 @@ import cv2
 import numpy as np
 import torch
 
+from catfree3d.atomic import replace_dir
 from catfree3d.data import Omni3DDataset
 from catfree3d.errors import InputError
 from catfree3d.export import photometric
@@ -60,24 +60,17 @@ def read_rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def export_backbone(path: Path) -> None:
-    """Write the frozen backbone as ONNX (dynamo exporter, opset 18, dynamic H and W) to ``path``."""
-    example = torch.zeros(1, 3, 384, 384)
-    dims = {2: torch.export.Dim("H", min=32, max=4096), 3: torch.export.Dim("W", min=32, max=4096)}
-    torch.onnx.export(Backbone(), (example,), str(path), dynamo=True, opset_version=18, input_names=["image"],
-                      output_names=["feat8", "feat16", "feat32"], dynamic_shapes={"image": dims}, verbose=False)
-
-
 def _ort_runner(path: Path) -> Callable[[np.ndarray], list[np.ndarray]]:
     """image (1,3,H,W) float32 -> [feat8, feat16, feat32] by onnxruntime on the process's shared thread pool
     (one thread in a cache worker process; whatever pool the process already has otherwise)."""
-    from catfree3d.runtime.bundle import create_session
+    from catfree3d.runtime.sessions import create_session
 
     try:
         session = create_session(path, ["CPUExecutionProvider"], threads=1)
     except InputError:  # the process already runs a pool of another size (a cache built in-process)
         session = create_session(path, ["CPUExecutionProvider"])
-    return lambda image: session.run(None, {"image": image})
+    name = spec().graphs["backbone"].input_names[0]
+    return lambda image: session.run(None, {name: image})
 
 
 def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
@@ -218,8 +211,8 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
                           shape=(info["rows"], c, info["H"] // s, info["W"] // s)).flush()
         onnx = None
         if engine == "onnx":
-            onnx = str(tmp / "backbone.onnx")
-            export_backbone(Path(onnx))
+            onnx = str(tmp / spec().graphs["backbone"].file)
+            _save_backbone_graph(Path(onnx))
         total = len(jobs)
         if workers == 1:
             _fill(str(tmp), buckets, jobs, onnx, 0, 1, augment)
@@ -242,7 +235,16 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
         meta = {"format": _FORMAT, "key": root.name, "images": total, "flip": flip, "buckets": buckets, "rows": rows}
         (tmp / "meta.json").write_text(json.dumps(meta), encoding="utf-8")
         (tmp / "done").write_text("", encoding="utf-8")
-        os.replace(tmp, root)
+        replace_dir(tmp, root)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _save_backbone_graph(path: Path) -> None:
+    """Write the frozen backbone's graph (:func:`catfree3d.export.graphs.export_backbone`) to ``path``."""
+    import onnx
+
+    from catfree3d.export.graphs import export_backbone
+
+    onnx.save_model(export_backbone(Backbone(), spec()), path)

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 from torch.export import Dim
 
-from catfree3d.export.model import CatFree3D
+from catfree3d.export.model import Backbone, CatFree3D
 from catfree3d.models_spec import GraphSpec, Spec
 from catfree3d.runtime.prompts import make_prompt
 
@@ -34,11 +34,14 @@ EXAMPLE_SIZES = {"H": 128, "W": 128, "N": 3, "P": 5}
 
 
 class BackboneGraph(nn.Module):
-    """backbone graph: image (1, 3, H, W) -> the three feature taps (1, C_s, H/s, W/s), s = 8, 16, 32."""
+    """backbone graph: image (1, 3, H, W) -> the three feature taps (1, C_s, H/s, W/s), s = 8, 16, 32.
 
-    def __init__(self, model: CatFree3D) -> None:
+    ``model``: a whole model, or a bare frozen :class:`Backbone` (the training feature cache runs one before any
+    model is trained)."""
+
+    def __init__(self, model: CatFree3D | Backbone) -> None:
         super().__init__()
-        self.backbone = model.backbone
+        self.backbone = model if isinstance(model, Backbone) else model.backbone
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.backbone(image)
@@ -170,6 +173,14 @@ def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: Orde
     stamp(proto, metadata)
     onnx.checker.check_model(proto)
     return proto
+
+
+def export_backbone(backbone: Backbone, spec: Spec) -> onnx.ModelProto:
+    """The backbone graph of a bare frozen backbone through :func:`export_graph` (the spec's names and dynamic
+    axes, example image (1, 3, EXAMPLE_SIZES H, W)), unstamped: the feature cache's, never shipped."""
+    graph = spec.graphs["backbone"]
+    image = torch.zeros(1, 3, EXAMPLE_SIZES["H"], EXAMPLE_SIZES["W"])
+    return export_graph(BackboneGraph(backbone), spec, graph, OrderedDict([(graph.input_names[0], image)]), {})
 
 
 def strip_source_info(proto: onnx.ModelProto) -> None:

@@ -1,4 +1,4 @@
-"""Atomic file writes: a failure (or a crash) never leaves a half-written file at the destination.
+"""Atomic file writes and folder swaps: a failure (or a crash) never leaves a half-written file at the destination.
 
 Each writer puts the bytes into a temporary file in the destination's folder (same file system), flushes it to
 disk, then renames it over the destination with ``os.replace`` (atomic on POSIX and Windows). The temporary file
@@ -9,6 +9,9 @@ Temporary files are named ``.<name>.<pid>-<random>.tmp``: a process killed insid
 behind, and :func:`remove_stale_temps` (run by the next run on its output folders) deletes those whose process is
 gone. A failure to write raises InputError naming the destination (not the temporary file) and the reason, e.g.
 ``preds/a.json: cannot write (No space left on device)``.
+
+A folder is built beside its destination and swapped in whole (:func:`replace_dir`): the exported bundle, the
+training feature cache.
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from __future__ import annotations
 import os
 import re
 import secrets
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -101,3 +106,16 @@ def write_image_atomic(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
     if not ok:
         raise InputError(f"{path}: cannot encode an image as '{suffix}' (use .png or .jpg)")
     write_bytes_atomic(path, encoded.tobytes())
+
+
+def replace_dir(staging: str | os.PathLike[str], out: str | os.PathLike[str]) -> None:
+    """Move the finished folder ``staging`` to ``out`` (same file system): an old ``out`` is renamed aside first
+    and removed last, so ``out`` is always either the old folder or the new one, never a mix."""
+    staging, out = Path(staging), Path(out)
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+        os.replace(out, old / out.name)
+    os.replace(staging, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
