@@ -23,15 +23,18 @@ BOX_SOURCES = ("tight", "proj_clipped", "computed")
 
 
 def prompt_box_2d(
-    tight: np.ndarray, proj: np.ndarray, corners: np.ndarray | None, K: np.ndarray | None, size: tuple[int, int]
+    tight: np.ndarray, proj: np.ndarray, corners: np.ndarray | None, K: np.ndarray | None,
+    size: tuple[int, int] | None,
 ) -> tuple[np.ndarray, str] | None:
     """The GT 2D prompt box (4,) xyxy px and its source (one of :data:`BOX_SOURCES`) from an annotation's
-    ``tight`` and ``proj`` boxes (4,) px (NaN where absent), its 3D corners (8, 3) m camera frame (None where
-    absent), K (3, 3) and the image ``size`` (W, H) px; None when nothing gives a box."""
+    ``tight`` and ``proj`` boxes (4,) px (NaN where absent), its 3D corners (8, 3) m camera frame, K (3, 3) and
+    the image ``size`` (W, H) px (each None where absent); None when nothing gives a box."""
     if np.all(np.isfinite(tight)):
         return np.array(tight, dtype=np.float64), "tight"
-    W, H = size
+    if size is None:
+        return None
     if np.all(np.isfinite(proj)):
+        W, H = size
         hi = np.array([W, H, W, H], dtype=np.float64) - 0.5
         return np.clip(proj, -0.5, hi), "proj_clipped"
     if corners is None or K is None:

@@ -162,10 +162,11 @@ def predict_video(
 ) -> None:
     """``catfree3d predict`` on a video: validate every frame's boxes, depths and K and the output paths, then run
     the model frame by frame. ``model``: Detector3D's providers, threads and variant; ``run``: samples, steps,
-    seed, all_proposals; ``given_K``: (K, source, name) from --intrinsics / --K (see the predict command)."""
-    from catfree3d.box_formats import _with_min_score, open_boxes
+    seed, all_proposals (samples / steps None: the bundle's defaults); ``given_K``: (K, source, name) from
+    --intrinsics / --K (see the predict command)."""
+    from catfree3d.box_formats import open_boxes, with_min_score
     from catfree3d.commands.predict import run_image
-    from catfree3d.commands.predict_inputs import Job, resolve_depths, resolve_K
+    from catfree3d.commands.predict_inputs import Job, resolve_depths, resolve_K, resolve_sampling
     from catfree3d.commands.predict_outputs import dumps, emit, fixed_inputs, note_assumed, note_out_of_range
     from catfree3d.detector import Detector3D
     from catfree3d.inputs import BoxPrompts, check_boxes, check_pixels, check_proposals
@@ -179,7 +180,7 @@ def predict_video(
     size = reader.size
     check_pixels(size[0], size[1], str(video))
     if boxes.suffix.lower() == ".jsonl":
-        per_frame = {i: _with_min_score(p, min_score) for i, p in read_frame_boxes(boxes, boxes_format).items()}
+        per_frame = {i: with_min_score(p, min_score) for i, p in read_frame_boxes(boxes, boxes_format).items()}
         every = None
     else:
         per_frame, every = {}, open_boxes(boxes, boxes_format, min_score).for_image(video, size)
@@ -187,12 +188,16 @@ def predict_video(
     checked: dict[int, tuple[BoxPrompts, np.ndarray, np.ndarray, tuple[str, ...]]] = {}
     for frame, prompts in ([(-1, every)] if every is not None else per_frame.items()):
         xyxy = check_boxes(prompts.boxes, size, prompts.source)
-        check_proposals(len(xyxy), run["samples"], prompts.source)
+        if run["samples"] is not None:  # a default number is checked by resolve_sampling
+            check_proposals(len(xyxy), run["samples"], prompts.source)
         z, kinds = resolve_depths(prompts.depths, xyxy, prompts.source, depth, None, size, depth_kind)
         checked[frame] = (prompts, xyxy, z, kinds)
     K, K_source, _ = resolve_K(size, None, str(boxes), given_K, fov)
     outputs = [(label, path) for label, path in (("--out", out), ("--viz", viz)) if path is not None]
     check_outputs(outputs, [("video", video), ("--boxes", boxes), *fixed_inputs(K_file, bundle)])
+    samples, steps = resolve_sampling(bundle, run["samples"], run["steps"],
+                                      [(len(xyxy), prompts.source) for prompts, xyxy, _, _ in checked.values()])
+    run = {**run, "samples": samples, "steps": steps}
     detector = Detector3D(bundle, **model)
     writer = VideoWriterAtomic(viz, reader.fps, size) if viz is not None else None
     lines: list[str] = []

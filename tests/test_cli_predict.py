@@ -378,7 +378,8 @@ def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, 
     assert (code, stderr) == (0, "")
     doc = json.loads(own)
     assert (doc["samples"], doc["steps"]) == (3, 2)
-    assert all(len(b["proposals"]) == 3 for b in json.loads(cli(*args, "--bundle", bundle, "--all-proposals")[1])["boxes"])
+    with_proposals = json.loads(cli(*args, "--bundle", bundle, "--all-proposals")[1])
+    assert all(len(b["proposals"]) == 3 for b in with_proposals["boxes"])
     code, explicit, _ = cli(*args, "--samples", 3, "--steps", 2)
     assert code == 0 and json.loads(explicit) == doc
     code, overridden, _ = cli(*args, "--bundle", bundle, "--samples", 5, "--steps", 1)

@@ -27,8 +27,8 @@ import typer
 
 from catfree3d.atomic import remove_stale_temps
 from catfree3d.commands.predict_inputs import (Job, Plan, batch_images, check_options, check_single_outputs,
-                                               depth_map_of, is_batch, plan_image, prepare, sampling_defaults,
-                                               with_option_names)
+                                               check_sampling_options, depth_map_of, is_batch, plan_image,
+                                               prepare, resolve_sampling)
 from catfree3d.commands.predict_outputs import (Outputs, check_paths, dumps, emit, is_complete, locked,
                                                 note_assumed, note_orientation, note_out_of_range, plan_outputs)
 from catfree3d.commands.progress import progress_bar
@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: int, all_proposals: bool
               ) -> tuple[dict[str, Any], Boxes3D]:
     """The output document of one image and its boxes."""
-    from catfree3d.detector import json_ready
+    from catfree3d.box3d import json_ready
 
     result = detector.predict(
         job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, labels=job.labels, samples=samples,
@@ -129,11 +129,9 @@ def predict(
     """Predict 3D boxes from an image (or a video), its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
     from catfree3d.box_formats import open_boxes
     from catfree3d.detector import DEPTH_KINDS
-    from catfree3d.inputs import check_sampling
     from catfree3d.video import is_video, predict_video
 
-    samples, steps = sampling_defaults(bundle, samples, steps)
-    samples, steps, seed = with_option_names(check_sampling, samples, steps, seed)
+    samples, steps, seed = check_sampling_options(samples, steps, seed)
     if depth_kind not in DEPTH_KINDS:
         raise InputError(f"--depth-kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
     given_K = check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
@@ -166,6 +164,8 @@ def predict(
         for folder in {path.parent for _, path in outputs.labelled()}:
             remove_stale_temps(folder)
         if todo:
+            run["samples"], run["steps"] = resolve_sampling(bundle, samples, steps,
+                                                            [(len(p.boxes), p.prompts.source) for p in plans])
             _predict_all(todo, outputs, bundle, model, run, depth, exif_orientation, jsonl)
 
 

@@ -4,6 +4,7 @@ a :class:`Plan` (from headers and small files, nothing decoded) that :func:`prep
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -56,12 +57,16 @@ def check_options(
     return None
 
 
-def with_option_names(check: Any, samples: int, steps: int, seed: int) -> tuple[int, int, int]:
-    """check_sampling with its messages naming the command-line options."""
+def check_sampling_options(samples: int | None, steps: int | None, seed: int) -> tuple[int | None, int | None, int]:
+    """--samples, --steps and --seed checked as given (messages name the options); None (not given) stays None
+    until :func:`resolve_sampling` takes the bundle's default."""
+    from catfree3d.inputs import check_sampling
+
     try:
-        return check(samples, steps, seed)
+        checked = check_sampling(1 if samples is None else samples, 1 if steps is None else steps, seed)
     except InputError as exc:
         raise InputError(f"--{exc}") from None
+    return None if samples is None else checked[0], None if steps is None else checked[1], checked[2]
 
 
 def batch_images(
@@ -195,7 +200,7 @@ def plan_image(
     depth_map: Path | None,
     given_K: tuple[np.ndarray, str, str] | None,
     fov: float | None,
-    samples: int,
+    samples: int | None,
     exif_orientation: str,
     depth_kind: str,
 ) -> Plan:
@@ -209,7 +214,8 @@ def plan_image(
     prompts = source.for_image(image_path, size)
     prompts.check_image_size(size)
     boxes = check_boxes(prompts.boxes, size, prompts.source)
-    check_proposals(len(boxes), samples, prompts.source)
+    if samples is not None:  # a default number is checked by resolve_sampling
+        check_proposals(len(boxes), samples, prompts.source)
     missing = np.flatnonzero(np.isnan(prompts.depths))
     if missing.size and depth_map is None and depth is None:
         raise InputError(f'{prompts.source}: box {missing[0]}: no depth (give the box a "depth", or --depth / '
@@ -232,12 +238,24 @@ def prepare(plan: Plan, depth: float | None, exif_orientation: str) -> Job:
                plan.prompts.scores)
 
 
-def sampling_defaults(bundle: Path | None, samples: int | None, steps: int | None) -> tuple[int, int]:
-    """``--samples`` and ``--steps`` as given, each None replaced by the bundle's spec default
-    (``sampling.samples`` / ``sampling.steps``: the bundle folder ``bundle``, None for the shipped one)."""
+def resolve_sampling(bundle: Path | None, samples: int | None, steps: int | None,
+                     images: Iterable[tuple[int, str]]) -> tuple[int, int]:
+    """(samples, steps): each one not given (None) is the spec default of the bundle folder ``bundle`` (None: the
+    shipped one), read only once every other input has been checked; with a default number of samples, boxes x
+    samples is checked for each of ``images`` ((number of boxes, source) per image), as :func:`plan_image` does
+    for a given one. Called before the model loads."""
     if samples is not None and steps is not None:
         return samples, steps
+    from catfree3d.inputs import check_proposals, check_sampling
     from catfree3d.runtime.bundle import default_bundle_path, read_spec
 
     sampling = read_spec(default_bundle_path() if bundle is None else bundle).sampling
-    return sampling.samples if samples is None else samples, sampling.steps if steps is None else steps
+    try:
+        checked = check_sampling(sampling.samples if samples is None else samples,
+                                 sampling.steps if steps is None else steps)
+    except InputError as exc:
+        raise InputError(f"the bundle's default {exc} (give --samples / --steps)") from None
+    if samples is None:
+        for n_boxes, source in images:
+            check_proposals(n_boxes, checked[0], source)
+    return checked[0], checked[1]
