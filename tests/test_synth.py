@@ -26,7 +26,8 @@ from catfree3d.synth.outdoor_categories import (
 )
 from catfree3d.synth.randobj import random_object
 from catfree3d.synth.render import render_scene
-from catfree3d.synth.scene import allowed_categories, centred_mesh, sample_scene
+from catfree3d.synth.scene import allowed_categories, sample_scene
+from catfree3d.synth.world import centred_mesh
 from catfree3d.synth.writer import generate, make_scene
 
 SIZE = 160
@@ -306,12 +307,12 @@ def test_street_gt_is_self_consistent(street_scenes: list) -> None:
 
 
 def test_street_cameras_shapes_and_heights() -> None:
-    from catfree3d.synth.outdoor import _sample_camera, _sample_street
+    from catfree3d.synth.street import sample_camera, sample_street
 
     aspects, level_h, high_h, level_pitch, high_pitch, fovs = [], [], [], [], [], []
     for i in range(400):
         rng = np.random.default_rng(i)
-        cam, high = _sample_camera(rng, 384, _sample_street(rng))
+        cam, high = sample_camera(rng, 384, sample_street(rng))
         assert cam.width == 384
         aspects.append(cam.width / cam.height)
         fovs.append(np.degrees(2 * np.arctan(cam.width / 2 / cam.K[0, 0])))

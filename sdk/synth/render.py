@@ -16,7 +16,7 @@ import numpy as np
 from catfree3d.runtime.geometry import box_corners, box_to_2d
 from catfree3d.synth import raster
 from catfree3d.synth.look import develop
-from catfree3d.synth.scene import Scene
+from catfree3d.synth.world import Scene
 
 #: Near clipping plane (m) of the rasteriser and of the projected boxes.
 NEAR = 0.05

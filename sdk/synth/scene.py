@@ -3,12 +3,10 @@
 World frame: metres, X and Z horizontal, Y pointing *down* (gravity), the floor at Y = 0; the room spans
 [0, RW] x [-RH, 0] x [0, RD] and the camera stands near the Z = 0 wall looking roughly along +Z. An object's
 pose (R_wo, t_wo) maps its own frame (centred on the tight box of its mesh, local y down for an upright object,
-front +x) into the world.
+front +x) into the world. The records (camera, objects, scene) are :mod:`catfree3d.synth.world`'s.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,7 +20,7 @@ from catfree3d.synth.categories import (
     WALL,
     group_of,
 )
-from catfree3d.synth.look import Look, sample_look
+from catfree3d.synth.look import sample_look
 from catfree3d.synth.materials import color
 from catfree3d.synth.outdoor_categories import ALL_NAMES, OUTDOOR_NAMES, group_of_any
 from catfree3d.synth.randobj import random_object
@@ -39,6 +37,7 @@ from catfree3d.synth.shapes import (
     rot_y,
     rot_z,
 )
+from catfree3d.synth.world import Camera, Scene, SceneObject, centred_mesh
 
 #: Horizontal field of view range (degrees), like indoor datasets.
 FOV_DEG = (45.0, 90.0)
@@ -57,62 +56,6 @@ DENSE_N_CLUTTER = (5, 12)
 DENSE_ASPECTS = (4 / 3, 4 / 3, 16 / 9, 1.0, 3 / 2)
 #: Scene families of ``catfree3d synth --scene``.
 SCENES = ("indoor", "outdoor", "mixed")
-
-
-@dataclass
-class Camera:
-    """Pinhole camera: ``K`` (3, 3), world-to-camera ``R_cw`` (3, 3) / ``t_cw`` (3,), image size in pixels."""
-
-    K: np.ndarray
-    R_cw: np.ndarray
-    t_cw: np.ndarray
-    width: int
-    height: int
-
-    @property
-    def position(self) -> np.ndarray:
-        """Camera centre (3,) in the world frame."""
-        return -self.R_cw.T @ self.t_cw
-
-
-@dataclass
-class SceneObject:
-    """An annotated object: category, symmetry flag, mesh in its own frame (centred on its tight box), dims
-    [w, h, l] m, and its pose in the world."""
-
-    category: str
-    symmetric: bool
-    mesh: Mesh
-    dims: np.ndarray
-    R_wo: np.ndarray
-    t_wo: np.ndarray
-
-
-@dataclass
-class Scene:
-    """Camera, annotated objects, unannotated scenery (room + clutter, world frame), lights (unit vectors towards
-    the lights, world frame, with their strengths) and the ambient level; optionally a sky (horizon and zenith RGB
-    in [0, 1], drawn where nothing is hit), a photo :class:`Look` applied to the image, and the family name
-    (``"indoor"``, ``"indoor_dense"`` or ``"outdoor"``)."""
-
-    camera: Camera
-    objects: list[SceneObject]
-    scenery: Mesh
-    lights: list[tuple[np.ndarray, float]]
-    ambient: float
-    sky: tuple[np.ndarray, np.ndarray] | None = None
-    look: Look | None = None
-    kind: str = "indoor"
-
-
-def centred_mesh(parts: Parts) -> tuple[Mesh, np.ndarray]:
-    """The mesh of ``parts`` moved so its tight axis-aligned box is centred at 0, and dims [w, h, l] of that box."""
-    mesh = build_mesh(parts)
-    v = mesh.tris.reshape(-1, 3)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    mesh.tris = mesh.tris - (lo + hi) / 2.0
-    ext = hi - lo
-    return mesh, np.array([ext[2], ext[1], ext[0]])
 
 
 def _sample_camera(rng: np.random.Generator, img_w: int, img_h: int, room: np.ndarray) -> Camera:

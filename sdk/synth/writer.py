@@ -27,7 +27,8 @@ from catfree3d.synth.categories import CATEGORY_NAMES, RANDOM_OBJECT
 from catfree3d.synth.outdoor import sample_street_scene
 from catfree3d.synth.outdoor_categories import ALL_NAMES, OUTDOOR_NAMES, group_of_any
 from catfree3d.synth.render import Rendered, render_scene
-from catfree3d.synth.scene import SCENES, Scene, allowed_categories, sample_scene
+from catfree3d.synth.scene import SCENES, allowed_categories, sample_scene
+from catfree3d.synth.world import Scene
 
 SPLITS = ("train", "val", "test")
 JPEG_QUALITY = 92
