@@ -1,0 +1,191 @@
+"""The spec's constants and its typed, validated records (:class:`Spec` and its sections), as
+:func:`catfree3d.models_spec.parse_spec` builds them (standard library only)."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+#: The spec format this code writes. Format 1 (the first bundles) is still read: its ``sampling.time_pairs`` was a
+#: prose sentence describing the one rule there was, read as ``"linspace_floor"``.
+SPEC_FORMAT_VERSION = 2
+#: Every spec format this code reads. Format 1: the paper's absolute box parameters and a metric prompt; format 2
+#: adds the named time-pair rule, the tap channels as fixed dims, the scale-equivariant ``relative`` box encoding,
+#: the ``surface`` prompt, the pixel-budget letterbox (``image.input_pixels``) and the bundle's ``training_ranges``.
+READABLE_FORMAT_VERSIONS = (1, 2)
+#: Box-parameter encodings (see catfree3d.runtime.box_params) and the number of parameters each has.
+BOX_ENCODINGS = {"absolute": 11, "relative": 12}
+#: Named DDIM time-pair rules (``sampling.time_pairs``); :func:`catfree3d.runtime.ddim.time_pairs` implements them.
+#: ``linspace_floor``: times = floor(linspace(-1, T-1, steps+1)) reversed, pairs (t_now, t_next), the last t_next
+#: is -1 (ends with x0).
+TIME_PAIR_RULES = ("linspace_floor",)
+#: The template shipped with the package.
+TEMPLATE_PATH = Path(__file__).with_name("spec.json")
+#: The three graphs of a bundle, in pipeline order.
+GRAPH_NAMES = ("backbone", "prompt_encoder", "denoise_step")
+#: Element types a graph tensor may have (numpy names).
+DTYPES = ("float32",)
+#: A shape symbol: a name, optionally divided by a positive integer (``H/8``).
+SYMBOL = re.compile(r"^(?P<name>[A-Z][A-Za-z0-9_]*)(?:/(?P<div>[1-9][0-9]*))?$")
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    """One graph input or output: name, numpy dtype and shape (ints and symbols such as ``"N"`` or ``"H/8"``)."""
+
+    name: str
+    dtype: str
+    shape: tuple[int | str, ...]
+
+    def resolve(self, sizes: Mapping[str, int]) -> tuple[int, ...]:
+        """The concrete shape given a size per symbol (``{"N": 3, "H": 256, ...}``); ``H/8`` divides exactly."""
+        out = []
+        for dim in self.shape:
+            if isinstance(dim, int):
+                out.append(dim)
+                continue
+            match = SYMBOL.match(dim)
+            assert match is not None  # validated at parse time
+            size = sizes[match["name"]]
+            div = int(match["div"] or 1)
+            if size % div:
+                raise ValueError(f"{self.name}: {match['name']}={size} is not a multiple of {div}")
+            out.append(size // div)
+        return tuple(out)
+
+    def symbols(self) -> set[str]:
+        """The symbol names this shape uses (``"H/8"`` counts as ``H``)."""
+        return {SYMBOL.match(d)["name"] for d in self.shape if isinstance(d, str)}  # type: ignore[index]
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """One ONNX graph of a bundle: its file name and its ordered inputs and outputs."""
+
+    name: str
+    file: str
+    inputs: tuple[TensorSpec, ...]
+    outputs: tuple[TensorSpec, ...]
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.inputs)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.outputs)
+
+
+@dataclass(frozen=True)
+class ImageSpec:
+    """Backbone input preprocessing: resize keeping the aspect ratio, pad bottom/right with ``pad_value`` to
+    multiples of ``stride``, then ``(rgb - normalize_mean) / normalize_std``.
+
+    Resize: with ``input_pixels`` None the long side becomes ``input_long_side`` px (format 1); otherwise the
+    image gets about ``input_pixels`` pixels (a pixel budget: a 3.3:1 frame keeps 1.8x more rows than with a fixed
+    long side, at the same cost) with its long side at most ``input_long_side`` px.
+    """
+
+    channel_order: str
+    input_long_side: int
+    stride: int
+    pad_value: int
+    normalize_mean: float
+    normalize_std: float
+    input_pixels: int | None = None
+
+
+@dataclass(frozen=True)
+class BoxParamSpec:
+    """Box-parameter normalisation (catfree3d.runtime.box_params).
+
+    ``absolute``: ``x0 = scale * [2u/W-1, 2v/H-1, 2 dims/max_dims - 1, 6D]``, ``max_dims`` in metres (a scalar or
+    one per [w, h, l]). ``relative``: ``x0 = scale * [2u/W-1, 2v/H-1, log(dims / r) / log_dims_range, 6D, dz]``.
+    Decoded dims are clamped below at ``min_dim`` m.
+    """
+
+    names: tuple[str, ...]
+    max_dims: float | tuple[float, float, float] | None
+    scale: float
+    min_dim: float
+    encoding: str = "absolute"
+    log_dims_range: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainingRanges:
+    """What a bundle was trained on (the central 99.8% of its training prompts and labels); a result outside is
+    flagged ``out_of_range``. ``depth_m`` prompt depth, ``box_px`` the shorter side of the 2D box in the backbone
+    input, ``dims_m`` every box dimension; each (low, high)."""
+
+    depth_m: tuple[float, float]
+    box_px: tuple[float, float]
+    dims_m: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class DiffusionSpec:
+    """The diffusion schedule: ``T`` timesteps, the trained ``alphas_cumprod`` table (None in the template).
+
+    ``objective`` "diffusion" samples with DDIM; "regress" is one pass on x_t = 0 at t = ``regress_t``.
+    """
+
+    T: int
+    schedule: str
+    prediction: str
+    objective: str
+    regress_t: int
+    alphas_cumprod: tuple[float, ...] | None
+
+
+@dataclass(frozen=True)
+class SamplingSpec:
+    """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM), the selection rule and
+    the time-pair rule (one of :data:`TIME_PAIR_RULES`)."""
+
+    samples: int
+    steps: int
+    eta: float
+    selection: str
+    time_pairs: str
+
+
+@dataclass(frozen=True)
+class ParitySpec:
+    """Tolerances of ORT against torch: final corners (m), confidences (abs) and raw graph outputs (atol, rtol)."""
+
+    corners_m: float
+    confidence_abs: float
+    graph_atol: float
+    graph_rtol: float
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated spec. ``data`` is the JSON dict it was parsed from (write it back with :meth:`to_json`)."""
+
+    data: dict
+    source: str
+    trained: bool
+    image: ImageSpec
+    prompt_fields: tuple[str, ...]
+    box_params: BoxParamSpec
+    diffusion: DiffusionSpec
+    sampling: SamplingSpec
+    graphs: dict[str, GraphSpec]
+    parity: ParitySpec
+    dims: dict[str, int | None]
+    training_ranges: TrainingRanges | None = None
+    format_version: int = SPEC_FORMAT_VERSION
+
+    def sizes(self, **dynamic: int) -> dict[str, int]:
+        """Symbol sizes for :meth:`TensorSpec.resolve`: the fixed ``dims`` plus the given dynamic ones."""
+        fixed = {k: v for k, v in self.dims.items() if v is not None}
+        return {**fixed, **dynamic}
+
+    def to_json(self) -> str:
+        """The spec as JSON text (2-space indent, trailing newline)."""
+        return json.dumps(self.data, indent=2) + "\n"
