@@ -61,7 +61,7 @@ def _depth_value(o, how: str) -> float:  # noqa: ANN001
 
 def _trial(session, index: int, o, op: str, value: object) -> float | None:  # noqa: ANN001
     """The corners of the object's label after one edit, computed on a copy (None if the edit is refused)."""
-    from catfree3d.annotate.session import EDIT_OPS
+    from catfree3d.annotate.ops import EDIT_OPS
     from catfree3d.errors import InputError
 
     trial = copy.deepcopy(o)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from catfree3d.detector import Box3D, json_ready, plain_json
+from catfree3d.box3d import Box3D, json_ready, plain_json
 from catfree3d.errors import InputError
 
 #: Triangles of a box over its 8 corners in Omni3D order, 2 per face, counter-clockwise seen from outside

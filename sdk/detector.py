@@ -15,14 +15,13 @@ Example::
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from catfree3d.box3d import ROUND_DIGITS, Box3D, Proposal, frozen_array, json_ready, plain_json
 from catfree3d.errors import InputError
 from catfree3d.inputs import (
     check_boxes,
@@ -42,42 +41,9 @@ if TYPE_CHECKING:
     from catfree3d.boxes import Boxes3D
     from catfree3d.runtime.bundle import Bundle
 
-#: Decimal places kept by ``to_dict`` (1 micrometre, 1e-6 pixel): float noise below it cannot change the JSON.
-ROUND_DIGITS = 6
-
-
-def _frozen(a: object, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.array(a, dtype=np.float64).reshape(shape)
-    arr.setflags(write=False)
-    return arr
-
-
-def _json_value(x: Any) -> Any:
-    """Nested lists of floats rounded to ROUND_DIGITS (no negative zero), non-finite values as None."""
-    if isinstance(x, list):
-        return [_json_value(v) for v in x]
-    if isinstance(x, float):
-        return round(x, ROUND_DIGITS) + 0.0 if math.isfinite(x) else None
-    return x
-
-
-def plain_json(value: Any) -> Any:
-    """``value`` with numpy scalars and arrays (also inside lists, tuples and dicts) made plain Python, so that
-    ``json.dumps`` takes it (labels from detectors are often numpy integers or strings)."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (list, tuple)):
-        return [plain_json(v) for v in value]
-    if isinstance(value, dict):
-        return {plain_json(k): plain_json(v) for k, v in value.items()}
-    return value
-
-
-def json_ready(a: np.ndarray | float) -> Any:
-    """An array or number as nested lists of floats rounded to ROUND_DIGITS places (non-finite -> None)."""
-    return _json_value(np.asarray(a, dtype=np.float64).tolist())
+#: The public names; the records Box3D and Proposal and their JSON helpers live in :mod:`catfree3d.box3d`.
+__all__ = ["DEPTH_KINDS", "IMAGE_FORMATS", "ROUND_DIGITS", "Box3D", "Detector3D", "Proposal", "image_to_rgb",
+           "json_ready", "plain_json"]
 
 
 def _box_from_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -93,72 +59,6 @@ def _box_from_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
 
 #: What the caller's depth measures: the box centre's camera z, or the visible surface (a depth map, a LiDAR return).
 DEPTH_KINDS = ("center", "surface")
-
-
-def _box_fields(box: "Proposal | Box3D") -> dict[str, Any]:
-    """The JSON-ready geometry and confidence fields shared by :class:`Proposal` and :class:`Box3D`."""
-    return {
-        "center_cam": json_ready(box.center_cam),
-        "dimensions": json_ready(box.dimensions),
-        "R_cam": json_ready(box.R_cam),
-        "bbox3D_cam": json_ready(box.bbox3D_cam),
-        "bbox2D_proj": json_ready(box.bbox2D_proj),
-        "confidence": json_ready(box.confidence),
-    }
-
-
-@dataclass(frozen=True, eq=False)
-class Proposal:
-    """One sampled hypothesis of an object's box (same frames and units as :class:`Box3D`)."""
-
-    center_cam: np.ndarray  #: (3,) metres
-    dimensions: np.ndarray  #: (3,) [w, h, l] metres
-    R_cam: np.ndarray  #: (3, 3) object -> camera rotation
-    bbox3D_cam: np.ndarray  #: (8, 3) corners, metres
-    bbox2D_proj: np.ndarray  #: (4,) xyxy pixels: extent of the projected corners (near-clipped)
-    confidence: float  #: exp(-mu) > 0; higher = more certain
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready values (floats rounded to ROUND_DIGITS places)."""
-        return _box_fields(self)
-
-
-@dataclass(frozen=True, eq=False)
-class Box3D:
-    """The 3D box of one object, with Omni3D field names (arrays are read-only; compare with ``to_dict()``)."""
-
-    bbox2D: np.ndarray  #: (4,) the input 2D box, xyxy pixels
-    depth: float  #: the input depth, metres: the box centre's camera z, or the visible surface's (``depth_kind``)
-    center_cam: np.ndarray  #: (3,) box centre in the camera frame, metres (center_cam[2] == depth for "center")
-    dimensions: np.ndarray  #: (3,) [w, h, l] metres
-    R_cam: np.ndarray  #: (3, 3) object -> camera rotation, columns = the object's axes
-    bbox3D_cam: np.ndarray  #: (8, 3) corners in the camera frame, metres, Omni3D vertex order
-    bbox2D_proj: np.ndarray  #: (4,) xyxy pixels: extent of the projected corners (near-clipped, unclipped to image)
-    confidence: float  #: exp(-mu) > 0 of the chosen proposal; higher = more certain (ranks objects)
-    label: Any = None  #: passed through from the input untouched
-    proposals: tuple[Proposal, ...] | None = None  #: every sampled hypothesis when asked for
-    depth_kind: str = "center"  #: what ``depth`` measures: "center" or "surface"
-    #: why the input or result lies outside what the model was trained on ("depth", "box_size", "dimensions");
-    #: empty when inside. Such a result is an extrapolation: its confidence does not vouch for it.
-    out_of_range: tuple[str, ...] = ()
-    score: float | None = None  #: the 2D detector's score of the input box, passed through (None when not given)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready values (floats rounded to ROUND_DIGITS places, numpy labels made plain; ``score`` and
-        ``proposals`` only when present)."""
-        out: dict[str, Any] = {
-            "label": plain_json(self.label),
-            **({"score": json_ready(self.score)} if self.score is not None else {}),
-            "bbox2D": json_ready(self.bbox2D),
-            "depth": json_ready(self.depth),
-            "depth_kind": self.depth_kind,
-            **_box_fields(self),
-            "out_of_range": bool(self.out_of_range),
-            "out_of_range_reason": ", ".join(self.out_of_range) or None,
-        }
-        if self.proposals is not None:
-            out["proposals"] = [p.to_dict() for p in self.proposals]
-        return out
 
 
 class Detector3D:
@@ -362,11 +262,11 @@ class Detector3D:
             proposals = [
                 tuple(
                     Proposal(
-                        center_cam=_frozen(center[i, j], (3,)),
-                        dimensions=_frozen(dims[i, j], (3,)),
-                        R_cam=_frozen(R[i, j], (3, 3)),
-                        bbox3D_cam=_frozen(corners[i, j], (8, 3)),
-                        bbox2D_proj=_frozen(p_proj[i, j], (4,)),
+                        center_cam=frozen_array(center[i, j], (3,)),
+                        dimensions=frozen_array(dims[i, j], (3,)),
+                        R_cam=frozen_array(R[i, j], (3, 3)),
+                        bbox3D_cam=frozen_array(corners[i, j], (8, 3)),
+                        bbox2D_proj=frozen_array(p_proj[i, j], (4,)),
                         confidence=float(conf[i, j]),
                     )
                     for j in range(corners.shape[1])
@@ -375,13 +275,13 @@ class Detector3D:
             ]
         return Boxes3D([
             Box3D(
-                bbox2D=_frozen(xyxy[i], (4,)),
+                bbox2D=frozen_array(xyxy[i], (4,)),
                 depth=float(z[i]),
-                center_cam=_frozen(pred.center[i], (3,)),
-                dimensions=_frozen(pred.dims[i], (3,)),
-                R_cam=_frozen(pred.R[i], (3, 3)),
-                bbox3D_cam=_frozen(pred.corners[i], (8, 3)),
-                bbox2D_proj=_frozen(proj[i], (4,)),
+                center_cam=frozen_array(pred.center[i], (3,)),
+                dimensions=frozen_array(pred.dims[i], (3,)),
+                R_cam=frozen_array(pred.R[i], (3, 3)),
+                bbox3D_cam=frozen_array(pred.corners[i], (8, 3)),
+                bbox2D_proj=frozen_array(proj[i], (4,)),
                 confidence=float(pred.confidence[i]),
                 label=labels[i],
                 proposals=proposals[i],

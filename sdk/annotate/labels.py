@@ -29,7 +29,8 @@ import numpy as np
 
 from catfree3d import __version__
 from catfree3d.annotate.edits import Adjustment
-from catfree3d.annotate.session import STATUSES, Obj, Session
+from catfree3d.annotate.ops import STATUSES
+from catfree3d.annotate.session import Obj, Session
 from catfree3d.atomic import write_text_atomic
 from catfree3d.errors import InputError
 from catfree3d.runtime.geometry import box_to_2d
@@ -79,7 +80,7 @@ def _annotation(session: Session, index: int, o: Obj) -> dict:
     box = session.box(index, o)
     corners = np.asarray(box["bbox3D_cam"])
     proj = box_to_2d(corners, entry.K, np.asarray(entry.size, dtype=np.float64))[0]
-    from catfree3d.detector import json_ready
+    from catfree3d.box3d import json_ready
 
     return {
         "id": o.id, "image_id": index + 1, "category_name": _category(o.label), "label": o.label,

@@ -9,7 +9,7 @@ Routes (JSON unless said otherwise; every error is a 4xx with ``{"detail": "<one
 - ``POST /api/images/{i}/preview`` ``{"id", "depth"}``: an object's box at another depth, nothing saved (the
   slider while it moves);
 - ``POST /api/images/{i}/objects`` ``{"revision", "bbox2D", "label"}``: a new object;
-- ``POST /api/images/{i}/objects/{id}`` ``{"revision", "op", "value"}``: one edit (ops in ``session.EDIT_OPS``);
+- ``POST /api/images/{i}/objects/{id}`` ``{"revision", "op", "value"}``: one edit (ops in ``ops.EDIT_OPS``);
 - ``POST /api/undo``, ``POST /api/redo`` ``{"revision"}``; ``POST /api/export``: the accepted objects to the
   export file.
 
@@ -29,7 +29,8 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from catfree3d.annotate import edits
 from catfree3d.annotate.labels import export
-from catfree3d.annotate.session import EDIT_OPS, STATUSES, Conflict, NotFound, Obj, Session
+from catfree3d.annotate.ops import EDIT_OPS, STATUSES
+from catfree3d.annotate.session import Conflict, NotFound, Obj, Session
 from catfree3d.errors import InputError
 
 STATIC = resources.files("catfree3d.annotate") / "static"

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import threading
-import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from catfree3d.annotate.edits import DEPTH_MAX_M, DEPTH_MIN_M, DIM_STEP, YAW_STEP_DEG, Adjustment, apply
+from catfree3d.annotate.edits import Adjustment, apply
+from catfree3d.annotate.ops import EDIT_OPS, log_entry
 from catfree3d.annotate.predictor import Candidate
 from catfree3d.errors import InputError
 from catfree3d.inputs import check_boxes, load_image
@@ -40,8 +39,6 @@ NEIGHBOUR_DEPTH_FACTORS = (0.85, 1.15)
 SAME_BOX_FRACTION = 0.1
 #: At most this many alternatives are offered per object.
 MAX_ALTERNATIVES = 5
-#: Statuses an object may have.
-STATUSES = ("pending", "accepted", "rejected")
 #: Predictions kept in memory (least recently used dropped first).
 CACHE_SIZE = 512
 #: Undo steps kept.
@@ -178,7 +175,7 @@ class Session:
     def box(self, index: int, o: Obj, depth: float | None = None) -> dict[str, Any]:
         """The object's labelled box (at ``depth`` instead of its own when given), JSON-ready, with the number
         of alternatives: center_cam, dimensions, R_cam, bbox3D_cam (metres, camera frame), confidence."""
-        from catfree3d.detector import json_ready
+        from catfree3d.box3d import json_ready
 
         key = (index, tuple(o.bbox2D), o.depth, o.alt, json.dumps(o.adj.to_dict()))
         if depth is None:
@@ -206,7 +203,7 @@ class Session:
 
     def model_box(self, index: int, o: Obj) -> dict[str, Any]:
         """The model's own box (alternative 0, no adjustment) for the object's current prompt, JSON-ready."""
-        from catfree3d.detector import json_ready
+        from catfree3d.box3d import json_ready
 
         box = self.alternatives(index, o.bbox2D, o.depth)[0].box
         return {"depth": json_ready(o.depth), "center_cam": json_ready(box.center), "dimensions": json_ready(box.dims),
@@ -243,7 +240,7 @@ class Session:
             before = copy.deepcopy(entry.objects)
             o = Obj(id=self._next_id, bbox2D=box, label=label, depth=depth, depth_source=source)
             o.model = self.model_box(index, o)
-            o.edits.append(_edit("add", {"bbox2D": box, "depth": round(depth, 6)}))
+            o.edits.append(log_entry("add", {"bbox2D": box, "depth": round(depth, 6)}))
             self._next_id += 1
             entry.objects.append(o)
             entry.visited = True
@@ -281,7 +278,7 @@ class Session:
             if op == "delete":
                 entry.objects = [x for x in entry.objects if x.id != obj_id]
             else:
-                o.edits.append(_edit(op, logged))
+                o.edits.append(log_entry(op, logged))
             self._commit(index, before)
             return None if op == "delete" else o
 
@@ -314,101 +311,6 @@ class Session:
         self.revision += 1
         if self._on_change is not None:
             self._on_change(self)
-
-
-# ----------------------------------------------------------------------------------------------- edit ops
-
-
-def _number(value: Any, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"{what}: expected a finite number, got {value!r}")
-    return float(value)
-
-
-def _steps(value: Any, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or abs(value) > 100:
-        raise InputError(f"{what}: expected a whole number of steps (-100..100), got {value!r}")
-    return value
-
-
-def _op_depth(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    z = _number(value, "depth")
-    if not DEPTH_MIN_M <= z <= DEPTH_MAX_M:
-        raise InputError(f"depth: must lie in [{DEPTH_MIN_M:g}, {DEPTH_MAX_M:g}] metres, got {z:g}")
-    o.depth = z
-    return round(z, 6)
-
-
-def _op_bbox(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    o.bbox2D = check_boxes([value], e.size, "bbox2D")[0].tolist()
-    return o.bbox2D
-
-
-def _op_label(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    if value is not None and (not isinstance(value, str) or len(value) > 200):
-        raise InputError(f"label: expected a string of at most 200 characters or null, got {str(value)[:40]!r}")
-    o.label = value.strip() or None if isinstance(value, str) else None
-    return o.label
-
-
-def _op_turn(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    o.adj.turns = (o.adj.turns + _steps(value, "turn")) % 4
-    return value
-
-
-def _op_yaw(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    o.adj.yaw_deg = round(o.adj.yaw_deg + YAW_STEP_DEG * _steps(value, "yaw"), 6)
-    return value
-
-
-def _op_dim(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    if not isinstance(value, dict) or value.get("axis") not in ("w", "h", "l"):
-        raise InputError(f'dim: expected {{"axis": "w" | "h" | "l", "steps": n}}, got {str(value)[:60]}')
-    k = "whl".index(value["axis"])
-    o.adj.scale[k] = o.adj.scale[k] * DIM_STEP ** _steps(value.get("steps"), "dim: steps")
-    return {"axis": value["axis"], "steps": value["steps"]}
-
-
-def _op_alt(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    n = len(s.alternatives(s.images.index(e), o.bbox2D, o.depth))
-    o.alt = (min(o.alt, n - 1) + _steps(value, "alt")) % n
-    return o.alt
-
-
-def _op_status(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    if value not in STATUSES:
-        raise InputError(f"status: expected one of {', '.join(STATUSES)}, got {str(value)[:40]!r}")
-    o.status = value
-    return value
-
-
-def _op_reset(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    o.adj = Adjustment()
-    o.alt = 0
-    return None
-
-
-def _op_delete(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    return None
-
-
-#: op name -> function(session, image, object, value) applying it and returning the value to log.
-EDIT_OPS = {
-    "depth": _op_depth,  # value: metres
-    "bbox": _op_bbox,  # value: [x1, y1, x2, y2] pixels
-    "label": _op_label,  # value: string or null
-    "turn": _op_turn,  # value: quarter turns about the up axis (+1 / -1)
-    "yaw": _op_yaw,  # value: yaw steps of YAW_STEP_DEG
-    "dim": _op_dim,  # value: {"axis": "w" | "h" | "l", "steps": n}, n steps of DIM_STEP
-    "alt": _op_alt,  # value: +1 / -1: cycle through the alternatives
-    "status": _op_status,  # value: "pending" | "accepted" | "rejected"
-    "reset": _op_reset,  # value: ignored; back to the model's box at the current depth
-    "delete": _op_delete,  # value: ignored
-}
-
-
-def _edit(op: str, value: Any) -> dict:
-    return {"op": op, "value": value, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
 def _same_box(a: np.ndarray, b: np.ndarray) -> bool:
