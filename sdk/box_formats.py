@@ -14,7 +14,8 @@ Formats (``FORMATS``); every box comes out as (x1, y1, x2, y2) pixels of the ori
   image's width and height (read from the image); a file for one image or a folder of ``<stem>.txt``. ``class``
   is the label, ``conf`` the score.
 - ``voc``: Pascal VOC XML (``<object><name>`` and ``<bndbox>`` xmin, ymin, xmax, ymax, 1-based pixels as VOC
-  writes them, so 1 is subtracted); a file or a folder of ``<stem>.xml``. ``name`` is the label.
+  writes them, so 1 is subtracted); a file or a folder of ``<stem>.xml``. ``name`` is the label. YOLO and VOC
+  are read by :mod:`catfree3d.yolo_voc`.
 - ``omni3d``: an Omni3D file (``images`` + ``annotations`` with ``bbox2D_*``), see :mod:`catfree3d.inputs`.
 - ``auto`` (the default) picks one of those from the file itself and refuses, naming the formats it could be, any
   file it cannot identify unambiguously. In particular a COCO results file (records with ``image_id``) is read as
@@ -30,24 +31,19 @@ from __future__ import annotations
 
 import json
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
-
 from catfree3d.errors import InputError
-from catfree3d.inputs import (MAX_JSON_BYTES, BoxPrompts, BoxSource, box_array, check_count, parse_json_text,
-                              read_file_bytes, read_json)
+from catfree3d.inputs import BoxPrompts, BoxSource, box_array, parse_json_text, prompts_from_rows, read_json
+from catfree3d.yolo_voc import PerImageFiles, read_box_text
 
 #: The values of ``--boxes-format`` (``auto`` detects one of the others).
 FORMATS = ("auto", "xyxy", "xywh", "coco", "yolo", "voc", "omni3d")
 #: Box layouts of in-memory arrays (``Detector3D.predict(boxes_format=...)``): corner pairs, top-left + size, or
 #: centre + size, all in pixels.
 ARRAY_FORMATS = ("xyxy", "xywh", "cxcywh")
-#: File suffix of the per-image files of a folder, per format.
-FOLDER_SUFFIX = {"xyxy": ".json", "xywh": ".json", "yolo": ".txt", "voc": ".xml"}
 
 
 class PromptSource(Protocol):
@@ -89,24 +85,7 @@ def _number(value: object, where: str) -> float:
     return float(value)
 
 
-def _prompts(rows: list[tuple[list[float], float, Any, float]], source: str, K: np.ndarray | None = None,
-             min_score: float | None = None) -> BoxPrompts:
-    """BoxPrompts from (xyxy, depth or NaN, label, score or NaN) rows, dropping rows scored below ``min_score``."""
-    check_count(len(rows), source)
-    if min_score is not None:
-        rows = [r for r in rows if not (r[3] < min_score)]  # NaN (no score) is kept
-    scores = np.array([r[3] for r in rows], dtype=np.float64)
-    return BoxPrompts(
-        boxes=np.array([r[0] for r in rows], dtype=np.float64).reshape(-1, 4),
-        depths=np.array([r[1] for r in rows], dtype=np.float64),
-        labels=tuple(r[2] for r in rows),
-        K=K,
-        source=source,
-        scores=scores if np.isfinite(scores).any() else None,
-    )
-
-
-def _with_min_score(prompts: BoxPrompts, min_score: float | None) -> BoxPrompts:
+def with_min_score(prompts: BoxPrompts, min_score: float | None) -> BoxPrompts:
     """``prompts`` without the boxes scored below ``min_score`` (boxes without a score, NaN, are kept)."""
     if min_score is None or prompts.scores is None:
         return prompts
@@ -132,7 +111,7 @@ class _NativeSource:
         prompts = self._source.for_image(image)
         if self.layout != "xyxy":
             prompts = replace(prompts, boxes=to_xyxy(prompts.boxes, self.layout, prompts.source))
-        return _with_min_score(prompts, self.min_score)
+        return with_min_score(prompts, self.min_score)
 
 
 # ---------------------------------------------------------------------------------------------------- COCO
@@ -188,110 +167,8 @@ class CocoSource:
 
     def for_image(self, image: str | Path, image_size: tuple[int, int] | None = None) -> BoxPrompts:
         image_id = self.image_id(Path(image))
-        return _prompts(self._rows.get(image_id, []), f"{self.path}: image_id {image_id}", min_score=self.min_score)
-
-
-# ---------------------------------------------------------------------------------------------------- YOLO
-
-
-def image_size_of(image: Path) -> tuple[int, int]:
-    """(W, H) pixels of an image file as stored, from its header (nothing is decoded)."""
-    from catfree3d.inputs import read_image_header
-
-    return read_image_header(image).stored_size
-
-
-def parse_yolo(text: str, image_size: tuple[int, int], source: str,
-               min_score: float | None = None) -> BoxPrompts:
-    """YOLO txt lines ``class cx cy w h [conf]`` (normalised to [0, 1]) for an image of (W, H) pixels.
-
-    Pixel boxes: x = cx * W - 0.5 etc. (normalised 0 and 1 are the image's outer edges, at -0.5 and W - 0.5 in
-    catfree3d's pixel-centre convention).
-    """
-    width, height = image_size
-    rows = []
-    for n, line in enumerate(text.splitlines(), start=1):
-        parts = line.split()
-        if not parts:
-            continue
-        where = f"{source}: line {n}"
-        if len(parts) not in (5, 6):
-            raise InputError(f"{where}: expected 'class cx cy w h [conf]', got {len(parts)} values")
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            raise InputError(f"{where}: expected numbers, got {line.strip()[:60]!r}") from None
-        cls, cx, cy, w, h = values[:5]
-        if not all(math.isfinite(v) for v in values) or not all(0.0 <= v <= 1.0 for v in (cx, cy, w, h)):
-            raise InputError(f"{where}: cx cy w h must be normalised to [0, 1] (YOLO txt), got {parts[1:5]}")
-        label: Any = int(cls) if cls.is_integer() else cls
-        box = [(cx - w / 2) * width - 0.5, (cy - h / 2) * height - 0.5,
-               (cx + w / 2) * width - 0.5, (cy + h / 2) * height - 0.5]
-        rows.append((box, math.nan, label, values[5] if len(values) == 6 else math.nan))
-    return _prompts(rows, source, min_score=min_score)
-
-
-class _PerImageFiles:
-    """A YOLO / VOC file for one image, or a folder of ``<stem><suffix>`` files."""
-
-    def __init__(self, path: Path, fmt: str, min_score: float | None) -> None:
-        self.path, self.fmt, self.min_score = path, fmt, min_score
-
-    def file_for(self, image: str | Path) -> Path:
-        image = Path(image)
-        if not self.path.is_dir():
-            return self.path
-        file = self.path / f"{image.stem}{FOLDER_SUFFIX[self.fmt]}"
-        if not file.is_file():
-            raise InputError(f"{self.path}: no {file.name} for image '{image.name}'")
-        return file
-
-    def for_image(self, image: str | Path, image_size: tuple[int, int] | None = None) -> BoxPrompts:
-        image = Path(image)
-        file = self.file_for(image)
-        text = _read_text(file)
-        if self.fmt == "yolo":
-            return parse_yolo(text, image_size or image_size_of(image), str(file), self.min_score)
-        return parse_voc(text, str(file), self.min_score)
-
-
-def _read_text(file: Path) -> str:
-    """The UTF-8 text of a box file (at most ``MAX_JSON_BYTES``, a regular file; see :func:`read_file_bytes`)."""
-    try:
-        return read_file_bytes(file, MAX_JSON_BYTES, "box").decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{file}: not UTF-8 text ({exc.reason})") from None
-
-
-# ----------------------------------------------------------------------------------------------------- VOC
-
-
-def parse_voc(text: str, source: str, min_score: float | None = None) -> BoxPrompts:
-    """Pascal VOC XML: one box per ``<object>`` from ``<bndbox>`` (1-based pixels, so 1 is subtracted), ``<name>``
-    as the label, and ``<score>`` or ``<confidence>`` as the score where a detector wrote one."""
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise InputError(f"{source}: malformed XML ({exc})") from None
-    if root.tag != "annotation":
-        raise InputError(f"{source}: not a Pascal VOC file (root <{root.tag}>, expected <annotation>)")
-    rows = []
-    for i, obj in enumerate(root.iter("object")):
-        where = f"{source}: object {i}"
-        box = obj.find("bndbox")
-        if box is None:
-            raise InputError(f"{where}: no <bndbox>")
-        try:
-            x1, y1, x2, y2 = (float((box.findtext(k) or "").strip()) - 1.0 for k in ("xmin", "ymin", "xmax", "ymax"))
-        except ValueError:
-            raise InputError(f"{where}: <bndbox> needs numeric xmin, ymin, xmax, ymax") from None
-        score_text = obj.findtext("score") or obj.findtext("confidence")
-        try:
-            score = float(score_text) if score_text is not None else math.nan
-        except ValueError:
-            raise InputError(f"{where}: <score> must be a number, got {score_text!r}") from None
-        rows.append(([x1, y1, x2, y2], math.nan, (obj.findtext("name") or "").strip() or None, score))
-    return _prompts(rows, source, min_score=min_score)
+        return prompts_from_rows(self._rows.get(image_id, []), f"{self.path}: image_id {image_id}",
+                                 min_score=self.min_score)
 
 
 # ---------------------------------------------------------------------------------------------------- auto
@@ -355,7 +232,7 @@ def detect_format(path: Path) -> str:
         return "voc"
     if suffix == ".txt":
         return "yolo"
-    text = _read_text(path)  # a regular file of at most MAX_JSON_BYTES, else InputError naming the problem
+    text = read_box_text(path)  # a regular file of at most MAX_JSON_BYTES, else InputError naming the problem
     if text.lstrip().startswith("<"):
         return "voc"
     try:
@@ -387,4 +264,4 @@ def open_boxes(path: str | Path, boxes_format: str = "auto", min_score: float | 
         if path.is_dir():
             raise InputError(f"{path}: --boxes-format coco reads one results file, not a folder")
         return CocoSource(path, min_score)
-    return _PerImageFiles(path, fmt, min_score)
+    return PerImageFiles(path, fmt, min_score)

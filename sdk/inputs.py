@@ -605,6 +605,23 @@ def parse_box_list(data: object, source: str) -> BoxPrompts:
     )
 
 
+def prompts_from_rows(rows: list[tuple[list[float], float, Any, float]], source: str, K: np.ndarray | None = None,
+                      min_score: float | None = None) -> BoxPrompts:
+    """BoxPrompts from (xyxy, depth or NaN, label, score or NaN) rows, dropping rows scored below ``min_score``."""
+    check_count(len(rows), source)
+    if min_score is not None:
+        rows = [r for r in rows if not (r[3] < min_score)]  # NaN (no score) is kept
+    scores = np.array([r[3] for r in rows], dtype=np.float64)
+    return BoxPrompts(
+        boxes=np.array([r[0] for r in rows], dtype=np.float64).reshape(-1, 4),
+        depths=np.array([r[1] for r in rows], dtype=np.float64),
+        labels=tuple(r[2] for r in rows),
+        K=K,
+        source=source,
+        scores=scores if np.isfinite(scores).any() else None,
+    )
+
+
 def _score_of(value: object, where: str) -> float:
     """A 2D detector's score of one box (NaN when absent)."""
     if value is None:
