@@ -27,7 +27,7 @@ from scipy.stats import spearmanr
 
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.evaluation.model_method import load_pipeline
-from catfree3d.evaluation.prompts import ImageContext, sampler_seed
+from catfree3d.evaluation.context import ImageContext, sampler_seed
 from catfree3d.metrics import iou_3d
 from catfree3d.runtime import box_params
 from catfree3d.runtime.geometry import box_corners

@@ -26,7 +26,7 @@ class TrainConfig:
     times with independent diffusion noise. Learning rate: linear warm-up over ``warmup_steps``, then x
     ``lr_gamma`` at each fraction of ``steps`` in ``lr_drops`` (the paper: x0.1 at 55% and 75%).
     Augmentation (per image / per step, drawn from the step's generator): mirror with probability 0.5 when
-    ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.evaluation.noise) with
+    ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.box_noise) with
     sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``. Depth prompts (catfree3d.export.batches):
     each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
     exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
