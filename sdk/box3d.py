@@ -102,6 +102,11 @@ class Box3D:
     #: empty when inside. Such a result is an extrapolation: its confidence does not vouch for it.
     out_of_range: tuple[str, ...] = ()
     score: float | None = None  #: the 2D detector's score of the input box, passed through (None when not given)
+    #: how far the proposals scatter around this box (an uncertainty; 0 for one proposal): the RMS over proposals
+    #: of their corner distance from it, metres, and of their rotation from it, degrees, both blind to the box's
+    #: own symmetry (a half-turn about an axis is the same box). Larger = less certain (see docs/HYPOTHESES.md).
+    spread_m: float = 0.0
+    spread_deg: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values (floats rounded to ROUND_DIGITS places, numpy labels made plain; ``score`` and
@@ -113,6 +118,8 @@ class Box3D:
             "depth": json_ready(self.depth),
             "depth_kind": self.depth_kind,
             **_box_fields(self),
+            "spread_m": json_ready(self.spread_m),
+            "spread_deg": json_ready(self.spread_deg),
             "out_of_range": bool(self.out_of_range),
             "out_of_range_reason": ", ".join(self.out_of_range) or None,
         }

@@ -288,6 +288,8 @@ class Detector3D:
                 depth_kind=kinds[i],
                 out_of_range=pred.out_of_range[i],
                 score=score_list[i],
+                spread_m=float(pred.spread_m[i]),
+                spread_deg=float(pred.spread_deg[i]),
             )
             for i in range(len(xyxy))
         ], K, (width, height))

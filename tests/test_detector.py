@@ -117,6 +117,21 @@ def test_proposals(detector: Detector3D, image: np.ndarray) -> None:
         assert len(box.to_dict()["proposals"]) == 6
 
 
+def test_spread_measures_the_proposals_scatter(detector: Detector3D, image: np.ndarray) -> None:
+    """spread_m is the RMS corner distance of the proposals from the chosen box; one proposal has none."""
+    from catfree3d.runtime.spread import corner_distance
+
+    boxes = detector.predict(image, BOXES, DEPTHS, K, samples=6, steps=3, return_proposals=True)
+    for box in boxes:
+        d = [corner_distance(p.bbox3D_cam, box.bbox3D_cam) for p in box.proposals]
+        assert box.spread_m == pytest.approx(float(np.sqrt(np.mean(np.square(d)))))
+        assert box.spread_m > 0 and box.spread_deg >= 0
+        assert box.to_dict()["spread_m"] == json_ready(box.spread_m)
+    np.testing.assert_array_equal(boxes.spread_m, [b.spread_m for b in boxes])
+    single = detector.predict(image, BOXES, DEPTHS, K, samples=1)
+    assert np.all(single.spread_m == 0) and np.all(single.spread_deg < 1e-4)  # arccos rounding near 1
+
+
 def test_threads_give_the_sequential_results(detector: Detector3D, image: np.ndarray) -> None:
     jobs = [(BOXES[i % 3 : i % 3 + 1 + i % 2], DEPTHS[i % 3 : i % 3 + 1 + i % 2] * (1 + i / 10), i) for i in range(8)]
     sequential = [_dicts(detector.predict(image, b, z, K, seed=s)) for b, z, s in jobs]
