@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 3bed56c6 (sdk/models/default).
-PREDICTION_SHA256 = "b326b869c23edbf4393c94aa61176c89bcef75f0e0f270b3d6ddd2221599a268"
+#: sha256 of the JSON below, from the bundle of checkpoint 4921057e (sdk/models/default).
+PREDICTION_SHA256 = "32fa38163f30a91226f994984022bf01246fb3c0aca0e799d729c563a860b102"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
