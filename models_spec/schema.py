@@ -19,7 +19,7 @@ SPEC_FORMAT_VERSION = 3
 READABLE_FORMAT_VERSIONS = (1, 2, 3)
 #: Named letterbox resize rules (``image.resize``; catfree3d.runtime.preprocess implements them). ``area``:
 #: cv2.INTER_AREA when shrinking, INTER_LINEAR when growing; ``linear``: INTER_LINEAR always (as YOLO-family
-#: letterboxes do), 5-10x faster than INTER_AREA at non-integer shrink factors.
+#: letterboxes do), much faster than INTER_AREA at non-integer shrink factors.
 RESIZE_RULES = ("area", "linear")
 #: Box-parameter encodings (see catfree3d.runtime.box_params) and the number of parameters each has.
 BOX_ENCODINGS = {"absolute": 11, "relative": 12}
