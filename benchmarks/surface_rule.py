@@ -1,0 +1,54 @@
+"""How far the ``--depth-map`` rule's depth lies from the box centre, for the median and lower percentiles.
+
+For the first ``--limit`` images of a split with depth maps, each evaluated object's central region (the
+``--depth-map`` rule's: the central 50% x 50% of its GT 2D box) gives a depth per percentile. Printed: the offset
+e = (centre depth - rule depth) / largest box dimension, its median, the share of objects with |e| > 0.5 and > 1
+(gross errors, e.g. background seen through a table), and its spread p90 - p10.
+
+    python benchmarks/surface_rule.py --data data/outdoor/test.json --limit 250
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from catfree3d.data import load_omni3d
+from catfree3d.depth_prompts import record_depth_map
+from catfree3d.gt_prompts import gt_box_2d
+from catfree3d.inputs import depth_region
+
+PERCENTILES = {"median (the rule)": 50, "p40": 40, "p25": 25, "p10": 10}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--limit", type=int, default=250)
+    args = parser.parse_args()
+    offsets: dict[str, list[float]] = {k: [] for k in PERCENTILES}
+    for rec in load_omni3d(args.data).images[: args.limit]:
+        depth = record_depth_map(rec)
+        if depth is None:
+            continue
+        for obj in rec.objects:
+            if obj.ignore:
+                continue
+            box = gt_box_2d(obj, rec.K, (rec.width, rec.height))[0]
+            c0, c1, r0, r1 = depth_region(box, (rec.width, rec.height))
+            values = depth[r0:r1, c0:c1]
+            values = values[np.isfinite(values)]
+            if values.size:
+                for name, q in PERCENTILES.items():
+                    offsets[name].append((obj.depth - np.percentile(values, q)) / max(obj.dimensions))
+    print("| rule | objects | median offset | abs offset > 0.5 | abs offset > 1 | p90 - p10 |\n|---|---|---|---|---|---|")
+    for name, e in offsets.items():
+        e_arr = np.array(e)
+        print(f"| {name} | {len(e_arr)} | {np.median(e_arr):+.3f} | {100 * np.mean(np.abs(e_arr) > 0.5):.1f}% | "
+              f"{100 * np.mean(np.abs(e_arr) > 1):.1f}% | {np.percentile(e_arr, 90) - np.percentile(e_arr, 10):.3f} |")
+
+
+if __name__ == "__main__":
+    main()
