@@ -31,6 +31,7 @@ from catfree3d.evaluation.context import ImageContext, sampler_seed
 from catfree3d.metrics import iou_3d
 from catfree3d.runtime import box_params
 from catfree3d.runtime.geometry import box_corners
+from catfree3d.runtime.sampler import min_mu_index
 from catfree3d.runtime.spread import corner_distance, rotation_distance
 
 RULES = ("chosen", "random", "mean", "mode", "oracle")
@@ -83,7 +84,7 @@ def evaluate(data: Path, bundle: Path | None, samples: int, steps: int | None, e
         mc, md, mR = box_params.decode(bp, props["params"].mean(axis=1), *frame)
         mean_corners = box_corners(mc, md, mR)
         iou_all = iou_3d(props["corners"].reshape(-1, 8, 3), np.repeat(ctx.gt_corners, p, axis=0)).reshape(n, p)
-        iou_chosen = iou_3d(out.corners, ctx.gt_corners)
+        iou_chosen = iou_all[np.arange(n), min_mu_index(props["mu"])]  # the chosen box is one of the proposals
         iou_mean = iou_3d(mean_corners, ctx.gt_corners)
         for k, obj in enumerate(ctx.objects):
             mode = _mode_index(props["corners"][k], props["mu"][k])

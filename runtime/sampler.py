@@ -122,8 +122,8 @@ class Prediction:
     """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
     (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, B), and how far the object's proposals scatter
     around it (:func:`catfree3d.runtime.spread.proposal_spread`): ``spread_m`` (N,) m and ``spread_deg`` (N,)
-    degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence (N, P) and corners
-    (N, P, 8, 3) of every proposal.
+    degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence (N, P), center (N, P, 3),
+    dims (N, P, 3), R (N, P, 3, 3) and corners (N, P, 8, 3) of every proposal.
     ``out_of_range`` (N,) lists, per object, why the input or result lies outside what the bundle was trained on
     (empty: inside; see :func:`range_flags`)."""
 
@@ -140,12 +140,15 @@ class Prediction:
     out_of_range: tuple[tuple[str, ...], ...] = ()
 
 
-def select_min_mu(params: np.ndarray, mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The spec's ``min_mu`` selection: each object's proposal with the smallest mu.
+def min_mu_index(mu: np.ndarray) -> np.ndarray:
+    """The spec's ``min_mu`` selection: each object's proposal with the smallest mu, as an index (N,) into the
+    P proposals of mu (N, P); ties go to the first proposal."""
+    return np.argmin(mu, axis=1)
 
-    params (N, P, B), mu (N, P) -> (params (N, B), mu (N,)); ties go to the first proposal.
-    """
-    best, rows = np.argmin(mu, axis=1), np.arange(mu.shape[0])
+
+def select_min_mu(params: np.ndarray, mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """params (N, P, B), mu (N, P) -> the :func:`min_mu_index` proposal's (params (N, B), mu (N,))."""
+    best, rows = min_mu_index(mu), np.arange(mu.shape[0])
     return params[rows, best], mu[rows, best]
 
 
@@ -246,19 +249,18 @@ class Sampler:
         """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame) under the
         objects' ``prompts`` (``Conditions.prompts``), with the proposals' spread around it; flag results outside
         the bundle's training ranges."""
-        bp = self.spec.box_params
         with clock("selection"):
-            params, mu = select_min_mu(samples.params, samples.mu)
-        with clock("decode"):
-            center, dims, R = box_params.decode(bp, params, *prompts.frame())
-            corners = box_corners(center, dims, R)
-            pc, pd, pR = box_params.decode(bp, samples.params, *prompts.frame())
+            best, rows = min_mu_index(samples.mu), np.arange(samples.mu.shape[0])
+            params, mu = samples.params[rows, best], samples.mu[rows, best]
+        with clock("decode"):  # every proposal once (the spread needs them all); the chosen box is one of them
+            pc, pd, pR = box_params.decode(self.spec.box_params, samples.params, *prompts.frame())
             all_corners = box_corners(pc, pd, pR)
+            center, dims, R, corners = pc[rows, best], pd[rows, best], pR[rows, best], all_corners[rows, best]
             spread_m, spread_deg = proposal_spread(corners, R, all_corners, pR)
             proposals = None
             if return_proposals:
                 proposals = {"params": samples.params, "mu": samples.mu, "confidence": np.exp(-samples.mu),
-                             "corners": all_corners}
+                             "center": pc, "dims": pd, "R": pR, "corners": all_corners}
             flags = range_flags(self.spec, prompts, dims)
         return Prediction(center, dims, R, corners, np.exp(-mu), mu, params, spread_m, spread_deg, proposals, flags)
 

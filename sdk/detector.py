@@ -46,17 +46,6 @@ __all__ = ["DEPTH_KINDS", "IMAGE_FORMATS", "ROUND_DIGITS", "Box3D", "Detector3D"
            "json_ready", "plain_json"]
 
 
-def _box_from_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """center (..., 3), dims (..., 3) [w, h, l] and R (..., 3, 3) of boxes given by their corners (..., 8, 3).
-
-    Inverts ``geometry.box_corners``: v1 - v0, v3 - v0 and v4 - v0 are the local x (l), y (h), z (w) edges.
-    """
-    edges = np.stack([corners[..., 1, :], corners[..., 3, :], corners[..., 4, :]], axis=-1) - corners[..., 0, :, None]
-    lengths = np.linalg.norm(edges, axis=-2)  # (..., 3) = l, h, w
-    R = edges / np.maximum(lengths, 1e-12)[..., None, :]
-    return corners.mean(axis=-2), lengths[..., ::-1], R
-
-
 #: What the caller's depth measures: the box centre's camera z, or the visible surface (a depth map, a LiDAR return).
 DEPTH_KINDS = ("center", "surface")
 
@@ -256,7 +245,7 @@ class Detector3D:
         proposals: list[tuple[Proposal, ...] | None] = [None] * len(xyxy)
         if return_proposals and pred.proposals is not None:
             corners = np.asarray(pred.proposals["corners"], dtype=np.float64)  # (N, P, 8, 3)
-            center, dims, R = _box_from_corners(corners)
+            center, dims, R = pred.proposals["center"], pred.proposals["dims"], pred.proposals["R"]
             p_proj = box_to_2d(corners, K, size)[0]
             conf = np.asarray(pred.proposals["confidence"], dtype=np.float64)
             proposals = [

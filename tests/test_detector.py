@@ -12,10 +12,10 @@ import cv2
 import numpy as np
 import pytest
 
-from catfree3d.detector import ROUND_DIGITS, Box3D, Detector3D, _box_from_corners, json_ready
+from catfree3d.detector import ROUND_DIGITS, Box3D, Detector3D, json_ready
 from catfree3d.errors import BundleError, InputError
 from catfree3d.inputs import default_intrinsics
-from catfree3d.runtime.geometry import box_corners, box_to_2d, rotation_6d_to_matrix
+from catfree3d.runtime.geometry import box_corners, box_to_2d
 
 
 K = np.array([[400.0, 0.0, 160.0], [0.0, 400.0, 120.0], [0.0, 0.0, 1.0]])
@@ -51,15 +51,12 @@ def test_import_catfree3d_is_lazy() -> None:
     ]
 
 
-def test_box_from_corners_inverts_box_corners() -> None:
-    rng = np.random.default_rng(0)
-    center = rng.normal(size=(20, 3)) + [0, 0, 5]
-    dims = rng.uniform(0.1, 3.0, size=(20, 3))
-    R = rotation_6d_to_matrix(rng.normal(size=(20, 6)))
-    c, d, r = _box_from_corners(box_corners(center, dims, R))
-    np.testing.assert_allclose(c, center, atol=1e-12)
-    np.testing.assert_allclose(d, dims, atol=1e-12)
-    np.testing.assert_allclose(r, R, atol=1e-12)
+def test_proposals_centre_dims_and_rotation_give_their_corners(detector: Detector3D, image: np.ndarray) -> None:
+    """Every proposal's center_cam, dimensions and R_cam (decoded once, as the box's) rebuild its corners."""
+    for box in detector.predict(image, BOXES, DEPTHS, K, samples=4, return_proposals=True):
+        for p in box.proposals:
+            np.testing.assert_allclose(box_corners(p.center_cam, p.dimensions, p.R_cam), p.bbox3D_cam, atol=1e-12)
+            np.testing.assert_allclose(p.R_cam @ p.R_cam.T, np.eye(3), atol=1e-12)
 
 
 def test_json_ready_rounds_and_maps_non_finite() -> None:
