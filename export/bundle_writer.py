@@ -29,7 +29,7 @@ from catfree3d.export.graphs import EXAMPLE_SIZES, OPSET, WRAPPERS, example_inpu
 from catfree3d.export.model import CatFree3D
 from catfree3d.export.parity import check_graphs, check_pipeline
 from catfree3d.export.quantize import quantize_backbone
-from catfree3d.models_spec import Spec
+from catfree3d.models_spec import Spec, parse_spec
 from catfree3d.paths import display_path
 from catfree3d.runtime.bundle import (
     BUNDLE_FORMAT_VERSION,
@@ -51,13 +51,16 @@ def _say(progress: Progress | None, message: str) -> None:
 
 
 def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any], *,
-                  calib_images: list[np.ndarray] | None = None, progress: Progress | None = None) -> dict[str, Any]:
+                  calib_images: list[np.ndarray] | None = None, confidence_data: Path | None = None,
+                  confidence_images: int = 200, progress: Progress | None = None) -> dict[str, Any]:
     """Export ``model`` to the bundle folder ``out`` (replaced as a whole only once every check passed).
 
     ``checkpoint`` holds ``sha256`` (of the checkpoint file), ``file`` (its name) and the checkpoint dict's
     ``step``, ``train_config``, ``config``, ``metrics`` and ``contract`` when known
     (:func:`catfree3d.export.checkpoint.checkpoint_record`). ``calib_images`` (RGB uint8 images of the training
-    domain) adds the static-QDQ int8 backbone variant. Returns the export report (also in the manifest); its
+    domain) adds the static-QDQ int8 backbone variant. ``confidence_data`` (an Omni3D split with 3D ground truth,
+    held out of training) fits the spec's ``confidence`` on up to ``confidence_images`` of its images
+    (:mod:`catfree3d.export.confidence_fit`). Returns the export report (also in the manifest); its
     ``contract`` says where the spec's training-time values came from (``"checkpoint"`` or ``"template"``).
     """
     out = Path(out)
@@ -70,7 +73,8 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
     staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; a bundle folder gets the usual permissions
     try:
         with torch.no_grad():
-            report = _write_bundle(model, spec, contract, staging, checkpoint, calib_images, progress)
+            report = _write_bundle(model, spec, contract, staging, checkpoint, calib_images,
+                                   (confidence_data, confidence_images), progress)
         replace_dir(staging, out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -78,7 +82,8 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
 
 
 def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, checkpoint: dict[str, Any],
-                  calib_images: list[np.ndarray] | None, progress: Progress | None) -> dict[str, Any]:
+                  calib_images: list[np.ndarray] | None, confidence: tuple[Path | None, int],
+                  progress: Progress | None) -> dict[str, Any]:
     metadata = {META_CHECKPOINT: checkpoint["sha256"], "catfree3d.version": catfree3d.__version__,
                 "catfree3d.spec_format_version": str(spec.data["format_version"])}
     scene = scene_inputs(spec, EXAMPLE_SIZES, seed=0)
@@ -112,6 +117,10 @@ def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, che
         "variants": variants,
     }
     _write_manifest(folder, manifest)
+    if confidence[0] is not None:
+        _say(progress, f"fitting the confidence on {confidence[0].name}")
+        spec = _fit_confidence(folder, spec, *confidence)
+        _write_manifest(folder, manifest)
 
     _say(progress, "checking onnxruntime against torch")
     checks = {"graphs": check_graphs(model, folder, spec), "pipeline": check_pipeline(model, folder)}
@@ -119,6 +128,18 @@ def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, che
     _write_manifest(folder, manifest)
     return {"bundle_files": manifest["files"], "checkpoint_sha256": checkpoint["sha256"], "export_check": checks,
             "variants": variants, "contract": contract}
+
+
+def _fit_confidence(folder: Path, spec: Spec, data: Path, images: int) -> Spec:
+    """The bundle's spec with the ``confidence`` fitted on ``data`` by the fp32 bundle in ``folder`` (spec.json
+    rewritten)."""
+    from catfree3d.export.confidence_fit import collect, fit
+    from catfree3d.runtime.pipeline import Pipeline
+
+    data_dict = dict(spec.data, confidence=fit(*collect(Pipeline(folder), data, images)))
+    fitted = parse_spec(data_dict, source="spec.json", trained=True)
+    (folder / SPEC_NAME).write_text(fitted.to_json(), encoding="utf-8")
+    return fitted
 
 
 def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:

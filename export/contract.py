@@ -25,6 +25,9 @@ if TYPE_CHECKING:
 #: Where a bundle's contract came from (the export report's ``contract``).
 FROM_CHECKPOINT, FROM_TEMPLATE = "checkpoint", "template"
 _KEYS = ("format_version", "image", "time_pairs", "dims")
+#: Checkpoint contract formats that export into today's spec format. Format 4 adds only the export-time
+#: ``confidence`` section, so a format-3 checkpoint's training-time contract (image, time pairs, dims) is the same.
+CONTRACT_FORMATS = (3, SPEC_FORMAT_VERSION)
 
 
 def tap_symbols(data: dict) -> list[str]:
@@ -59,9 +62,11 @@ def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
         missing = [k for k in _KEYS if k not in contract] if isinstance(contract, dict) else list(_KEYS)
         if missing:
             raise InputError(f"checkpoint: contract: missing {', '.join(missing)}")
-        if contract["format_version"] != SPEC_FORMAT_VERSION:
+        if contract["format_version"] not in CONTRACT_FORMATS:
             raise InputError(f"checkpoint: contract.format_version: this catfree3d writes spec format "
-                             f"{SPEC_FORMAT_VERSION}, the checkpoint recorded {contract['format_version']!r}")
+                             f"{SPEC_FORMAT_VERSION} from checkpoints of formats "
+                             f"{', '.join(map(str, CONTRACT_FORMATS))}; the checkpoint recorded "
+                             f"{contract['format_version']!r}")
         data["image"] = dict(contract["image"])
         data["sampling"]["time_pairs"] = contract["time_pairs"]
         data["dims"].update(contract["dims"])

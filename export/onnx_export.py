@@ -35,10 +35,13 @@ def iter_calibration_images(data_json: Path, limit: int) -> Iterator[np.ndarray]
 
 
 def export_checkpoint(ckpt: str | Path, out: str | Path, calib: str | Path | None = None, calib_images: int = 64,
+                      confidence_data: str | Path | None = None, confidence_images: int = 200,
                       progress: Progress | None = None) -> dict[str, Any]:
     """``catfree3d export``: checkpoint file -> bundle folder (see :func:`export_bundle`)."""
     if progress is not None:
         progress(f"loading {Path(ckpt).name}")
     model, record = load_checkpoint(ckpt)
     images = list(iter_calibration_images(Path(calib), calib_images)) if calib is not None else None
-    return export_bundle(model, out, record, calib_images=images, progress=progress)
+    return export_bundle(model, out, record, calib_images=images,
+                         confidence_data=None if confidence_data is None else Path(confidence_data),
+                         confidence_images=confidence_images, progress=progress)

@@ -31,6 +31,7 @@ from catfree3d.models_spec.schema import (
     TEMPLATE_PATH,
     TIME_PAIR_RULES,
     BoxParamSpec,
+    ConfidenceSpec,
     DiffusionSpec,
     GraphSpec,
     ImageSpec,
@@ -42,9 +43,9 @@ from catfree3d.models_spec.schema import (
 )
 
 __all__ = ["DTYPES", "GRAPH_NAMES", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES", "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
-           "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "DiffusionSpec", "GraphSpec", "ImageSpec", "ParitySpec",
-           "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec", "parse_spec",
-           "template_dict"]
+           "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DiffusionSpec", "GraphSpec",
+           "ImageSpec", "ParitySpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
+           "parse_spec", "template_dict"]
 
 
 def template_dict() -> dict:

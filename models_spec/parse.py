@@ -9,8 +9,8 @@ from typing import Any, Mapping
 from catfree3d.models_spec.fields import FieldReader
 from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, READABLE_FORMAT_VERSIONS, RESIZE_RULES,
                                           SYMBOL,
-                                          TIME_PAIR_RULES, BoxParamSpec, DiffusionSpec, GraphSpec, ImageSpec,
-                                          ParitySpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
+                                          TIME_PAIR_RULES, BoxParamSpec, ConfidenceSpec, DiffusionSpec, GraphSpec,
+                                          ImageSpec, ParitySpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
 
 
 def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -> Spec:
@@ -120,16 +120,33 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         tr = r.section(data, "training_ranges")
         ranges = TrainingRanges(*(_interval(r, tr, f"training_ranges.{k}") for k in ("depth_m", "box_px", "dims_m")))
 
+    confidence = None
+    if version >= 4 and data.get("confidence") is not None:
+        confidence = _confidence(r, r.section(data, "confidence"))
+
     return Spec(data=copy.deepcopy(data), source=source, trained=trained, image=image, prompt_fields=prompt_fields,
                 box_params=box_params, diffusion=diffusion, sampling=sampling, graphs=graphs, parity=parity,
-                dims=dims, training_ranges=ranges, format_version=version)
+                dims=dims, training_ranges=ranges, confidence=confidence, format_version=version)
 
 
-def _interval(r: FieldReader, obj: dict, field: str) -> tuple[float, float]:
+def _confidence(r: FieldReader, cf: dict) -> ConfidenceSpec:
+    """The ``confidence`` section: positive weights (a larger mu or spread never raises the confidence)."""
+    low, high = _interval(r, cf, "confidence.log_spread_range", positive=False)
+    default = r.number(cf, "confidence.log_spread_default")
+    if not low <= default <= high:
+        r.fail("confidence.log_spread_default", f"{default} lies outside log_spread_range [{low}, {high}]")
+    return ConfidenceSpec(mu_weight=r.number(cf, "confidence.mu_weight", positive=True),
+                          spread_weight=r.number(cf, "confidence.spread_weight", minimum=0.0),
+                          bias=r.number(cf, "confidence.bias"), log_spread_range=(low, high),
+                          log_spread_default=default,
+                          fit_objects=r.integer(cf, "confidence.fit_objects", minimum=1))
+
+
+def _interval(r: FieldReader, obj: dict, field: str, positive: bool = True) -> tuple[float, float]:
     value = r.get(obj, field, key=field.rsplit(".", 1)[1])
     if not isinstance(value, list) or len(value) != 2:
         r.fail(field, "expected [low, high]")
-    low, high = (r.number({"v": v}, field, key="v", positive=True) for v in value)
+    low, high = (r.number({"v": v}, field, key="v", positive=positive) for v in value)
     if not low < high:
         r.fail(field, f"expected low < high, got [{low}, {high}]")
     return low, high

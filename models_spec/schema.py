@@ -11,12 +11,13 @@ from typing import Mapping
 
 #: The spec format this code writes. Format 1 (the first bundles) is still read: its ``sampling.time_pairs`` was a
 #: prose sentence describing the one rule there was, read as ``"linspace_floor"``.
-SPEC_FORMAT_VERSION = 3
+SPEC_FORMAT_VERSION = 4
 #: Every spec format this code reads. Format 1: the paper's absolute box parameters and a metric prompt; format 2
 #: adds the named time-pair rule, the tap channels as fixed dims, the scale-equivariant ``relative`` box encoding,
 #: the ``surface`` prompt, the pixel-budget letterbox (``image.input_pixels``) and the bundle's ``training_ranges``;
-#: format 3 adds the named resize rule ``image.resize`` (formats 1 and 2 resize by the ``"area"`` rule).
-READABLE_FORMAT_VERSIONS = (1, 2, 3)
+#: format 3 adds the named resize rule ``image.resize`` (formats 1 and 2 resize by the ``"area"`` rule); format 4
+#: adds the optional fitted ``confidence`` calibration (without it, and in older formats, confidence = exp(-mu)).
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4)
 #: Named letterbox resize rules (``image.resize``; catfree3d.runtime.preprocess implements them). ``area``:
 #: cv2.INTER_AREA when shrinking, INTER_LINEAR when growing; ``linear``: INTER_LINEAR always (as YOLO-family
 #: letterboxes do), much faster than INTER_AREA at non-integer shrink factors.
@@ -134,6 +135,22 @@ class TrainingRanges:
 
 
 @dataclass(frozen=True)
+class ConfidenceSpec:
+    """The fitted confidence (catfree3d.runtime.confidence): ``confidence = exp(-(mu_weight mu + spread_weight s
+    + bias))`` with ``s = log(spread_m / box diagonal)`` clipped to ``log_spread_range``, and ``log_spread_default``
+    in place of s when an object has a single proposal. Fitted at export by least squares of log(E / 0.05) on
+    (mu, s, 1), E the corner Chamfer L1 error over the GT box diagonal (the quantity mu is trained to predict), on
+    ``fit_objects`` objects of a held-out split."""
+
+    mu_weight: float
+    spread_weight: float
+    bias: float
+    log_spread_range: tuple[float, float]
+    log_spread_default: float
+    fit_objects: int
+
+
+@dataclass(frozen=True)
 class DiffusionSpec:
     """The diffusion schedule: ``T`` timesteps, the trained ``alphas_cumprod`` table (None in the template).
 
@@ -186,6 +203,7 @@ class Spec:
     parity: ParitySpec
     dims: dict[str, int | None]
     training_ranges: TrainingRanges | None = None
+    confidence: ConfidenceSpec | None = None
     format_version: int = SPEC_FORMAT_VERSION
 
     def sizes(self, **dynamic: int) -> dict[str, int]:

@@ -34,6 +34,7 @@ from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
 from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
 from catfree3d.runtime.prompts import make_prompt
+from catfree3d.runtime.confidence import confidences
 from catfree3d.runtime.spread import proposal_spread
 
 #: A stage timer: ``with clock("backbone"): ...``.
@@ -120,7 +121,8 @@ class Samples:
 @dataclass(frozen=True)
 class Prediction:
     """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
-    (N, 8, 3) m, confidence = exp(-mu) (N,), mu (N,), params (N, B), and how far the object's proposals scatter
+    (N, 8, 3) m, confidence (N,) (:func:`catfree3d.runtime.confidence.confidences`: exp(-mu) fused with the
+    spread where the spec has a fitted ``confidence``), mu (N,), params (N, B), and how far the object's proposals scatter
     around it (:func:`catfree3d.runtime.spread.proposal_spread`): ``spread_m`` (N,) m and ``spread_deg`` (N,)
     degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence (N, P), center (N, P, 3),
     dims (N, P, 3), R (N, P, 3, 3) and corners (N, P, 8, 3) of every proposal.
@@ -257,12 +259,14 @@ class Sampler:
             all_corners = box_corners(pc, pd, pR)
             center, dims, R, corners = pc[rows, best], pd[rows, best], pR[rows, best], all_corners[rows, best]
             spread_m, spread_deg = proposal_spread(corners, R, all_corners, pR)
+            confidence = confidences(self.spec.confidence, samples.mu, spread_m, dims)
             proposals = None
             if return_proposals:
-                proposals = {"params": samples.params, "mu": samples.mu, "confidence": np.exp(-samples.mu),
+                proposals = {"params": samples.params, "mu": samples.mu, "confidence": confidence,
                              "center": pc, "dims": pd, "R": pR, "corners": all_corners}
             flags = range_flags(self.spec, prompts, dims)
-        return Prediction(center, dims, R, corners, np.exp(-mu), mu, params, spread_m, spread_deg, proposals, flags)
+        return Prediction(center, dims, R, corners, confidence[rows, best], mu, params, spread_m, spread_deg,
+                          proposals, flags)
 
     def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,

@@ -76,7 +76,7 @@ class Proposal:
     R_cam: np.ndarray  #: (3, 3) object -> camera rotation
     bbox3D_cam: np.ndarray  #: (8, 3) corners, metres
     bbox2D_proj: np.ndarray  #: (4,) xyxy pixels: extent of the projected corners (near-clipped)
-    confidence: float  #: exp(-mu) > 0; higher = more certain
+    confidence: float  #: > 0; higher = more certain (catfree3d.runtime.confidence)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values (floats rounded to ROUND_DIGITS places)."""
@@ -94,7 +94,7 @@ class Box3D:
     R_cam: np.ndarray  #: (3, 3) object -> camera rotation, columns = the object's axes
     bbox3D_cam: np.ndarray  #: (8, 3) corners in the camera frame, metres, Omni3D vertex order
     bbox2D_proj: np.ndarray  #: (4,) xyxy pixels: extent of the projected corners (near-clipped, unclipped to image)
-    confidence: float  #: exp(-mu) > 0 of the chosen proposal; higher = more certain (ranks objects)
+    confidence: float  #: > 0 of the chosen proposal; higher = more certain (ranks objects; runtime.confidence)
     label: Any = None  #: passed through from the input untouched
     proposals: tuple[Proposal, ...] | None = None  #: every sampled hypothesis when asked for
     depth_kind: str = "center"  #: what ``depth`` measures: "center" or "surface"

@@ -115,7 +115,7 @@ class Boxes3D(_BoxArrays):
     """The 3D boxes of one image (camera frame), in input order: stacked arrays and :class:`Box3D` records.
 
     Arrays (read-only): ``centers`` (N, 3) m, ``dimensions`` (N, 3) [w, h, l] m, ``R`` (N, 3, 3) object ->
-    camera, ``corners`` (N, 8, 3) m (Omni3D order), ``confidence`` (N,) exp(-mu), ``spread_m`` (N,) m and
+    camera, ``corners`` (N, 8, 3) m (Omni3D order), ``confidence`` (N,), ``spread_m`` (N,) m and
     ``spread_deg`` (N,) degrees (the proposals' scatter, :attr:`Box3D.spread_m`), ``bbox2D`` (N, 4) the input
     xyxy px, ``depth`` (N,) m, ``bbox2D_proj`` (N, 4) px; ``labels`` (list) and ``scores`` (N,) from the input
     (NaN where none); ``depth_kinds`` (list of "center" / "surface": what each depth measures) and ``out_of_range``

@@ -152,6 +152,10 @@ def test_cli_reports_bad_input_in_one_line(tmp_path):
     (tmp_path / "last.pt").write_bytes(b"not read: the options are checked first")
     result = _cli("export", "--ckpt", str(tmp_path / "last.pt"), "--out", str(tmp_path / "b"), "--int8")
     assert result.returncode == 2 and "--int8 needs --calib" in result.stderr
+    result = _cli("export", "--ckpt", str(tmp_path / "last.pt"), "--out", str(tmp_path / "b"),
+                  "--confidence-data", str(tmp_path / "val.json"))
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"error: {tmp_path / 'val.json'}: confidence data not found"
     assert not (tmp_path / "b").exists()
 
 

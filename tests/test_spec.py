@@ -23,7 +23,8 @@ def test_template_loads_with_the_documented_contract():
     assert spec.graphs["denoise_step"].output_names == ("x0", "mu")
     assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
     assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 12
-    assert spec.format_version == 3 and spec.image.resize == "linear" and spec.box_params.encoding == "relative" and spec.training_ranges is None
+    assert spec.format_version == 4 and spec.image.resize == "linear" and spec.box_params.encoding == "relative" and spec.training_ranges is None
+    assert spec.confidence is None  # the exporter fits it
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
     assert spec.sampling.time_pairs == "linspace_floor"
     assert spec.diffusion.alphas_cumprod is None and spec.dims == {"D": None, "C8": None, "C16": None, "C32": None}
@@ -62,10 +63,27 @@ def _set(data: dict, path: str, value) -> dict:
     return data
 
 
+#: A valid fitted ``confidence`` section (spec format 4).
+_CONFIDENCE = {"mu_weight": 0.7, "spread_weight": 0.3, "bias": 2.3, "log_spread_range": [-6.0, -2.0],
+               "log_spread_default": -4.5, "fit_objects": 1000, "residual_std": 0.57}
+
+
+def test_fitted_confidence_section_is_read():
+    spec = parse_spec(_set(_trained(), "confidence", dict(_CONFIDENCE)), trained=True)
+    assert spec.confidence is not None and spec.confidence.log_spread_range == (-6.0, -2.0)
+    assert (spec.confidence.mu_weight, spec.confidence.spread_weight, spec.confidence.fit_objects) == (0.7, 0.3, 1000)
+
+
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        ("format_version", 4, r"format_version: this catfree3d reads formats 1, 2, 3, the file has 4"),
+        ("format_version", 5, r"format_version: this catfree3d reads formats 1, 2, 3, 4, the file has 5"),
+        ("confidence", dict(_CONFIDENCE, mu_weight=0.0), r"confidence.mu_weight: must be > 0"),
+        ("confidence", dict(_CONFIDENCE, spread_weight=-0.1), r"confidence.spread_weight: must be >= 0"),
+        ("confidence", dict(_CONFIDENCE, log_spread_default=0.0),
+         r"confidence.log_spread_default: 0.0 lies outside log_spread_range \[-6.0, -2.0\]"),
+        ("confidence", dict(_CONFIDENCE, log_spread_range=[-2.0, -6.0]),
+         r"confidence.log_spread_range: expected low < high"),
         ("box_params.encoding", "polar", r"box_params.encoding: expected one of absolute, relative"),
         ("box_params.names", list("abcdefghijk"), r"box_params.names: the relative encoding has 12 names, got 11"),
         ("box_params.log_dims_range", 0, r"box_params.log_dims_range: must be > 0"),

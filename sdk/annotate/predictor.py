@@ -27,7 +27,7 @@ class Candidate:
     dims: np.ndarray
     R: np.ndarray
     corners: np.ndarray
-    confidence: float  #: exp(-mu)
+    confidence: float  #: the runtime's confidence (catfree3d.runtime.confidence)
 
 
 class Predictor:
@@ -52,9 +52,6 @@ class Predictor:
                 ) -> list[tuple[Candidate, list[Candidate]]]:
         """Per object of boxes (N, 4) xyxy px at depths (N,) m: the model's box and every proposal (most
         confident first). ``key`` names the image ``rgb`` (H, W, 3) uint8 for the feature cache."""
-        from catfree3d.runtime import box_params
-        from catfree3d.runtime.geometry import box_corners
-
         p = self.pipeline
         with self._lock:
             features = self._features.get(key)
@@ -70,10 +67,10 @@ class Predictor:
         depths = np.asarray(depths, dtype=np.float64)
         conditions = p.encode_prompts(features, boxes, depths, K)
         drawn = p.sample(conditions, samples=self.samples, seed=self.seed)
-        pred = p.decode(drawn, conditions.prompts)
-        pc, pd, pR = box_params.decode(p.spec.box_params, drawn.params, *conditions.prompts.frame())
-        corners = box_corners(pc, pd, pR)
-        confidence = np.exp(-drawn.mu)
+        pred = p.decode(drawn, conditions.prompts, return_proposals=True)
+        props = pred.proposals
+        assert props is not None  # asked for
+        pc, pd, pR, corners, confidence = (props[k] for k in ("center", "dims", "R", "corners", "confidence"))
         out = []
         for i in range(len(boxes)):
             best = Candidate(pred.center[i], pred.dims[i], pred.R[i], pred.corners[i], float(pred.confidence[i]))

@@ -22,6 +22,11 @@ def register(app: typer.Typer) -> None:
         calib: Path | None = typer.Option(None, "--calib", help="Omni3D-format JSON of in-domain calibration images "
                                                                "(required with --int8)."),
         calib_images: int = typer.Option(64, "--calib-images", min=1, help="How many calibration images to use."),
+        confidence_data: Path | None = typer.Option(
+            None, "--confidence-data", help="Omni3D-format JSON with 3D ground truth, held out of training (e.g. the "
+                                            "val split): fits the confidence to the error on its objects."),
+        confidence_images: int = typer.Option(200, "--confidence-images", min=1,
+                                              help="How many --confidence-data images to fit on."),
     ) -> None:
         """Export the checkpoint's three graphs (backbone, prompt_encoder, denoise_step) with its spec and manifest,
         then check onnxruntime against torch at new shapes; prints a JSON report on stdout."""
@@ -31,6 +36,8 @@ def register(app: typer.Typer) -> None:
             raise InputError("--calib is only used with --int8")
         if calib is not None and not calib.is_file():
             raise InputError(f"{calib}: calibration data not found")
+        if confidence_data is not None and not confidence_data.is_file():
+            raise InputError(f"{confidence_data}: confidence data not found")
         if not ckpt.is_file():
             raise InputError(f"{ckpt}: checkpoint not found")
 
@@ -38,5 +45,6 @@ def register(app: typer.Typer) -> None:
 
         with progress_bar("export") as bar:
             report = export_checkpoint(ckpt, out, calib=calib, calib_images=calib_images,
+                                       confidence_data=confidence_data, confidence_images=confidence_images,
                                        progress=lambda message: bar.update(message))
         typer.echo(json.dumps(report, indent=2))

@@ -52,7 +52,7 @@ class ModelMethod:
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
                 seed: int) -> MethodOutput:
-        """The min-mu proposal per object; confidence exp(-mu)."""
+        """The min-mu proposal per object and its confidence."""
         boxes = np.ascontiguousarray(boxes, dtype=np.float64)
         depths = np.ascontiguousarray(depths, dtype=np.float64)
         conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool))
