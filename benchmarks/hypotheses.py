@@ -9,7 +9,8 @@ with ``--steps`` DDIM steps (``--eta`` for stochastic DDIM) and this script scor
   the smaller mu;
 - ``oracle``: the best proposal by IoU3D (best-of-P, needs the GT: an upper bound for any selection).
 It reports these per category group and per category with the proposals' spread (the runtime's ``spread_m`` and
-``spread_deg``), the Spearman rank correlation of the spread (and of the confidence) with the error 1 - IoU3D,
+``spread_deg``), the Spearman rank correlation of the spread, of the confidence and of mu alone (the network's
+own uncertainty, what exp(-mu) ranks by) with the error 1 - IoU3D,
 and where the chosen boxes fail (IoU3D < 0.25): wrong extent along the viewing ray, a 90 deg yaw turn of a
 near-square footprint, or a thin object.
 
@@ -94,7 +95,7 @@ def evaluate(data: Path, bundle: Path | None, samples: int, steps: int | None, e
                 "mean": float(iou_mean[k]), "mode": float(iou_all[k, mode]), "oracle": float(iou_all[k].max()),
                 "spread_m": float(out.spread_m[k]), "spread_deg": float(out.spread_deg[k]),
                 "diag_m": float(np.linalg.norm(ctx.gt_corners[k, 6] - ctx.gt_corners[k, 0])),
-                "confidence": float(out.confidence[k]),
+                "confidence": float(out.confidence[k]), "mu": float(out.mu[k]),
                 "failure": (_failure_kinds(ctx, k, out.corners[k], out.R[k], out.dims[k])
                             if iou_chosen[k] < 0.25 else []),
             })
@@ -135,7 +136,7 @@ def summarise(result: dict) -> dict:
         "all": block(rows), "groups": {g: block([r for r in rows if r["group"] == g]) for g in groups},
         "categories": {c: block([r for r in rows if r["category"] == c]) for c in cats},
         "spearman_error": {"spread_m": rho("spread_m"), "spread_m / diagonal": rho("spread_m", "diag_m"),
-                           "spread_deg": rho("spread_deg"), "-confidence": -rho("confidence")},
+                           "spread_deg": rho("spread_deg"), "-confidence": -rho("confidence"), "mu": rho("mu")},
         "failures": {"chosen below 0.25": len(failed), "of objects": len(rows), "kinds": failures},
     }
 

@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 4921057e (sdk/models/default).
-PREDICTION_SHA256 = "32fa38163f30a91226f994984022bf01246fb3c0aca0e799d729c563a860b102"
+#: sha256 of the JSON below, from the bundle of checkpoint 40ffca68 (sdk/models/default).
+PREDICTION_SHA256 = "06b9fe10b0edb745e47be33fb48073410bfa69631f2254598003e00673a984b6"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
