@@ -51,7 +51,7 @@ def _say(progress: Progress | None, message: str) -> None:
 
 
 def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any], *,
-                  calib_images: list[np.ndarray] | None = None, confidence_data: Path | None = None,
+                  calib_images: list[np.ndarray] | None = None, confidence_data: str | Path | None = None,
                   confidence_images: int = 200, progress: Progress | None = None) -> dict[str, Any]:
     """Export ``model`` to the bundle folder ``out`` (replaced as a whole only once every check passed).
 
@@ -74,7 +74,8 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
     try:
         with torch.no_grad():
             report = _write_bundle(model, spec, contract, staging, checkpoint, calib_images,
-                                   (confidence_data, confidence_images), progress)
+                                   None if confidence_data is None else Path(confidence_data), confidence_images,
+                                   progress)
         replace_dir(staging, out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -82,7 +83,7 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
 
 
 def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, checkpoint: dict[str, Any],
-                  calib_images: list[np.ndarray] | None, confidence: tuple[Path | None, int],
+                  calib_images: list[np.ndarray] | None, confidence_data: Path | None, confidence_images: int,
                   progress: Progress | None) -> dict[str, Any]:
     metadata = {META_CHECKPOINT: checkpoint["sha256"], "catfree3d.version": catfree3d.__version__,
                 "catfree3d.spec_format_version": str(spec.data["format_version"])}
@@ -117,9 +118,9 @@ def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, che
         "variants": variants,
     }
     _write_manifest(folder, manifest)
-    if confidence[0] is not None:
-        _say(progress, f"fitting the confidence on {confidence[0].name}")
-        spec = _fit_confidence(folder, spec, *confidence)
+    if confidence_data is not None:
+        _say(progress, f"fitting the confidence on {confidence_data.name}")
+        spec = _fit_confidence(folder, spec, confidence_data, confidence_images)
         _write_manifest(folder, manifest)
 
     _say(progress, "checking onnxruntime against torch")

@@ -42,6 +42,5 @@ def export_checkpoint(ckpt: str | Path, out: str | Path, calib: str | Path | Non
         progress(f"loading {Path(ckpt).name}")
     model, record = load_checkpoint(ckpt)
     images = list(iter_calibration_images(Path(calib), calib_images)) if calib is not None else None
-    return export_bundle(model, out, record, calib_images=images,
-                         confidence_data=None if confidence_data is None else Path(confidence_data),
+    return export_bundle(model, out, record, calib_images=images, confidence_data=confidence_data,
                          confidence_images=confidence_images, progress=progress)
