@@ -3,7 +3,7 @@
 Same frame as :mod:`catfree3d.synth.categories`: ground at y = 0, up = -y, the object's front facing +x (length l
 on x, width w on z); the scene recentres every object on the tight box of its mesh. Sizes [w, h, l] follow real
 street objects (a car 1.6-1.9 x 1.4-1.6 x 3.9-4.7 m, a bus 2.9 x 3.4 x 11-12 m, a pedestrian 0.5-0.7 x 1.5-1.9 x
-0.4-0.8 m, ...; docs/DATA.md has the table).
+0.35-1.1 m, ...; docs/DATA.md has the table).
 
 Category ids: the indoor categories and the random-object family keep their ids
 (:data:`catfree3d.synth.categories.CATEGORY_NAMES`); the outdoor ones follow (:data:`ALL_NAMES`).
@@ -219,7 +219,9 @@ def _person(p: Parts, rng: np.random.Generator, height: float, stride: float, or
 def pedestrian(rng: np.random.Generator) -> Parts:
     p = Parts()
     height = rng.uniform(1.5, 1.9)
-    stride = float(np.arcsin(rng.uniform(0.1, 0.28) / (0.5 * height)))
+    # Each foot 0.1-0.5 leg lengths ahead / behind the hip: standing still to a long walking stride (legs up to 30
+    # degrees off vertical), so l runs ~0.35-1.05 m; pedestrians in driving datasets average ~0.75-0.85 m.
+    stride = float(np.arcsin(rng.uniform(0.1, 0.5)))
     _person(p, rng, height, stride, np.zeros(3))
     if rng.random() < 0.2:  # a bag at the side
         _box(p, 0.0, 0.3, 0.3, 0.12, 0.55 * height, 0.8 * height, color(rng, "dark"))
