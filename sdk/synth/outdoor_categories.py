@@ -266,7 +266,8 @@ def cyclist(rng: np.random.Generator) -> Parts:
 
 def barrier(rng: np.random.Generator) -> Parts:
     p = Parts()
-    w, h, l = 2.0 * rng.uniform(0.95, 1.05), 1.0 * rng.uniform(0.92, 1.05), 0.5 * rng.uniform(0.9, 1.1)
+    # Segment length 1.5-3 m: jersey barriers and plank barriers of driving data (nuScenes' average ~2.5 m).
+    w, h, l = rng.uniform(1.5, 3.0), 1.0 * rng.uniform(0.92, 1.05), 0.5 * rng.uniform(0.9, 1.1)
     if rng.random() < 0.5:  # concrete jersey barrier
         c = color(rng, "white") * rng.uniform(0.6, 0.85)
         _box(p, 0, 0, l, w, 0, 0.25 * h, c)
