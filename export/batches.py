@@ -21,7 +21,7 @@ from catfree3d.data import Omni3DDataset
 from catfree3d.depth_prompts import record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.box_noise import BoxNoise, perturb_boxes
-from catfree3d.gt_prompts import gt_box_2d
+from catfree3d.gt_prompts import gt_box_2d, projected_box_2d
 from catfree3d.export.config import TrainConfig, spec
 from catfree3d.export.features import FeatureCache
 from catfree3d.export.model import ModelConfig
@@ -53,13 +53,15 @@ def flip_labels(
 class ObjectTable:
     """The usable objects of a dataset as arrays (objects not ``ignore``d), grouped by image.
 
-    Per object: ``image`` index, GT 2D box (N,4) px, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
+    Per object: ``image`` index, GT 2D box (N,4) px (:func:`catfree3d.gt_prompts.gt_box_2d`), ``boxes_proj``
+    (N,4) px its projected 3D box clipped to the image, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
     ``surface`` depth (N,) m by the depth-map rule (NaN where none), group. Per image: ``objects[i]`` (indices),
     K (I,3,3), size (I,2) (W, H) px.
     """
 
     image: np.ndarray
     boxes: np.ndarray
+    boxes_proj: np.ndarray
     center: np.ndarray
     dims: np.ndarray
     R: np.ndarray
@@ -74,7 +76,8 @@ class ObjectTable:
     def from_dataset(cls, dataset: Omni3DDataset, surface_cache: Path | None = None) -> ObjectTable:
         """The table of ``dataset``; surface depths read from its depth maps, or from ``surface_cache`` (.npy)
         when that file exists (it is written after the first read: decoding thousands of maps takes a minute)."""
-        rows: dict[str, list] = {k: [] for k in ("image", "boxes", "center", "dims", "R", "depth", "group")}
+        rows: dict[str, list] = {k: [] for k in ("image", "boxes", "boxes_proj", "center", "dims", "R", "depth",
+                                                 "group")}
         objects = []
         for i, rec in enumerate(dataset.images):
             start = len(rows["image"])
@@ -82,7 +85,9 @@ class ObjectTable:
                 if obj.ignore:
                     continue
                 rows["image"].append(i)
-                rows["boxes"].append(gt_box_2d(obj, rec.K, (rec.width, rec.height))[0])
+                size = (rec.width, rec.height)
+                rows["boxes"].append(gt_box_2d(obj, rec.K, size)[0])
+                rows["boxes_proj"].append(projected_box_2d(obj, rec.K, size))
                 rows["center"].append(obj.center_cam)
                 rows["dims"].append(obj.dimensions)
                 rows["R"].append(obj.R_cam)
@@ -190,6 +195,9 @@ def make_batch(
         rows.append(row)
         W, H = table.size[i]
         box, center, R, K = table.boxes[pick], table.center[pick], table.R[pick], table.K[i]
+        if rng is not None and tcfg is not None and tcfg.proj_box_prob > 0:
+            proj = rng.random(len(pick)) < tcfg.proj_box_prob
+            box = np.where(proj[:, None], table.boxes_proj[pick], box)
         if flipped:
             box, center, R, K = flip_labels(box, center, R, K, W)
         if noise is not None:

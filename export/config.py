@@ -27,7 +27,9 @@ class TrainConfig:
     ``lr_gamma`` at each fraction of ``steps`` in ``lr_drops`` (the paper: x0.1 at 55% and 75%).
     Augmentation (per image / per step, drawn from the step's generator): mirror with probability 0.5 when
     ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.box_noise) with
-    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``. Depth prompts (catfree3d.export.batches):
+    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``; before that noise, each object's prompt box
+    is with probability ``proj_box_prob`` its projected 3D box clipped to the image (Omni3D's ``bbox2D_trunc``,
+    the only 2D box of datasets labelled in 3D alone, such as nuScenes) instead of its tight box. Depth prompts (catfree3d.export.batches):
     each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
     exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
     with s ~ U(0, ``noisy_depth_max``)). ``photometric``: cache photometrically augmented image copies
@@ -68,6 +70,7 @@ class TrainConfig:
     flip: bool = True
     box_noise_prob: float = 0.5
     box_noise_max: float = 0.05
+    proj_box_prob: float = 0.0
     depth_noise: float = 0.02
     depth_sources: tuple[float, ...] = (0.4, 0.35, 0.25)
     noisy_depth_max: float = 0.15
@@ -87,6 +90,8 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")
+        if not 0.0 <= self.proj_box_prob <= 1.0:
+            raise InputError(f"training option proj_box_prob must be in [0, 1], got {self.proj_box_prob}")
         if not (self.wta_weight >= 0 and self.t_power > 0):
             raise InputError(f"training options: wta_weight must be >= 0 and t_power > 0, got {self.wta_weight} "
                              f"and {self.t_power}")

@@ -50,6 +50,14 @@ def gt_box_2d(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> tuple[np.n
     return box
 
 
+def projected_box_2d(obj: Object3D, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The object's projected 3D box clipped to the image (4,) xyxy px (:func:`prompt_box_2d` without the tight
+    box): the 2D box of datasets labelled in 3D alone."""
+    box = prompt_box_2d(np.full(4, np.nan), obj.bbox2D_proj, obj.bbox3D_cam, K, size)
+    assert box is not None  # a loaded object always has its 3D corners
+    return box[0]
+
+
 def gt_corners(obj: Object3D) -> np.ndarray:
     """The GT corners (8, 3) m rebuilt from the object's centre, dims and R (made exactly orthonormal)."""
     U, _, Vt = np.linalg.svd(obj.R_cam)
