@@ -4,7 +4,8 @@ Splits (each optional): ``--outdoor`` (``catfree3d synth --scene outdoor --split
 test split), ``--mixed`` (``--scene mixed --split test``, for the confidence ranking) and ``--real`` (real photos,
 split by source dataset as in ``benchmarks/real_photos.py``). Methods: the bundle, the direct-regression bundle
 (``--regress-bundle``), the Unprojection baseline and the blind camera-aligned cube. Settings: GT centre depth,
-surface depth from the split's depth maps (``--depth-source map``), and the paper's 2D-box noise 0.05, 0.05.
+surface depth from the split's depth maps (``--depth-source map``), the paper's 2D-box noise 0.05, 0.05, and on
+streets the projected 3D boxes as 2D prompts (``--prompt-boxes projected``, what data labelled in 3D alone gives).
 Writes ``results.json`` and ``RESULTS.md`` (Markdown tables) to ``--out``; every evaluation's own report stays in
 its sub-folder.
 
@@ -30,7 +31,11 @@ from catfree3d.evaluation.report import fmt, md_table
 SETTINGS = {
     "outdoor": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"}),
                 ("regression, same data and budget", {"bundle": "regress"}),
-                ("unprojection (GT depth extent)", {"method": "unprojection"}), ("blind cube", {"method": "cube"})],
+                ("unprojection (GT depth extent)", {"method": "unprojection"}), ("blind cube", {"method": "cube"}),
+                ("model, projected 3D boxes as 2D prompts", {"prompt_boxes": "projected"}),
+                ("unprojection, projected 3D boxes as 2D prompts", {"method": "unprojection",
+                                                                    "prompt_boxes": "projected"}),
+                ("blind cube, projected 3D boxes as 2D prompts", {"method": "cube", "prompt_boxes": "projected"})],
     "indoor": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"}),
                ("model, box noise 0.05, 0.05", {"box_noise": BoxNoise(0.05, 0.05)}),
                ("regression, same data and budget", {"bundle": "regress"}),
@@ -47,8 +52,9 @@ def run(split: str, data: Path, args: argparse.Namespace, seeds: int) -> list[di
         if which == "regress" and args.regress_bundle is None:
             continue
         bundle = args.regress_bundle if which == "regress" else args.bundle
-        slug = name.split(",")[0].split(" ")[0] + ("_map" if options.get("depth_source") == "map" else "") + (
-            "_boxnoise" if "box_noise" in options else "")
+        slug = (name.split(",")[0].split(" ")[0] + ("_map" if options.get("depth_source") == "map" else "")
+                + ("_boxnoise" if "box_noise" in options else "")
+                + ("_proj" if options.get("prompt_boxes") == "projected" else ""))
         start = time.perf_counter()
         summary = run_eval(EvalConfig(data=data, out=args.out / split / slug, bundle=bundle, seeds=seeds,
                                       limit=args.limit, threads=args.threads, **options))

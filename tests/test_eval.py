@@ -142,6 +142,20 @@ def test_depth_source_map_prompts_with_the_visible_surface(synth_set: Path) -> N
     assert not np.array_equal(depths[surface], ctx.depths[surface])
 
 
+def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_path: Path) -> None:
+    """--prompt-boxes projected prompts with the projected 3D box clipped to the image, also where a tight box
+    exists (object 1), and the report says so; a wrong value is a one-line error."""
+    ctx = ImageContext.from_record(load_omni3d(tiny_set).images[0])
+    boxes, _, _ = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "gt", "projected")
+    proj = np.array([a["bbox2D_trunc"] for a in json.loads(tiny_set.read_text())["annotations"][:2]])
+    np.testing.assert_allclose(boxes, proj, atol=1e-9)
+    assert not np.allclose(ctx.boxes[1], proj[1])  # the GT rule takes object 1's tight box
+    run_eval(EvalConfig(data=tiny_set, out=tmp_path / "o", method="unprojection", seeds=1, prompt_boxes="projected"))
+    assert "projected and clipped to the image" in (tmp_path / "o" / "report.md").read_text()
+    with pytest.raises(InputError, match="--prompt-boxes"):
+        EvalConfig(data=tiny_set, out=tmp_path / "p", prompt_boxes="tight")
+
+
 def test_box_noise_follows_the_papers_equations() -> None:
     # w' = w + N(0, s^2), x' = x + N(0, t^2 w) in normalised image units (w = 0.25 W, h = 0.5 H here).
     n, s, t = 40000, 0.05, 0.1

@@ -18,6 +18,7 @@ from catfree3d.cli import app
 from catfree3d.data import load_omni3d
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.features import build_cache
+from catfree3d.errors import InputError
 from catfree3d.export.train import train
 
 TINY_MODEL = {"d_model": 32, "stages": 2, "roi_channels": 8, "attn_dim": 16}
@@ -200,3 +201,25 @@ def test_wta_term_and_t_power() -> None:
     assert loss(1.0) > loss(0.0)
     with pytest.raises(InputError, match="t_power"):
         TrainConfig(t_power=0.0)
+
+
+def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Path]) -> None:
+    """proj_box_prob 1 swaps every prompt box for the projected 3D box clipped to the image (what a nuScenes-style
+    annotation gives); 0 keeps the tight boxes; the box parameters are encoded against the box actually given."""
+    from catfree3d.export.batches import ObjectTable, make_batch
+    from catfree3d.export.model import ModelConfig
+    from catfree3d.export.features import build_cache
+
+    dataset = load_omni3d(tiny_data["train"])
+    table = ObjectTable.from_dataset(dataset)
+    cache = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch")
+    images = [i for i, objs in enumerate(table.objects) if len(objs)][:2]
+    picks = [table.objects[i] for i in images]
+    assert not np.allclose(table.boxes_proj, table.boxes)  # the synthetic silhouettes are tighter than the boxes
+    mcfg = ModelConfig(**TINY_MODEL)
+    for prob, expected in ((1.0, table.boxes_proj), (0.0, table.boxes)):
+        tcfg = TrainConfig(box_noise_prob=0.0, proj_box_prob=prob, depth_sources=(1.0, 0.0, 0.0), depth_noise=0.0)
+        batch = make_batch(table, cache, images, [False] * len(images), picks, mcfg, np.random.default_rng(0), tcfg)
+        np.testing.assert_allclose(batch.boxes.numpy(), np.concatenate([expected[p] for p in picks]), atol=1e-3)
+    with pytest.raises(InputError, match="proj_box_prob"):
+        TrainConfig(proj_box_prob=1.5)

@@ -24,7 +24,7 @@ from catfree3d.box_noise import BoxNoise, perturb_boxes, perturb_depths
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.depth_prompts import record_depth_map, surface_depths
 from catfree3d.errors import InputError
-from catfree3d.gt_prompts import gt_box_2d, gt_corners
+from catfree3d.gt_prompts import gt_box_2d, gt_corners, projected_box_2d
 
 _MASK = (1 << 64) - 1  # SeedSequence takes non-negative integers
 
@@ -33,7 +33,8 @@ _MASK = (1 << 64) - 1  # SeedSequence takes non-negative integers
 class ImageContext:
     """One image under evaluation: its record, the evaluated objects and their GT prompts.
 
-    ``boxes`` (N, 4) xyxy pixels and ``depths`` (N,) metres are the clean GT prompts, ``gt_corners`` (N, 8, 3)
+    ``boxes`` (N, 4) xyxy pixels and ``depths`` (N,) metres are the clean GT prompts, ``boxes_proj`` (N, 4) px the
+    projected 3D boxes clipped to the image (the 2D box of data labelled in 3D alone), ``gt_corners`` (N, 8, 3)
     the GT boxes (camera frame, m). ``cache`` holds per-image work that methods share across settings and seeds
     (the model's image features), so the image is encoded once however many settings run.
     """
@@ -42,6 +43,7 @@ class ImageContext:
     objects: list[Object3D]
     boxes: np.ndarray
     box_source: list[str]
+    boxes_proj: np.ndarray
     depths: np.ndarray
     gt_corners: np.ndarray
     cache: dict = field(default_factory=dict)
@@ -58,6 +60,8 @@ class ImageContext:
             objects=objects,
             boxes=np.array([b for b, _ in pairs], dtype=np.float64).reshape(-1, 4),
             box_source=[s for _, s in pairs],
+            boxes_proj=np.array([projected_box_2d(obj, record.K, size) for obj in objects],
+                                dtype=np.float64).reshape(-1, 4),
             depths=np.array([obj.depth for obj in objects], dtype=np.float64),
             gt_corners=np.array([gt_corners(obj) for obj in objects], dtype=np.float64).reshape(-1, 8, 3),
         )
@@ -70,17 +74,20 @@ class ImageContext:
         return self._image
 
     def prompts(
-        self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator, depth_source: str = "gt"
+        self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator, depth_source: str = "gt",
+        prompt_boxes: str = "gt",
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Prompt boxes (N, 4) px, depths (N,) m and surface flags (N,) bool.
 
-        Boxes are corrupted by ``box_noise``. ``depth_source`` "gt": the GT centre depth times
+        Boxes (``prompt_boxes`` "gt": :attr:`boxes`, "projected": :attr:`boxes_proj`) are corrupted by
+        ``box_noise``. ``depth_source`` "gt": the GT centre depth times
         exp(N(0, depth_noise^2)) (``surface`` False); "map": the visible-surface depth of each (noisy) box read from
         the image's depth map by the ``--depth-map`` rule (``surface`` True), or the GT centre depth where the
         box's central region holds no valid depth. The generator is always advanced by the same draws (box noise
         first, then depth), so two settings given generators in the same state see the same noise.
         """
-        boxes = perturb_boxes(self.boxes, (self.record.width, self.record.height), box_noise, rng)
+        clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
+        boxes = perturb_boxes(clean, (self.record.width, self.record.height), box_noise, rng)
         depths = perturb_depths(self.depths, depth_noise, rng)
         surface = np.zeros(len(depths), dtype=bool)
         if depth_source == "map":

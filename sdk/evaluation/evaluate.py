@@ -24,6 +24,8 @@ from catfree3d.evaluation.scores import score, summarize
 from catfree3d.models_spec import ImageSpec
 
 DEPTH_SOURCES = ("gt", "noisy", "map")
+#: 2D prompt boxes: the GT rule (catfree3d.gt_prompts), or the projected 3D boxes clipped to the image.
+PROMPT_BOXES = ("gt", "projected")
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,7 @@ class EvalConfig:
     box_noise: BoxNoise = BoxNoise()
     depth_source: str = "gt"
     depth_noise: float = 0.1
+    prompt_boxes: str = "gt"
     limit: int | None = None
     image_root: Path | None = None
     threads: int | None = None
@@ -55,6 +58,8 @@ class EvalConfig:
             raise InputError(f"--method: expected one of {', '.join(METHODS)}, got {self.method!r}")
         if self.depth_source not in DEPTH_SOURCES:
             raise InputError(f"--depth-source: expected one of {', '.join(DEPTH_SOURCES)}, got {self.depth_source!r}")
+        if self.prompt_boxes not in PROMPT_BOXES:
+            raise InputError(f"--prompt-boxes: expected one of {', '.join(PROMPT_BOXES)}, got {self.prompt_boxes!r}")
         if self.seeds < 1:
             raise InputError(f"--seeds: must be >= 1, got {self.seeds}")
         if self.limit is not None and self.limit < 1:
@@ -67,7 +72,8 @@ class EvalConfig:
             raise InputError(f"--input-long-side: must be between 32 and 8192, got {self.input_long_side}")
         if self.predictions is not None:
             own = {"--method": self.method != "model", "--box-noise": self.box_noise.active,
-                   "--depth-source": self.depth_source != "gt", "--variant": self.variant is not None,
+                   "--depth-source": self.depth_source != "gt", "--prompt-boxes": self.prompt_boxes != "gt",
+                   "--variant": self.variant is not None,
                    "--bundle": self.bundle is not None, "--input-pixels": self.input_pixels is not None,
                    "--input-long-side": self.input_long_side is not None}
             if any(own.values()):
@@ -129,7 +135,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
-                      "map" if config.depth_source == "map" else "gt")
+                      "map" if config.depth_source == "map" else "gt", config.prompt_boxes)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
@@ -144,6 +150,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "data": display_path(config.data),
         "method_line": method_line,
         "depth_source": config.depth_source,
+        "prompt_boxes": config.prompt_boxes,
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,

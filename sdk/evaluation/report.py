@@ -85,12 +85,13 @@ def ap_table(summary: dict) -> str:
     return md_table(headers, [[fmt("ap3d", v) for v in ap["per_threshold"]] + [fmt("ap3d", ap["mean"])]])
 
 
-def prompts_line(summary: dict, depth_source: str) -> str:
-    """One sentence saying which 2D boxes and depths prompted the method."""
+def prompts_line(summary: dict, depth_source: str, prompt_boxes: str = "gt") -> str:
+    """One sentence saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
              "computed": "the GT 3D box projected and clipped"}
-    boxes = ", ".join(f"{names[k]}: {v}" for k, v in src.items())
+    boxes = ("every object's GT 3D box projected and clipped to the image, as data labelled in 3D alone gives"
+             if prompt_boxes == "projected" else ", ".join(f"{names[k]}: {v}" for k, v in src.items()))
     noise = summary["box_noise"]
     box_noise = (
         f"; box noise sigma_scale={noise['sigma_scale']:.2f}, sigma_trans={noise['sigma_trans']:.2f}"
@@ -111,7 +112,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"({meta['n_ignored']} ignored by the data's rules). Method: {meta['method_line']}. "
         f"Seeds: {len(summary['seeds'])}.",
         "",
-        prompts_line(summary, meta["depth_source"]),
+        prompts_line(summary, meta["depth_source"], meta.get("prompt_boxes", "gt")),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",

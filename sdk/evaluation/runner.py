@@ -23,7 +23,8 @@ from catfree3d.evaluation.context import ImageContext, image_rng, sampler_seed
 class Setting:
     """One evaluated configuration: ``method`` run with each of ``seeds`` on prompts corrupted by ``box_noise``
     and a relative depth noise ``depth_noise`` (0: GT depth), with depths from ``depth_source`` ("gt": GT centre
-    depths, "map": surface depths from the data's depth maps; see ImageContext.prompts)."""
+    depths, "map": surface depths from the data's depth maps) and 2D boxes from ``prompt_boxes`` ("gt": the GT
+    rule, "projected": the projected 3D boxes; see ImageContext.prompts)."""
 
     name: str
     method: Method
@@ -31,6 +32,7 @@ class Setting:
     box_noise: BoxNoise = BoxNoise()
     depth_noise: float = 0.0
     depth_source: str = "gt"
+    prompt_boxes: str = "gt"
 
     @property
     def effective_seeds(self) -> tuple[int, ...]:
@@ -139,7 +141,7 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     start = time.perf_counter()
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
-                                             setting.depth_source)
+                                             setting.depth_source, setting.prompt_boxes)
         out = setting.method.predict(ctx, boxes, depths, surface, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)
