@@ -3,7 +3,9 @@
 Prints one JSON object: per family (the images' ``scene`` field: ``indoor``, ``indoor_dense``, ``outdoor``) the
 images, objects per image and the distributions below; images per shape (width x height), objects per image, per-category counts (with the group and the [min, max] of w, h and l), and 5 / 25 / 50 / 75 / 95th percentiles of the object depth (camera z
 of the box centre, m), the largest and smallest dimension (m), the height of the visible 2D box (``bbox2D_tight``,
-pixels) and the visibility, over all written objects and per category. The file is read and validated with
+pixels), the visibility and ``proj_to_tight_width``: the width of the projected 3D box (``bbox2D_proj``) over that
+of ``bbox2D_tight`` for the untruncated objects (how much looser the only 2D box of data labelled in 3D alone is),
+over all written objects and per category. The file is read and validated with
 :func:`catfree3d.data.load_omni3d`.
 """
 
@@ -54,6 +56,9 @@ def summarise(path: str | Path) -> dict:
             "min_dim_m": _pct([float(o.dimensions.min()) for o in group]),
             "height_px": _pct([float(o.bbox2D_tight[3] - o.bbox2D_tight[1]) for o in group]),
             "visibility": _pct([o.visibility for o in group]),
+            "proj_to_tight_width": _pct([float((o.bbox2D_proj[2] - o.bbox2D_proj[0])
+                                               / (o.bbox2D_tight[2] - o.bbox2D_tight[0]))
+                                         for o in group if o.truncation == 0]),
         }
 
     return {
