@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 40ffca68 (sdk/models/default).
-PREDICTION_SHA256 = "06b9fe10b0edb745e47be33fb48073410bfa69631f2254598003e00673a984b6"
+#: sha256 of the JSON below, from the bundle of checkpoint b3fac3c9 (sdk/models/default).
+PREDICTION_SHA256 = "3183b6a2a5aeeb963d898d096a188e556c70e6daf59c5e74c3f664d3707e83cc"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
