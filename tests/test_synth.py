@@ -460,6 +460,11 @@ def test_stats_summarise_a_street_set(street_set: Path) -> None:
     assert sum(c["count"] for c in out["categories"].values()) == out["objects"]
     depths = [a["depth"] for a in doc["annotations"]]
     assert out["all"]["depth_m"][2] == pytest.approx(float(np.median(depths)), abs=0.01)
+    # untruncated objects: the projected 3D box is at least as wide as the silhouette, to pixel rounding
+    ratios = [(a["bbox2D_proj"][2] - a["bbox2D_proj"][0]) / (a["bbox2D_tight"][2] - a["bbox2D_tight"][0])
+              for a in doc["annotations"] if a["truncation"] == 0]
+    assert out["all"]["proj_to_tight_width"][2] == pytest.approx(float(np.median(ratios)), abs=0.01)
+    assert out["all"]["proj_to_tight_width"][0] > 0.9
 
 
 def test_stats_rejects_a_missing_file(tmp_path: Path) -> None:
