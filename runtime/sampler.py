@@ -124,8 +124,8 @@ class Prediction:
     (N, 8, 3) m, confidence (N,) (:func:`catfree3d.runtime.confidence.confidences`: exp(-mu) fused with the
     spread where the spec has a fitted ``confidence``), mu (N,), params (N, B), and how far the object's
     proposals scatter around it (:func:`catfree3d.runtime.spread.proposal_spread`): ``spread_m`` (N,) m and
-    ``spread_deg`` (N,) degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence (N, P), center (N, P, 3),
-    dims (N, P, 3), R (N, P, 3, 3) and corners (N, P, 8, 3) of every proposal.
+    ``spread_deg`` (N,) degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence
+    (N, P), center (N, P, 3), dims (N, P, 3), R (N, P, 3, 3) and corners (N, P, 8, 3) of every proposal.
     ``out_of_range`` (N,) lists, per object, why the input or result lies outside what the bundle was trained on
     (empty: inside; see :func:`range_flags`)."""
 

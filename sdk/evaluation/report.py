@@ -85,7 +85,7 @@ def ap_table(summary: dict) -> str:
     return md_table(headers, [[fmt("ap3d", v) for v in ap["per_threshold"]] + [fmt("ap3d", ap["mean"])]])
 
 
-def prompts_line(summary: dict, depth_source: str, prompt_boxes: str = "gt") -> str:
+def prompts_line(summary: dict, depth_source: str, prompt_boxes: str) -> str:
     """One sentence saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
@@ -112,7 +112,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"({meta['n_ignored']} ignored by the data's rules). Method: {meta['method_line']}. "
         f"Seeds: {len(summary['seeds'])}.",
         "",
-        prompts_line(summary, meta["depth_source"], meta.get("prompt_boxes", "gt")),
+        prompts_line(summary, meta["depth_source"], meta["prompt_boxes"]),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",
