@@ -27,34 +27,38 @@ from catfree3d.evaluation.evaluate import EvalConfig, run_eval
 from catfree3d.box_noise import BoxNoise
 from catfree3d.evaluation.report import fmt, md_table
 
-#: (row name, EvalConfig options) per split; "{bundle}" / "{regress}" select the bundle.
+#: (row name, output folder, EvalConfig options) per split; the option "bundle": "regress" selects the
+#: direct-regression bundle.
 SETTINGS = {
-    "outdoor": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"}),
-                ("regression, same data and budget", {"bundle": "regress"}),
-                ("unprojection (GT depth extent)", {"method": "unprojection"}), ("blind cube", {"method": "cube"}),
-                ("model, projected 3D boxes as 2D prompts", {"prompt_boxes": "projected"}),
-                ("unprojection, projected 3D boxes as 2D prompts", {"method": "unprojection",
-                                                                    "prompt_boxes": "projected"}),
-                ("blind cube, projected 3D boxes as 2D prompts", {"method": "cube", "prompt_boxes": "projected"})],
-    "indoor": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"}),
-               ("model, box noise 0.05, 0.05", {"box_noise": BoxNoise(0.05, 0.05)}),
-               ("regression, same data and budget", {"bundle": "regress"}),
-               ("unprojection (GT depth extent)", {"method": "unprojection"}), ("blind cube", {"method": "cube"})],
-    "mixed": [("model", {}), ("model, surface depth from the depth map", {"depth_source": "map"})],
+    "outdoor": [("model", "model", {}),
+                ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
+                ("regression, same data and budget", "regression", {"bundle": "regress"}),
+                ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
+                ("blind cube", "blind", {"method": "cube"}),
+                ("model, projected 3D boxes as 2D prompts", "model_proj", {"prompt_boxes": "projected"}),
+                ("unprojection, projected 3D boxes as 2D prompts", "unprojection_proj",
+                 {"method": "unprojection", "prompt_boxes": "projected"}),
+                ("blind cube, projected 3D boxes as 2D prompts", "blind_proj",
+                 {"method": "cube", "prompt_boxes": "projected"})],
+    "indoor": [("model", "model", {}),
+               ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
+               ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
+               ("regression, same data and budget", "regression", {"bundle": "regress"}),
+               ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
+               ("blind cube", "blind", {"method": "cube"})],
+    "mixed": [("model", "model", {}),
+              ("model, surface depth from the depth map", "model_map", {"depth_source": "map"})],
 }
 
 
 def run(split: str, data: Path, args: argparse.Namespace, seeds: int) -> list[dict]:
     rows = []
-    for name, options in SETTINGS[split]:
+    for name, slug, options in SETTINGS[split]:
         options = dict(options)
         which = options.pop("bundle", "bundle")
         if which == "regress" and args.regress_bundle is None:
             continue
         bundle = args.regress_bundle if which == "regress" else args.bundle
-        slug = (name.split(",")[0].split(" ")[0] + ("_map" if options.get("depth_source") == "map" else "")
-                + ("_boxnoise" if "box_noise" in options else "")
-                + ("_proj" if options.get("prompt_boxes") == "projected" else ""))
         start = time.perf_counter()
         summary = run_eval(EvalConfig(data=data, out=args.out / split / slug, bundle=bundle, seeds=seeds,
                                       limit=args.limit, threads=args.threads, **options))

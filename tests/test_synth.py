@@ -24,9 +24,11 @@ from catfree3d.synth.outdoor_categories import (
     OUTDOOR_BY_NAME,
     OUTDOOR_CATEGORIES,
 )
+from catfree3d.synth.outdoor import _cast_shadow
 from catfree3d.synth.randobj import random_object
 from catfree3d.synth.render import render_scene
 from catfree3d.synth.scene import allowed_categories, sample_scene
+from catfree3d.synth.shapes import BOX, Parts
 from catfree3d.synth.world import centred_mesh
 from catfree3d.synth.writer import generate, make_scene
 
@@ -254,6 +256,7 @@ SIZES = {
     "truck": ((2.4, 2.6), (2.85, 3.15), (7.0, 10.0)), "bus": ((2.8, 2.9), (3.2, 3.4), (11.0, 12.0)),
     "pedestrian": ((0.5, 0.7), (1.35, 1.9), (0.25, 1.15)), "cyclist": ((0.58, 0.65), (1.6, 1.85), (1.7, 1.8)),
     "barrier": ((1.5, 3.0), (0.9, 1.05), (0.45, 0.55)), "pole": ((0.2, 0.41), (1.0, 4.0), (0.2, 0.41)),
+    "bicycle": ((0.6, 0.6), (0.95, 1.05), (1.6, 1.8)),
 }
 STREET = 160
 
@@ -284,6 +287,22 @@ def test_street_category_sizes_are_real_sizes(name: str) -> None:
         np.testing.assert_allclose(v.max(0) - v.min(0), dims[::-1], atol=1e-9)
         for k, (lo, hi) in enumerate(SIZES[name]):
             assert lo - 0.02 <= dims[k] <= hi + 0.02, (name, "whl"[k], dims)  # within 2 cm (lights, glass)
+
+
+def test_sun_shadow_falls_on_the_ground_away_from_the_sun() -> None:
+    parts = Parts()
+    parts.add(BOX, [0.0, -1.0, 0.0], [0.2, 2.0, 0.2], np.full(3, 0.5))  # a 2 m post standing on y = 0
+    mesh, _ = centred_mesh(parts)
+    ground, el = 1.5, np.deg2rad(30)
+    sun = np.array([0.0, -np.sin(el), np.cos(el)])  # towards the sun: up and ahead (+z)
+    shadow = _cast_shadow(mesh, np.eye(3), np.array([0.0, ground - 1.0, 0.0]), ground, sun, np.zeros(3))
+    v = shadow.tris.reshape(-1, 3)
+    np.testing.assert_allclose(v[:, 1], ground - 0.005)  # on the ground (5 mm above it)
+    assert abs(v[:, 0]).max() == pytest.approx(0.1)  # as wide as the post
+    # From the foot away from the sun: the 2 m top lands 2 / tan(30 deg) = 3.46 m behind (minus the 5 mm lift).
+    assert v[:, 2].min() == pytest.approx(-0.1 - 1.995 / np.tan(el))
+    assert v[:, 2].max() == pytest.approx(0.1 + 0.005 / np.tan(el))
+    assert np.all(shadow.color == 0.0)
 
 
 def test_street_gt_is_self_consistent(street_scenes: list) -> None:

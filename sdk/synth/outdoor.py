@@ -124,6 +124,8 @@ def _slot(rng: np.random.Generator, name: str, placement: str, x: float, st: Str
         return side * inner + rng.normal(0, 0.1), 0.0, float(d + rng.normal(0, 0.05))
     if placement == KERB:
         face = np.pi if side > 0 else 0.0  # front towards the road
+        if name == "bicycle" and rng.random() < 0.4:  # parked along the kerb rather than in a rack
+            face = along + float(rng.choice([0.0, np.pi]))
         return side * (lo + rng.uniform(0.25, 0.6)), -st.kerb_h, float(face + rng.normal(0, 0.1))
     # pavement (people crossing the road now and then)
     if name == "pedestrian" and abs(x) < st.half and rng.random() < 0.2:
@@ -178,6 +180,18 @@ def _contact_shadow(p: Parts, dims: np.ndarray, R: np.ndarray, t: np.ndarray, gr
     p.add(BOX, [t[0], ground - 0.006, t[2]], [dims[2] * 1.04, 0.002, dims[0] * 1.1], dark, rot=R)
 
 
+def _cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: np.ndarray,
+                 dark: np.ndarray) -> Mesh:
+    """The hard shadow that an object casts on the ground plane y = ``ground`` (world frame, y down) in sunlight:
+    every triangle of its ``mesh`` (object frame, posed p -> R p + t) projected along the sun's rays onto the
+    plane, 5 mm above it, in the colour ``dark``. ``sun``: unit vector towards the sun (sun[1] < 0)."""
+    tris = mesh.tris @ R.T + t
+    s = (ground - 0.005 - tris[..., 1]) / -sun[1]  # along -sun down to the plane (negative for parts below it)
+    flat = tris - s[..., None] * sun
+    return Mesh(flat, np.zeros_like(mesh.uv), np.broadcast_to(dark, mesh.color.shape).copy(),
+                np.zeros_like(mesh.pattern))
+
+
 def _scaled_random_object(rng: np.random.Generator) -> tuple[Mesh, np.ndarray, bool]:
     """A random assembly (:func:`random_object`) rescaled to an outdoor size (largest extent in RANDOM_SIZE): its
     centred mesh, dims [w, h, l] and symmetry flag."""
@@ -199,8 +213,16 @@ def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: 
     footprints = Footprints()
     scenery = [build_mesh(road), build_mesh(backdrop(rng, st, cam, high, z0, z1, footprints))]
     near_far = _visible_ground(cam) if high else (2.0, 80.0)
+    (hor, zen), sun, ambient = sky(rng)
+    az = rng.uniform(0, 2 * np.pi)
+    el = rng.uniform(np.deg2rad(10), np.deg2rad(70))
+    key = np.array([np.cos(el) * np.sin(az), -np.sin(el), np.cos(el) * np.cos(az)])
+    fill = float(rng.uniform(0.05, 0.15))
+    # Ground in an object's shadow gets the ambient and fill light only (the renderer still adds the sun's share).
+    shade = (ambient + fill) / (ambient + fill + sun * np.sin(el))
     objects = []
     shadows = Parts()
+    cast = []
     picks = _choose(rng, int(rng.integers(N_OBJECTS[0], N_OBJECTS[1] + 1)), split, names)
     for name in picks:
         if name == RANDOM_OBJECT:
@@ -217,14 +239,11 @@ def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: 
         ground = pose[1][1] + dims[1] / 2
         if dims[0] * dims[2] > 0.3:
             _contact_shadow(shadows, dims, pose[0], pose[1], ground, asphalt * 0.35)
+        cast.append(_cast_shadow(mesh, pose[0], pose[1], ground, key, asphalt * shade))
     if len(shadows):
         scenery.append(build_mesh(shadows))
-    (hor, zen), sun, ambient = sky(rng)
-    az = rng.uniform(0, 2 * np.pi)
-    el = rng.uniform(np.deg2rad(10), np.deg2rad(70))
-    key = np.array([np.cos(el) * np.sin(az), -np.sin(el), np.cos(el) * np.cos(az)])
-    fill = np.array([0.0, -1.0, 0.0])
-    lights = [(key, sun), (fill, float(rng.uniform(0.05, 0.15)))]
+    scenery.extend(cast)
+    lights = [(key, sun), (np.array([0.0, -1.0, 0.0]), fill)]
     return Scene(cam, objects, Mesh.concat(scenery), lights, ambient, sky=(hor, zen), look=sample_look(rng),
                  kind="outdoor")
 

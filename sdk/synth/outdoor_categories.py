@@ -264,6 +264,14 @@ def cyclist(rng: np.random.Generator) -> Parts:
     return p
 
 
+def bicycle(rng: np.random.Generator) -> Parts:
+    """A parked bicycle without a rider (nuScenes' bicycle class holds many): l = 1.6-1.8 m, h ~ 1 m, w = 0.6 m."""
+    p = Parts()
+    r = rng.uniform(0.3, 0.35)
+    _bike_frame(p, rng, r, rng.uniform(1.0, 1.1), color(rng, str(rng.choice(["plastic", "metal", "dark"]))))
+    return p
+
+
 def barrier(rng: np.random.Generator) -> Parts:
     p = Parts()
     # Segment length 1.5-3 m: jersey barriers and plank barriers of driving data (nuScenes' average ~2.5 m).
@@ -454,6 +462,7 @@ OUTDOOR_CATEGORIES: tuple[Category, ...] = (
     Category("trailer", "novel", False, PARKING, False, trailer),
     Category("street_lamp", "novel", False, KERB, False, street_lamp),
     Category("mailbox", "novel", False, KERB, False, mailbox),
+    Category("bicycle", "seen", False, KERB, False, bicycle),
 )
 #: Indoor categories that also appear in street scenes, with their outdoor placement.
 SHARED = {"traffic_cone": Category("traffic_cone", "novel", True, ROADSIDE, False, traffic_cone)}
