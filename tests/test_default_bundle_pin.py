@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint b3fac3c9 (sdk/models/default).
-PREDICTION_SHA256 = "3183b6a2a5aeeb963d898d096a188e556c70e6daf59c5e74c3f664d3707e83cc"
+#: sha256 of the JSON below, from the bundle of checkpoint 858b091d (sdk/models/default).
+PREDICTION_SHA256 = "d328fc41323bdec2a36b6e9da4624c0ed532afd516345c9c1fc864755f71bada"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
