@@ -55,7 +55,8 @@ class ObjectTable:
 
     Per object: ``image`` index, GT 2D box (N,4) px (:func:`catfree3d.gt_prompts.gt_box_2d`), ``boxes_proj``
     (N,4) px its projected 3D box clipped to the image, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
-    ``surface`` depth (N,) m by the depth-map rule (NaN where none), group. Per image: ``objects[i]`` (indices),
+    ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
+    box (NaN where none), group. Per image: ``objects[i]`` (indices),
     K (I,3,3), size (I,2) (W, H) px.
     """
 
@@ -67,6 +68,7 @@ class ObjectTable:
     R: np.ndarray
     depth: np.ndarray
     surface: np.ndarray
+    surface_proj: np.ndarray
     group: list[str | None]
     objects: list[np.ndarray]
     K: np.ndarray
@@ -74,8 +76,9 @@ class ObjectTable:
 
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, surface_cache: Path | None = None) -> ObjectTable:
-        """The table of ``dataset``; surface depths read from its depth maps, or from ``surface_cache`` (.npy)
-        when that file exists (it is written after the first read: decoding thousands of maps takes a minute)."""
+        """The table of ``dataset``; surface depths read from its depth maps, or from ``surface_cache`` (.npy of
+        (2, N): in the GT and in the projected boxes) when that file exists (it is written after the first read:
+        decoding thousands of maps takes a minute)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "boxes_proj", "center", "dims", "R", "depth",
                                                  "group")}
         objects = []
@@ -98,15 +101,18 @@ class ObjectTable:
             raise InputError(f"{dataset.path}: no usable objects (all ignored or none annotated)")
         arr = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items() if k not in ("image", "group")}
         if surface_cache is not None and surface_cache.exists():
-            surface = np.load(surface_cache)
+            surfaces = np.load(surface_cache)
         else:
-            surface = np.concatenate([surface_depths(record_depth_map(rec), arr["boxes"][objs])
-                                      for rec, objs in zip(dataset.images, objects)])
+            per_image = []
+            for rec, objs in zip(dataset.images, objects):
+                depth_map = record_depth_map(rec)
+                per_image.append([surface_depths(depth_map, arr[k][objs]) for k in ("boxes", "boxes_proj")])
+            surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])
             if surface_cache is not None:
                 surface_cache.parent.mkdir(parents=True, exist_ok=True)
-                np.save(surface_cache, surface)
+                np.save(surface_cache, surfaces)
         return cls(image=np.asarray(rows["image"], dtype=np.int64), group=rows["group"], objects=objects,
-                   K=np.stack([r.K for r in dataset.images]), surface=surface,
+                   K=np.stack([r.K for r in dataset.images]), surface=surfaces[0], surface_proj=surfaces[1],
                    size=np.array([[r.width, r.height] for r in dataset.images], dtype=np.float64), **arr)
 
 
@@ -154,15 +160,16 @@ def batch_corners(batch: Batch, x0: torch.Tensor, mcfg: ModelConfig) -> torch.Te
                           mcfg.scale, spec().box_params.min_dim)
 
 
-def prompt_depths(table: ObjectTable, pick: np.ndarray, rng: np.random.Generator | None,
+def prompt_depths(table: ObjectTable, pick: np.ndarray, proj: np.ndarray, rng: np.random.Generator | None,
                   tcfg: TrainConfig | None) -> tuple[np.ndarray, np.ndarray]:
     """(depth (n,) m, surface (n,) bool) prompts of objects ``pick``: GT centre depths without ``rng``; else each
-    object draws its source with probabilities ``tcfg.depth_sources`` = (centre, surface, noisy surface)."""
+    object draws its source with probabilities ``tcfg.depth_sources`` = (centre, surface, noisy surface), the
+    surface depth read in the box it is prompted with (the projected one where ``proj`` (n,) bool)."""
     z, surf = table.depth[pick].copy(), np.zeros(len(pick), dtype=bool)
     if rng is None or tcfg is None:
         return z, surf
     source = rng.choice(3, size=len(pick), p=np.asarray(tcfg.depth_sources) / np.sum(tcfg.depth_sources))
-    measured = table.surface[pick]
+    measured = np.where(proj, table.surface_proj[pick], table.surface[pick])
     noise = rng.standard_normal(len(pick))
     sigma = rng.uniform(0.0, tcfg.noisy_depth_max, size=len(pick))
     surf = (source > 0) & np.isfinite(measured)
@@ -195,6 +202,7 @@ def make_batch(
         rows.append(row)
         W, H = table.size[i]
         box, center, R, K = table.boxes[pick], table.center[pick], table.R[pick], table.K[i]
+        proj = np.zeros(len(pick), dtype=bool)
         if rng is not None and tcfg is not None and tcfg.proj_box_prob > 0:
             proj = rng.random(len(pick)) < tcfg.proj_box_prob
             box = np.where(proj[:, None], table.boxes_proj[pick], box)
@@ -202,7 +210,7 @@ def make_batch(
             box, center, R, K = flip_labels(box, center, R, K, W)
         if noise is not None:
             box = perturb_boxes(box, (int(W), int(H)), noise, rng)
-        z, s = prompt_depths(table, pick, rng, tcfg)
+        z, s = prompt_depths(table, pick, proj, rng, tcfg)
         tf = LetterboxTransform.for_spec(int(W), int(H), sp.image)
         n = len(pick)
         idx.append(np.full(n, b))

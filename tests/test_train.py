@@ -221,5 +221,15 @@ def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Pat
         tcfg = TrainConfig(box_noise_prob=0.0, proj_box_prob=prob, depth_sources=(1.0, 0.0, 0.0), depth_noise=0.0)
         batch = make_batch(table, cache, images, [False] * len(images), picks, mcfg, np.random.default_rng(0), tcfg)
         np.testing.assert_allclose(batch.boxes.numpy(), np.concatenate([expected[p] for p in picks]), atol=1e-3)
+    # a surface-depth prompt is read in the box the object is prompted with
+    assert not np.allclose(table.surface_proj, table.surface, equal_nan=True)
+    for prob, expected in ((1.0, table.surface_proj), (0.0, table.surface)):
+        tcfg = TrainConfig(box_noise_prob=0.0, proj_box_prob=prob, depth_sources=(0.0, 1.0, 0.0))
+        batch = make_batch(table, cache, images, [False] * len(images), picks, mcfg, np.random.default_rng(0), tcfg)
+        measured = np.concatenate([expected[p] for p in picks])
+        given = np.isfinite(measured)
+        assert given.any()
+        np.testing.assert_allclose(batch.depth.numpy()[given], measured[given], rtol=1e-6)
+        assert np.all(batch.surface.numpy()[given] == 1.0)
     with pytest.raises(InputError, match="proj_box_prob"):
         TrainConfig(proj_box_prob=1.5)
