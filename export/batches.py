@@ -56,8 +56,7 @@ class ObjectTable:
     Per object: ``image`` index, GT 2D box (N,4) px (:func:`catfree3d.gt_prompts.gt_box_2d`), ``boxes_proj``
     (N,4) px its projected 3D box clipped to the image, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
     ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
-    box (NaN where none), group. Per image: ``objects[i]`` (indices),
-    K (I,3,3), size (I,2) (W, H) px.
+    box (NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3), size (I,2) (W, H) px.
     """
 
     image: np.ndarray

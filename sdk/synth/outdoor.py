@@ -185,7 +185,7 @@ def _cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: n
     """The hard shadow that an object casts on the ground plane y = ``ground`` (world frame, y down) in sunlight:
     every triangle of its ``mesh`` (object frame, posed p -> R p + t) projected along the sun's rays onto the
     plane, 5 mm above it, in the colour ``dark``. ``sun``: unit vector towards the sun (sun[1] < 0)."""
-    tris = mesh.tris @ R.T + t
+    tris = mesh.transformed(R, t).tris
     s = (ground - 0.005 - tris[..., 1]) / -sun[1]  # along -sun down to the plane (negative for parts below it)
     flat = tris - s[..., None] * sun
     return Mesh(flat, np.zeros_like(mesh.uv), np.broadcast_to(dark, mesh.color.shape).copy(),
