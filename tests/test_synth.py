@@ -252,7 +252,7 @@ def test_indoor_output_is_byte_identical_to_the_pinned_set(tmp_path: Path) -> No
 
 #: Expected [w, h, l] ranges (m) of the street categories (real sizes).
 SIZES = {
-    "car": ((1.6, 1.9), (1.4, 1.6), (3.9, 4.7)), "van": ((1.9, 2.1), (2.0, 2.2), (4.75, 5.25)),
+    "car": ((1.6, 2.0), (1.38, 1.85), (3.5, 5.0)), "van": ((1.9, 2.1), (2.0, 2.2), (4.75, 5.25)),
     "truck": ((2.4, 2.6), (2.85, 3.15), (7.0, 10.0)), "bus": ((2.8, 2.9), (3.2, 3.4), (11.0, 12.0)),
     "pedestrian": ((0.5, 0.7), (1.35, 1.9), (0.25, 1.15)), "cyclist": ((0.58, 0.65), (1.6, 1.85), (1.7, 1.8)),
     "barrier": ((1.5, 3.0), (0.9, 1.05), (0.45, 0.55)), "pole": ((0.2, 0.41), (1.0, 4.0), (0.2, 0.41)),
@@ -270,7 +270,7 @@ def test_street_category_ids_and_groups() -> None:
     assert ALL_NAMES[:len(CATEGORY_NAMES)] == CATEGORY_NAMES  # the indoor ids do not move
     seen = [c.name for c in OUTDOOR_CATEGORIES if c.group == "seen"]
     novel = [c.name for c in OUTDOOR_CATEGORIES if c.group == "novel"] + ["traffic_cone"]
-    assert len(seen) >= 8 and len(novel) >= 5
+    assert len(seen) >= 8 and len(novel) >= 4
     train = allowed_categories("train", scene="outdoor")
     test = allowed_categories("test", scene="outdoor")
     assert set(train) == set(seen) | {RANDOM_OBJECT}
@@ -381,7 +381,8 @@ def test_street_depth_map_matches_the_boxes(street_scenes: list) -> None:
         assert d.shape == (scene.camera.height, scene.camera.width)
         sky += bool(np.isinf(d).any())
         for o in rendered.objects:
-            if o.category not in ("car", "van", "truck", "bus", "barrier") or o.visibility < 0.9 or o.truncation > 0:
+            # solid bodies only: a plank barrier's central half sees through its gaps
+            if o.category not in ("car", "van", "truck", "bus") or o.visibility < 0.9 or o.truncation > 0:
                 continue
             x0, y0, x1, y1 = o.bbox2D_tight
             cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4  # the box's central half

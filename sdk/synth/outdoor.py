@@ -41,7 +41,7 @@ RANDOM_SHARE = 0.25
 NOVEL_SHARE = 0.5
 #: Relative frequency of the seen street categories (the rest of the names weigh 1).
 WEIGHTS = {"car": 8.0, "pedestrian": 4.0, "van": 1.5, "truck": 1.2, "bus": 0.8, "cyclist": 1.5, "barrier": 1.2,
-           "pole": 1.5, "bench": 0.8, "street_bin": 1.0}
+           "pole": 1.5, "bench": 0.8, "street_bin": 1.0, "motorcycle": 0.8, "trailer": 0.6}
 #: Outdoor-scale random objects: largest extent log-uniform in this range (m).
 RANDOM_SIZE = (0.3, 6.0)
 

@@ -2,7 +2,7 @@
 
 Same frame as :mod:`catfree3d.synth.categories`: ground at y = 0, up = -y, the object's front facing +x (length l
 on x, width w on z); the scene recentres every object on the tight box of its mesh. Sizes [w, h, l] follow real
-street objects (a car 1.6-1.9 x 1.4-1.6 x 3.9-4.7 m, a bus 2.9 x 3.4 x 11-12 m, a pedestrian 0.5-0.7 x 1.5-1.9 x
+street objects (a car 1.6-2.0 x 1.38-1.85 x 3.5-5.0 m, from hatchbacks to SUVs; a bus 2.9 x 3.4 x 11-12 m, a pedestrian 0.5-0.7 x 1.5-1.9 x
 0.35-1.1 m, ...; docs/DATA.md has the table).
 
 Category ids: the indoor categories and the random-object family keep their ids
@@ -88,13 +88,23 @@ def _lights(p: Parts, rng: np.random.Generator, l: float, w: float, y0: float, y
         _box(p, -l / 2 + 0.015, sz * (w / 2 - 0.15), 0.03, 0.22, y0, y1, tail)
 
 
+#: Car body types of a real fleet: (share, w, h, l ranges in m, top of the lower body in m, wheel radius in m).
+#: Hatchbacks and small cars (KITTI's cars average 3.9 m long, 1.5 m tall), saloons and estates, and SUVs /
+#: crossovers (nuScenes' cars average 4.6 m long and 1.7 m tall).
+CAR_BODIES = (
+    (0.35, (1.6, 1.8), (1.4, 1.55), (3.5, 4.2), (0.72, 0.82), (0.28, 0.32)),
+    (0.35, (1.7, 1.9), (1.38, 1.52), (4.3, 5.0), (0.72, 0.85), (0.3, 0.34)),
+    (0.3, (1.8, 2.0), (1.6, 1.85), (4.2, 4.9), (0.88, 1.02), (0.33, 0.38)),
+)
+
+
 def car(rng: np.random.Generator) -> Parts:
     p = Parts()
-    w, h, l = rng.uniform(1.6, 1.9), rng.uniform(1.4, 1.6), rng.uniform(3.9, 4.7)
+    share, *ranges = zip(*CAR_BODIES)
+    kind = int(rng.choice(len(share), p=np.array(share)))
+    (w, h, l, hb, r) = (rng.uniform(*rs[kind]) for rs in ranges)  # hb: top of the lower body
     body = paint(rng)
     glass = color(rng, "glass") * rng.uniform(0.2, 0.45)
-    r = rng.uniform(0.29, 0.34)
-    hb = rng.uniform(0.72, 0.85)  # top of the lower body
     _box(p, 0, 0, l - 0.04, w, 0.2, hb, body)
     _box(p, 0, 0, l, w - 0.1, 0.22, 0.45, shade_of(body, rng, 0.3) * 0.6)  # bumpers
     lc = l * rng.uniform(0.42, 0.52)  # cabin length at the roof
@@ -457,9 +467,9 @@ OUTDOOR_CATEGORIES: tuple[Category, ...] = (
     Category("pole", "seen", True, KERB, False, pole),
     Category("bench", "seen", False, PAVEMENT, False, bench),
     Category("street_bin", "seen", True, KERB, False, street_bin),
-    Category("motorcycle", "novel", False, PARKING, False, motorcycle),
+    Category("motorcycle", "seen", False, PARKING, False, motorcycle),
     Category("fire_hydrant", "novel", False, KERB, False, fire_hydrant),
-    Category("trailer", "novel", False, PARKING, False, trailer),
+    Category("trailer", "seen", False, PARKING, False, trailer),
     Category("street_lamp", "novel", False, KERB, False, street_lamp),
     Category("mailbox", "novel", False, KERB, False, mailbox),
     Category("bicycle", "seen", False, KERB, False, bicycle),
