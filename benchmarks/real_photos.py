@@ -4,7 +4,10 @@ Evaluates an Omni3D-format file of real photos (e.g. real-mini: KITTI and SUN RG
 centre depths and the real K, split by the first folder of each image's ``file_path`` (``kitti``, ``sunrgbd``),
 with ``catfree3d eval``'s own code; prints a Markdown table (IoU3D %, NHD) and writes JSON to ``--out``.
 
-    python benchmarks/real_photos.py --data path/to/real-mini/real_mini.json --out out/real_photos
+``--projected SOURCE`` (repeatable) adds a row of the model told that SOURCE's 2D boxes are projected 3D boxes
+(``catfree3d eval --box-kind projected``): KITTI's ``bbox2D_tight`` in Omni3D are the projections of its 3D boxes.
+
+    python benchmarks/real_photos.py --data path/to/real-mini/real_mini.json --out out/real_photos --projected kitti
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import json
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
+from catfree3d.errors import InputError
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
 from catfree3d.evaluation.report import fmt, md_table
 
@@ -37,6 +41,57 @@ def split_by_source(data: Path, out: Path) -> dict[str, Path]:
     return files
 
 
+def evaluate_sources(data: Path, out: Path, bundle: Path | None, seeds: int, depth_source: str = "gt",
+                     projected: tuple[str, ...] = ()) -> tuple[list[list], dict[str, dict]]:
+    """Every method on all photos and on each source's (files and evaluation folders under ``out``), plus the
+    model told that the boxes of each source in ``projected`` are projected 3D boxes: the Markdown table rows
+    and the results keyed ``<source>/<row>``."""
+    rows, results = [], {}
+    sources = {"all": data, **split_by_source(data, out)}
+    unknown = set(projected) - set(sources)
+    if unknown:
+        raise InputError(f"--projected: no source {min(unknown)!r} (sources: {', '.join(sources)})")
+    for source, path in sources.items():
+        runs = [(m, m, "auto") for m in METHODS] + ([("model", "model_projected", "projected")]
+                                                    if source in projected else [])
+        for method, name, box_kind in runs:
+            summary = run_eval(EvalConfig(data=path, out=out / source / name, method=method, bundle=bundle,
+                                          seeds=seeds, image_root=data.parent, depth_source=depth_source,
+                                          box_kind=box_kind))
+            avg = summary["average"]["all"]
+            results[f"{source}/{name}"] = {"iou3d": avg["iou3d"], "nhd": avg["nhd"], "n": summary["n_objects"],
+                                           "per_category": {c: {"iou3d": v.get("iou3d"), "nhd": v.get("nhd")}
+                                                            for c, v in summary["per_category"].items()}}
+            rows.append([source, name.replace("_", ", "), summary["n_objects"], fmt("iou3d", avg["iou3d"]),
+                         fmt("nhd", avg["nhd"])])
+    return rows, results
+
+
+def tight_vs_projected(path: Path) -> str:
+    """How far a file's ``bbox2D_tight`` lie from its clipped projected 3D boxes, over the box sides inside the
+    image (px): one line, to tell whether its 2D boxes are silhouettes or projections."""
+    import numpy as np
+    from catfree3d.data import IgnoreRules, load_omni3d
+    from catfree3d.gt_prompts import projected_box_2d
+
+    gaps = []
+    for image in load_omni3d(path, rules=IgnoreRules.none(), check_images=False).images:
+        hi = np.array([image.width, image.height]) - 1.5
+        for obj in image.objects:
+            if np.all(np.isfinite(obj.bbox2D_tight)):
+                proj = projected_box_2d(obj, image.K, (image.width, image.height))
+                inside = np.concatenate([proj[:2] > 0.5, proj[2:] < hi])
+                gaps += np.abs(obj.bbox2D_tight - proj)[inside].tolist()
+    if not gaps:
+        return f"{path.stem}: no bbox2D_tight"
+    return (f"{path.stem}: bbox2D_tight vs the clipped projection, {len(gaps)} sides inside the image: median "
+            f"{np.median(gaps):.1f} px, 90th percentile {np.percentile(gaps, 90):.1f} px, max {max(gaps):.1f} px")
+
+
+#: Header of the table of :func:`evaluate_sources`' rows.
+HEADERS = ["photos", "method", "objects", "IoU3D (%)", "NHD"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, required=True)
@@ -44,23 +99,19 @@ def main() -> None:
     parser.add_argument("--bundle", type=Path, default=None)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--depth-source", default="gt", choices=("gt", "noisy"))
+    parser.add_argument("--projected", action="append", default=[], metavar="SOURCE",
+                        help="a source whose 2D boxes are projected 3D boxes: adds a 'model, projected' row")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    rows, results = [], {}
-    sources = {"all": args.data, **split_by_source(args.data, args.out)}
-    for source, path in sources.items():
-        for method in METHODS:
-            summary = run_eval(EvalConfig(data=path, out=args.out / source / method, method=method,
-                                          bundle=args.bundle, seeds=args.seeds, image_root=args.data.parent,
-                                          depth_source=args.depth_source))
-            avg = summary["average"]["all"]
-            results[f"{source}/{method}"] = {"iou3d": avg["iou3d"], "nhd": avg["nhd"], "n": summary["n_objects"],
-                                             "per_category": {c: {"iou3d": v.get("iou3d"), "nhd": v.get("nhd")}
-                                                              for c, v in summary["per_category"].items()}}
-            rows.append([source, method, summary["n_objects"], fmt("iou3d", avg["iou3d"]), fmt("nhd", avg["nhd"])])
-    table = md_table(["photos", "method", "objects", "IoU3D (%)", "NHD"], rows)
+    try:
+        rows, results = evaluate_sources(args.data, args.out, args.bundle, args.seeds, args.depth_source,
+                                         tuple(args.projected))
+    except InputError as exc:
+        parser.error(str(exc))
     write_text_atomic(args.out / "real_photos.json", json.dumps(results, indent=2) + "\n")
-    print(table)
+    print(md_table(HEADERS, rows))
+    for path in split_by_source(args.data, args.out).values():
+        print(tight_vs_projected(path))
 
 
 if __name__ == "__main__":

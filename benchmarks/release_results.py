@@ -36,6 +36,8 @@ SETTINGS = {
                 ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
                 ("blind cube", "blind", {"method": "cube"}),
                 ("model, projected 3D boxes as 2D prompts", "model_proj", {"prompt_boxes": "projected"}),
+                ("model, projected 3D boxes as 2D prompts, told tight (no box fit)", "model_proj_tight",
+                 {"prompt_boxes": "projected", "box_kind": "tight"}),
                 ("unprojection, projected 3D boxes as 2D prompts", "unprojection_proj",
                  {"method": "unprojection", "prompt_boxes": "projected"}),
                 ("blind cube, projected 3D boxes as 2D prompts", "blind_proj",
@@ -114,23 +116,15 @@ def main() -> None:
         results[split] = rows
         lines += [f"## {split} test split (`{data.name}`)", "", split_table(rows), "", height_table(rows), ""]
     if args.real is not None:
-        from real_photos import METHODS, split_by_source
+        from real_photos import HEADERS, evaluate_sources
 
         # the photos' own evaluation folders (galleries show the photos, whose licences forbid copying them) and the
         # per-source annotation files go to a temporary folder, not to --out
         scratch = Path(tempfile.mkdtemp(prefix="catfree3d-real-"))
-        real_rows = []
-        for source, path in {"all": args.real, **split_by_source(args.real, scratch)}.items():
-            for method in METHODS:
-                summary = run_eval(EvalConfig(data=path, out=scratch / source / method, method=method,
-                                              bundle=args.bundle, seeds=10, image_root=args.real.parent))
-                avg = summary["average"]["all"]
-                real_rows.append([source, method, summary["n_objects"], fmt("iou3d", avg["iou3d"]),
-                                  fmt("nhd", avg["nhd"])])
-                results.setdefault("real", []).append({"source": source, "method": method, **avg,
-                                                       "per_category": summary["per_category"]})
-        lines += ["## Real photos (10 seeds)", "", md_table(["photos", "method", "objects", "IoU3D (%)", "NHD"],
-                                                            real_rows), ""]
+        real_rows, results["real"] = evaluate_sources(args.real, scratch, args.bundle, 10, projected=("kitti",))
+        lines += ["## Real photos (10 seeds)", "",
+                  "KITTI's 2D boxes in Omni3D are its 3D boxes' projections, so the `kitti, model, projected` row "
+                  "tells the model so (`--box-kind projected`).", "", md_table(HEADERS, real_rows), ""]
     write_text_atomic(args.out / "results.json", json.dumps(results, indent=2) + "\n")
     write_text_atomic(args.out / "RESULTS.md", "\n".join(lines))
 

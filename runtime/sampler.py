@@ -12,7 +12,8 @@ Every stage runs inside ``clock(name)`` (a context-manager factory; the default 
 times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + normalise), ``backbone``,
 ``prompt_vectors`` (prompt vectors + boxes mapped into the letterboxed frame), ``prompt_encoder``, ``ddim``
 (noise and the DDIM arithmetic of every step), ``denoise_1`` ... ``denoise_S`` (one per step), ``selection``
-(min-mu proposal) and ``decode`` (camera-frame boxes and corners).
+(min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected 2D box moved onto
+it, :mod:`catfree3d.runtime.box_fit`).
 
 Sizes come from the spec: B = ``len(spec.box_params.names)`` box parameters, the graphs' tensor names and order
 from ``spec.graphs``. Results depend only on the inputs and the seed.
@@ -29,6 +30,7 @@ import numpy as np
 
 from catfree3d.models_spec import ImageSpec, Spec
 from catfree3d.runtime import box_params
+from catfree3d.runtime.box_fit import fit_to_projected_boxes
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
@@ -82,13 +84,15 @@ class ImageFeatures:
 class ObjectPrompts:
     """What the user gave per object, as the box decoding needs it: ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m
     of the original image, ``surface`` (N,) bool (the depth is of the visible surface, not the box centre), the
-    original image's ``K`` (3, 3) and ``image_size`` (W, H) px."""
+    original image's ``K`` (3, 3) and ``image_size`` (W, H) px, and ``projected`` (N,) bool (the 2D box is a
+    projected 3D box, not a tight one: the chosen box is fitted to it, :mod:`catfree3d.runtime.box_fit`)."""
 
     boxes: np.ndarray
     depths: np.ndarray
     surface: np.ndarray
     K: np.ndarray
     image_size: tuple[int, int]
+    projected: np.ndarray
 
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arguments of :func:`catfree3d.runtime.box_params.decode` after ``params``."""
@@ -183,16 +187,17 @@ class Sampler:
         return ImageFeatures(feats, transform)
 
     def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
-                       surface: np.ndarray | None = None, clock: Clock = no_clock) -> Conditions:
+                       surface: np.ndarray | None = None, clock: Clock = no_clock,
+                       projected: np.ndarray | None = None) -> Conditions:
         """Conditions for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3).
 
         ``surface`` (N,) bool: which depths are of the visible surface (None: all are centre depths). A bundle of
-        spec format 1 has no surface prompt and refuses surface depths.
+        spec format 1 has no surface prompt and refuses surface depths. ``projected`` (N,) bool: which boxes are
+        projected 3D boxes (None: all are tight); the network does not see it, the decoding fits to them.
         """
         boxes, depths, K = check_objects(boxes, depths, K)
-        surface = np.zeros(len(boxes), dtype=bool) if surface is None else np.asarray(surface, dtype=bool)
-        if surface.shape != (len(boxes),):
-            raise InputError(f"surface flags must have shape ({len(boxes)},), got {surface.shape}")
+        surface = _flags("surface", surface, len(boxes))
+        projected = _flags("projected", projected, len(boxes))
         if surface.any() and "surface" not in self.spec.prompt_fields:
             raise InputError("this bundle (spec format 1) takes centre depths only; surface depths need a "
                              "format-2 bundle")
@@ -202,7 +207,7 @@ class Sampler:
             boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
         with clock("prompt_encoder"):
             cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
-        return Conditions(cond, prompt_native, ObjectPrompts(boxes, depths, surface, K, size))
+        return Conditions(cond, prompt_native, ObjectPrompts(boxes, depths, surface, K, size, projected))
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
                seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock) -> Samples:
@@ -264,6 +269,12 @@ class Sampler:
             if return_proposals:
                 proposals = {"params": samples.params, "mu": samples.mu, "confidence": confidence,
                              "center": pc, "dims": pd, "R": pR, "corners": all_corners}
+            if prompts.projected.any():  # the chosen box moved onto its projected 2D box (proposals stay as drawn)
+                fit = prompts.projected
+                center, dims = center.copy(), dims.copy()
+                center[fit], dims[fit] = fit_to_projected_boxes(center[fit], dims[fit], R[fit], prompts.boxes[fit],
+                                                                prompts.K, prompts.image_size)
+                corners = box_corners(center, dims, R)
             flags = range_flags(self.spec, prompts, dims)
         return Prediction(center, dims, R, corners, confidence[rows, best], mu, params, spread_m, spread_deg,
                           proposals, flags)
@@ -271,11 +282,13 @@ class Sampler:
     def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,
                 eta: float | None = None, return_proposals: bool = False, clock: Clock = no_clock,
-                image_spec: ImageSpec | None = None, surface: np.ndarray | None = None) -> Prediction:
+                image_spec: ImageSpec | None = None, surface: np.ndarray | None = None,
+                projected: np.ndarray | None = None) -> Prediction:
         """3D boxes (camera frame, m) of the objects in boxes (N, 4) xyxy px of the image (H, W, 3) uint8 RGB.
 
         ``depths`` (N,) m are the objects' depths: of the box centre, or of the visible surface where ``surface``
-        (N,) bool says so; ``K`` (3, 3) the image's intrinsics. ``samples``, ``steps``, ``eta`` default to the
+        (N,) bool says so; ``K`` (3, 3) the image's intrinsics; ``projected`` (N,) bool marks boxes that are
+        projected 3D boxes (:meth:`encode_prompts`). ``samples``, ``steps``, ``eta`` default to the
         spec's sampling section; ``image_spec`` to the spec's letterbox.
         """
         image_rgb = check_image(image_rgb)
@@ -284,10 +297,11 @@ class Sampler:
         if boxes.shape[0] == 0:
             p = positive_int("samples", self.spec.sampling.samples if samples is None else samples)
             empty = Samples(np.zeros((0, p, self.box_size)), np.zeros((0, p)))
-            return self.decode(empty, ObjectPrompts(boxes, depths, np.zeros(0, dtype=bool), K, size),
+            none = np.zeros(0, dtype=bool)
+            return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, none),
                                return_proposals)
         features = self.encode_image(image_rgb, clock, image_spec)
-        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock)
+        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, projected)
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
         return self.decode(drawn, conditions.prompts, return_proposals, clock)
 
@@ -332,6 +346,14 @@ def check_objects(boxes: np.ndarray, depths: np.ndarray, K: np.ndarray) -> tuple
     if bad.size:
         raise InputError(f"depths[{bad[0]}] = {depths[bad[0]]}: need a finite depth > 0 m")
     return boxes, depths, K
+
+
+def _flags(name: str, flags: np.ndarray | None, n: int) -> np.ndarray:
+    """Per-object flags (n,) bool (all False for None); InputError naming ``name`` when of the wrong shape."""
+    flags = np.zeros(n, dtype=bool) if flags is None else np.asarray(flags, dtype=bool)
+    if flags.shape != (n,):
+        raise InputError(f"{name} flags must have shape ({n},), got {flags.shape}")
+    return flags
 
 
 def positive_int(name: str, value: int) -> int:

@@ -98,6 +98,7 @@ class Box3D:
     label: Any = None  #: passed through from the input untouched
     proposals: tuple[Proposal, ...] | None = None  #: every sampled hypothesis when asked for
     depth_kind: str = "center"  #: what ``depth`` measures: "center" or "surface"
+    box_kind: str = "tight"  #: what ``bbox2D`` is: "tight" or "projected" (the box is then fitted to it)
     #: why the input or result lies outside what the model was trained on ("depth", "box_size", "dimensions");
     #: empty when inside. Such a result is an extrapolation: its confidence does not vouch for it.
     out_of_range: tuple[str, ...] = ()
@@ -117,6 +118,7 @@ class Box3D:
             "bbox2D": json_ready(self.bbox2D),
             "depth": json_ready(self.depth),
             "depth_kind": self.depth_kind,
+            "box_kind": self.box_kind,
             **_box_fields(self),
             "spread_m": json_ready(self.spread_m),
             "spread_deg": json_ready(self.spread_deg),

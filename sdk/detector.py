@@ -42,12 +42,15 @@ if TYPE_CHECKING:
     from catfree3d.runtime.bundle import Bundle
 
 #: The public names; the records Box3D and Proposal and their JSON helpers live in :mod:`catfree3d.box3d`.
-__all__ = ["DEPTH_KINDS", "IMAGE_FORMATS", "ROUND_DIGITS", "Box3D", "Detector3D", "Proposal", "image_to_rgb",
+__all__ = ["BOX_KINDS", "DEPTH_KINDS", "IMAGE_FORMATS", "ROUND_DIGITS", "Box3D", "Detector3D", "Proposal", "image_to_rgb",
            "json_ready", "plain_json"]
 
 
 #: What the caller's depth measures: the box centre's camera z, or the visible surface (a depth map, a LiDAR return).
 DEPTH_KINDS = ("center", "surface")
+#: What the caller's 2D box is: tight around the object's visible silhouette (a 2D detector, a mask), or the
+#: projection of its 3D box clipped to the image (the 2D boxes of data labelled in 3D: nuScenes and KITTI in Omni3D).
+BOX_KINDS = ("tight", "projected")
 
 
 class Detector3D:
@@ -114,6 +117,7 @@ class Detector3D:
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
         depth_kind: str | Sequence[str] | None = None,
+        box_kind: str | Sequence[str] = "tight",
         labels: Sequence[Any] | None = None,
         samples: int | None = None,
         steps: int | None = None,
@@ -134,6 +138,10 @@ class Detector3D:
         ``depth_scale`` (default: PNG millimetres, arrays and .npy metres). depth_kind: "center" (the box centre's
         camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it; implied
         by ``depth_map``): the model then places the centre behind it; one string for all boxes or one per box.
+        box_kind: "tight" (the default: a 2D detector's box, tight around the visible object) or "projected" (the
+        projection of the object's 3D box clipped to the image, as datasets labelled in 3D give, e.g. nuScenes and
+        KITTI in Omni3D): the chosen box is then moved so that its corners project onto the box
+        (:mod:`catfree3d.runtime.box_fit`); one string for all boxes or one per box.
         K: (3, 3) pinhole matrix; None assumes :func:`catfree3d.inputs.default_intrinsics` (60 deg horizontal
         field of view, principal point at the centre). labels / scores: N values passed through to
         ``Box3D.label`` / ``Box3D.score`` (a 2D detector's scores; NaN: none). samples: proposals per object;
@@ -145,8 +153,8 @@ class Detector3D:
                        sampling.steps if steps is None else steps, seed)
         rgb = image_to_rgb(image, image_format)
         return self._predict(rgb, None, boxes, depth, K, depth_map=depth_map, depth_scale=depth_scale,
-                             depth_kind=depth_kind, labels=labels, scores=scores, samples=samples, steps=steps,
-                             seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
+                             depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores, samples=samples,
+                             steps=steps, seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
 
     def set_image(self, image: str | os.PathLike[str] | np.ndarray | Any, image_format: str = "RGB") -> None:
         """Run the image backbone once on ``image`` (as in :meth:`predict`) and keep its features, so that
@@ -163,6 +171,7 @@ class Detector3D:
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
         depth_kind: str | Sequence[str] | None = None,
+        box_kind: str | Sequence[str] = "tight",
         labels: Sequence[Any] | None = None,
         samples: int | None = None,
         steps: int | None = None,
@@ -177,8 +186,8 @@ class Detector3D:
         if self._image is None:
             raise InputError("predict_boxes: call set_image(image) first")
         return self._predict(None, self._image, boxes, depth, K, depth_map=depth_map, depth_scale=depth_scale,
-                             depth_kind=depth_kind, labels=labels, scores=scores, samples=samples, steps=steps,
-                             seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
+                             depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores, samples=samples,
+                             steps=steps, seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
 
     def _predict(
         self,
@@ -191,6 +200,7 @@ class Detector3D:
         depth_map: str | os.PathLike[str] | np.ndarray | None,
         depth_scale: float | None,
         depth_kind: str | Sequence[str] | None,
+        box_kind: str | Sequence[str],
         labels: Sequence[Any] | None,
         scores: Sequence[float] | np.ndarray | None,
         samples: int | None,
@@ -215,9 +225,9 @@ class Detector3D:
         if depth_kind is None:
             depth_kind = "surface" if depth_map is not None else "center"
         kinds = (depth_kind,) * len(xyxy) if isinstance(depth_kind, str) else tuple(depth_kind)
-        if len(kinds) != len(xyxy) or any(k not in DEPTH_KINDS for k in kinds):
-            raise InputError(f"depth_kind: expected {' or '.join(DEPTH_KINDS)}, or one of them per box "
-                             f"({len(xyxy)}), got {depth_kind!r}")
+        check_kinds("depth_kind", kinds, DEPTH_KINDS, len(xyxy), depth_kind)
+        box_kinds = (box_kind,) * len(xyxy) if isinstance(box_kind, str) else tuple(box_kind)
+        check_kinds("box_kind", box_kinds, BOX_KINDS, len(xyxy), box_kind)
         if depth_map is not None:
             z = check_depths(depths_from_map(map_in_metres(depth_map, (width, height), depth_scale), xyxy),
                              len(xyxy), "depth_map")
@@ -233,11 +243,13 @@ class Detector3D:
         if len(xyxy) == 0:
             return Boxes3D([], K, (width, height))
         surface = np.array([k == "surface" for k in kinds], dtype=bool)
+        projected = np.array([k == "projected" for k in box_kinds], dtype=bool)
         if rgb is not None:
             pred = self._pipeline.predict(rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed,
-                                          return_proposals=return_proposals, surface=surface)
+                                          return_proposals=return_proposals, surface=surface, projected=projected)
         else:
-            conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K, surface)  # type: ignore[index]
+            conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K, surface,  # type: ignore[index]
+                                                       projected=projected)
             drawn = self._pipeline.sample(conditions, samples=samples, steps=steps, seed=seed)
             pred = self._pipeline.decode(drawn, conditions.prompts, return_proposals)
         size = np.array([width, height], dtype=np.float64)
@@ -275,6 +287,7 @@ class Detector3D:
                 label=labels[i],
                 proposals=proposals[i],
                 depth_kind=kinds[i],
+                box_kind=box_kinds[i],
                 out_of_range=pred.out_of_range[i],
                 score=score_list[i],
                 spread_m=float(pred.spread_m[i]),
@@ -300,6 +313,12 @@ def image_to_rgb(image: Any, image_format: str = "RGB") -> np.ndarray:
     elif isinstance(image, np.ndarray) and image_format == "BGR":
         return np.ascontiguousarray(load_image(image, "image (BGR)")[:, :, ::-1])
     return load_image(image)
+
+
+def check_kinds(name: str, kinds: tuple[str, ...], allowed: tuple[str, ...], n: int, given: object) -> None:
+    """InputError unless ``kinds`` holds one of ``allowed`` per box (n boxes); ``given`` is the caller's value."""
+    if len(kinds) != n or any(k not in allowed for k in kinds):
+        raise InputError(f"{name}: expected {' or '.join(allowed)}, or one of them per box ({n}), got {given!r}")
 
 
 def _scores_of(scores: Sequence[float] | np.ndarray | None, n: int) -> list[float | None]:

@@ -242,6 +242,7 @@ def _bad_inputs(scene: Path, tiny_bundle: Path) -> dict[str, tuple[list[object],
         "singular K": (["--K", write("k0.json", json.dumps({"fx": 0, "fy": 400, "cx": 160, "cy": 120}))],
                        "k0.json: singular intrinsics matrix"),
         "two K options": (["--fov", "50"], "give only one of --intrinsics, --K, --fov (got --K, --fov)"),
+        "box kind": (["--box-kind", "amodal"], "--box-kind: expected one of tight, projected, got 'amodal'"),
         "provider": (["--providers", "NoSuchExecutionProvider"],
                      "execution provider 'NoSuchExecutionProvider' is not available"),
         "missing bundle": (["--bundle", scene / "nobundle"], "nobundle: bundle folder not found"),
@@ -251,7 +252,7 @@ def _bad_inputs(scene: Path, tiny_bundle: Path) -> dict[str, tuple[list[object],
 
 CASES = ["missing image", "corrupt image", "malformed json", "box shape", "x2 <= x1", "outside", "depth <= 0",
          "depth nan", "depth inf", "no depth", "depth map size", "depth map holes", "singular K", "two K options",
-         "provider", "missing bundle", "tampered bundle"]
+         "box kind", "provider", "missing bundle", "tampered bundle"]
 
 
 @pytest.mark.parametrize("case", CASES)

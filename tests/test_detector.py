@@ -82,7 +82,7 @@ def test_predict_returns_consistent_boxes_in_input_order(detector: Detector3D, i
         with pytest.raises(ValueError):
             box.center_cam[0] = 1.0  # read-only
     doc = json.loads(json.dumps(boxes[0].to_dict()))
-    assert list(doc) == ["label", "bbox2D", "depth", "depth_kind", "center_cam", "dimensions", "R_cam",
+    assert list(doc) == ["label", "bbox2D", "depth", "depth_kind", "box_kind", "center_cam", "dimensions", "R_cam",
                          "bbox3D_cam", "bbox2D_proj", "confidence", "spread_m", "spread_deg", "out_of_range",
                          "out_of_range_reason"]
     assert np.array(doc["bbox3D_cam"]).shape == (8, 3) and np.array(doc["R_cam"]).shape == (3, 3)

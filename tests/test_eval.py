@@ -114,7 +114,7 @@ def test_unprojection_matches_hand_computed_values(hand_scene: Path) -> None:
 def test_unprojection_z_extent_is_the_gt_boxs_extent_along_z(tiny_set: Path) -> None:
     ctx = ImageContext.from_record(load_omni3d(tiny_set).images[2])
     centre = np.zeros(len(ctx.boxes), dtype=bool)
-    out = UnprojectionMethod().predict(ctx, ctx.boxes, ctx.depths, centre, seed=0)
+    out = UnprojectionMethod().predict(ctx, ctx.boxes, ctx.depths, centre, centre, seed=0)
     z_pred = np.ptp(out.corners[..., 2], axis=-1)
     z_gt = np.ptp(ctx.gt_corners[..., 2], axis=-1)
     assert np.allclose(z_pred, z_gt)
@@ -124,7 +124,8 @@ def test_unprojection_z_extent_is_the_gt_boxs_extent_along_z(tiny_set: Path) -> 
 
 def test_blind_cube_is_as_deep_as_wide_and_camera_aligned(tiny_set: Path) -> None:
     ctx = ImageContext.from_record(load_omni3d(tiny_set).images[2])
-    out = BlindCubeMethod().predict(ctx, ctx.boxes, ctx.depths, np.zeros(len(ctx.boxes), dtype=bool), seed=0)
+    no = np.zeros(len(ctx.boxes), dtype=bool)
+    out = BlindCubeMethod().predict(ctx, ctx.boxes, ctx.depths, no, no, seed=0)
     width = (ctx.boxes[:, 2] - ctx.boxes[:, 0]) * ctx.depths / 500
     assert np.allclose(np.ptp(out.corners[..., 0], axis=-1), width)
     assert np.allclose(np.ptp(out.corners[..., 2], axis=-1), width)
@@ -154,6 +155,21 @@ def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_
     assert "projected and clipped to the image" in (tmp_path / "o" / "report.md").read_text()
     with pytest.raises(InputError, match="--prompt-boxes"):
         EvalConfig(data=tiny_set, out=tmp_path / "p", prompt_boxes="tight")
+
+
+def test_the_model_is_told_which_prompt_boxes_are_projections(tiny_set: Path, tmp_path: Path) -> None:
+    """--box-kind auto tells the model that a projection (the GT rule's fallback, or --prompt-boxes projected) is a
+    projected box and a tight box is tight; tight / projected force one kind; the report names it."""
+    ctx = ImageContext.from_record(load_omni3d(tiny_set).images[0])
+    assert ctx.box_source == ["proj_clipped", "tight"]
+    np.testing.assert_array_equal(ctx.projected("gt", "auto"), [True, False])
+    np.testing.assert_array_equal(ctx.projected("projected", "auto"), [True, True])
+    np.testing.assert_array_equal(ctx.projected("projected", "tight"), [False, False])
+    np.testing.assert_array_equal(ctx.projected("gt", "projected"), [True, True])
+    run_eval(EvalConfig(data=tiny_set, out=tmp_path / "o", method="cube", seeds=1, box_kind="projected"))
+    assert "Box kind: projected" in (tmp_path / "o" / "report.md").read_text()
+    with pytest.raises(InputError, match="--box-kind"):
+        EvalConfig(data=tiny_set, out=tmp_path / "p", box_kind="amodal")
 
 
 def test_box_noise_follows_the_papers_equations() -> None:

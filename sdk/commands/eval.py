@@ -46,6 +46,9 @@ def eval_command(
     prompt_boxes: str = typer.Option(
         "gt", "--prompt-boxes", help="gt (bbox2D_tight, else the projection) | projected (every object's 3D box "
         "projected and clipped, the only 2D box of data labelled in 3D alone, e.g. nuScenes)."),
+    box_kind: str = typer.Option(
+        "auto", "--box-kind", help="What the model is told the prompt boxes are: auto (projections as projected, "
+        "tight boxes as tight) | tight | projected (e.g. KITTI in Omni3D, whose tight boxes are the projections)."),
     depth_noise: float = typer.Option(0.1, "--depth-noise", help="Relative depth noise s for --depth-source noisy."),
     out: Path = typer.Option(Path("out/eval"), "--out", help="Output folder."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N images."),
@@ -86,7 +89,8 @@ def eval_command(
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
-               "--prompt-boxes": prompt_boxes != "gt", "--variant": variant is not None,
+               "--prompt-boxes": prompt_boxes != "gt", "--box-kind": box_kind != "auto",
+               "--variant": variant is not None,
                "--input-pixels": input_pixels is not None, "--input-long-side": input_long_side is not None,
                "--predictions": predictions is not None}
         if any(own.values()):
@@ -104,7 +108,7 @@ def eval_command(
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
             box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
-            prompt_boxes=prompt_boxes, limit=limit, image_root=image_root, threads=threads,
+            prompt_boxes=prompt_boxes, box_kind=box_kind, limit=limit, image_root=image_root, threads=threads,
             input_pixels=input_pixels, input_long_side=input_long_side, predictions=predictions,
         )
         with progress_bar(f"eval {method}") as bar:

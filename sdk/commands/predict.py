@@ -41,13 +41,14 @@ if TYPE_CHECKING:
     from catfree3d.detector import Detector3D
 
 
-def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: int, all_proposals: bool
-              ) -> tuple[dict[str, Any], Boxes3D]:
+def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: int, all_proposals: bool,
+              box_kind: str) -> tuple[dict[str, Any], Boxes3D]:
     """The output document of one image and its boxes."""
     from catfree3d.box3d import json_ready
 
     result = detector.predict(
-        job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, labels=job.labels, samples=samples,
+        job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, box_kind=box_kind, labels=job.labels,
+        samples=samples,
         steps=steps, seed=seed, return_proposals=all_proposals, scores=job.scores,
     )
     doc = {
@@ -89,6 +90,11 @@ def predict(
         "center", "--depth-kind", help="What --depth and the boxes' own depths measure: center (the box centre's "
         "camera z) | surface (the visible surface, e.g. a LiDAR or depth-sensor reading). --depth-map is surface."
     ),
+    box_kind: str = typer.Option(
+        "tight", "--box-kind", help="What the 2D boxes are: tight (around the visible object, as a 2D detector "
+        "gives) | projected (a 3D box's projection clipped to the image, as nuScenes / KITTI labels in Omni3D "
+        "are: each 3D box is then fitted to it)."
+    ),
     intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy in pixels."),
     K_file: Optional[Path] = typer.Option(None, "--K", help='K.json: a 3x3 list, {"K": ...} or {fx, fy, cx, cy}.'),
     fov: Optional[float] = typer.Option(
@@ -128,14 +134,16 @@ def predict(
 ) -> None:
     """Predict 3D boxes from an image (or a video), its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
     from catfree3d.box_formats import open_boxes
-    from catfree3d.detector import DEPTH_KINDS
+    from catfree3d.detector import BOX_KINDS, DEPTH_KINDS
     from catfree3d.video import is_video, predict_video
 
     samples, steps, seed = check_sampling_options(samples, steps, seed)
     if depth_kind not in DEPTH_KINDS:
         raise InputError(f"--depth-kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
+    if box_kind not in BOX_KINDS:
+        raise InputError(f"--box-kind: expected one of {', '.join(BOX_KINDS)}, got {box_kind!r}")
     given_K = check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
-    run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
+    run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals, box_kind=box_kind)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
     model = dict(providers=provider_list, threads=threads, variant=variant)
     if len(image) == 1 and is_video(Path(image[0])):

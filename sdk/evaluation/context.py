@@ -101,6 +101,17 @@ class ImageContext:
             depths = np.where(surface, measured, depths)
         return boxes, depths, surface
 
+    def projected(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:
+        """Which prompt boxes (N,) bool the method is told are projected 3D boxes: ``box_kind`` "tight" none,
+        "projected" all, "auto" those that are: every box with ``prompt_boxes`` "projected", else the GT rule's
+        boxes that come from the projection (no ``bbox2D_tight``)."""
+        n = len(self.objects)
+        if box_kind != "auto":
+            return np.full(n, box_kind == "projected")
+        if prompt_boxes == "projected":
+            return np.ones(n, dtype=bool)
+        return np.array([source != "tight" for source in self.box_source], dtype=bool).reshape(n)
+
 
 def read_image_rgb(record: ImageRecord) -> np.ndarray:
     """Read ``record.file_path`` as (H, W, 3) uint8 RGB; InputError naming the file when unreadable or mis-sized."""

@@ -26,6 +26,8 @@ from catfree3d.models_spec import ImageSpec
 DEPTH_SOURCES = ("gt", "noisy", "map")
 #: 2D prompt boxes: the GT rule (catfree3d.gt_prompts), or the projected 3D boxes clipped to the image.
 PROMPT_BOXES = ("gt", "projected")
+#: What the method is told the prompt boxes are (catfree3d.detector.BOX_KINDS), or "auto" (ImageContext.projected).
+EVAL_BOX_KINDS = ("auto", "tight", "projected")
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,7 @@ class EvalConfig:
     depth_source: str = "gt"
     depth_noise: float = 0.1
     prompt_boxes: str = "gt"
+    box_kind: str = "auto"
     limit: int | None = None
     image_root: Path | None = None
     threads: int | None = None
@@ -60,6 +63,8 @@ class EvalConfig:
             raise InputError(f"--depth-source: expected one of {', '.join(DEPTH_SOURCES)}, got {self.depth_source!r}")
         if self.prompt_boxes not in PROMPT_BOXES:
             raise InputError(f"--prompt-boxes: expected one of {', '.join(PROMPT_BOXES)}, got {self.prompt_boxes!r}")
+        if self.box_kind not in EVAL_BOX_KINDS:
+            raise InputError(f"--box-kind: expected one of {', '.join(EVAL_BOX_KINDS)}, got {self.box_kind!r}")
         if self.seeds < 1:
             raise InputError(f"--seeds: must be >= 1, got {self.seeds}")
         if self.limit is not None and self.limit < 1:
@@ -73,7 +78,7 @@ class EvalConfig:
         if self.predictions is not None:
             own = {"--method": self.method != "model", "--box-noise": self.box_noise.active,
                    "--depth-source": self.depth_source != "gt", "--prompt-boxes": self.prompt_boxes != "gt",
-                   "--variant": self.variant is not None,
+                   "--box-kind": self.box_kind != "auto", "--variant": self.variant is not None,
                    "--bundle": self.bundle is not None, "--input-pixels": self.input_pixels is not None,
                    "--input-long-side": self.input_long_side is not None}
             if any(own.values()):
@@ -135,7 +140,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
-                      "map" if config.depth_source == "map" else "gt", config.prompt_boxes)
+                      "map" if config.depth_source == "map" else "gt", config.prompt_boxes, config.box_kind)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
@@ -151,6 +156,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "method_line": method_line,
         "depth_source": config.depth_source,
         "prompt_boxes": config.prompt_boxes,
+        "box_kind": config.box_kind,
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,

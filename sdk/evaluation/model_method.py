@@ -41,21 +41,25 @@ class ModelMethod:
         #: A direct-regression bundle draws no noise: its predictions do not depend on the seed.
         self.stochastic = pipeline.spec.diffusion.objective != "regress"
 
-    def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray):
+    def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
+                    projected: np.ndarray):
         key_f = ("features", id(self.pipeline))
         if key_f not in ctx.cache:
             ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
-        key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes())
+        key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes(),
+                 projected.tobytes())
         if key_c not in ctx.cache:
-            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface)
+            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
+                                                            projected=projected)
         return ctx.cache[key_c]
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                seed: int) -> MethodOutput:
-        """The min-mu proposal per object and its confidence."""
+                projected: np.ndarray, seed: int) -> MethodOutput:
+        """The min-mu proposal per object (fitted to its box where ``projected``) and its confidence."""
         boxes = np.ascontiguousarray(boxes, dtype=np.float64)
         depths = np.ascontiguousarray(depths, dtype=np.float64)
-        conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool))
+        conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool),
+                                      np.ascontiguousarray(projected, dtype=bool))
         drawn = self.pipeline.sample(conditions, samples=self.samples, steps=self.steps, seed=seed)
         pred = self.pipeline.decode(drawn, conditions.prompts)
         return MethodOutput(pred.corners, pred.confidence)

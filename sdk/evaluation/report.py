@@ -85,8 +85,9 @@ def ap_table(summary: dict) -> str:
     return md_table(headers, [[fmt("ap3d", v) for v in ap["per_threshold"]] + [fmt("ap3d", ap["mean"])]])
 
 
-def prompts_line(summary: dict, depth_source: str, prompt_boxes: str) -> str:
-    """One sentence saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method."""
+def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: str = "auto") -> str:
+    """Sentences saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method, and
+    what it was told the boxes are (``box_kind``)."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
              "computed": "the GT 3D box projected and clipped"}
@@ -100,7 +101,9 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str) -> str:
     depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
              "map": f"surface depth from the depth maps ({100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
                     "GT centre depth where a box's centre region has no valid depth)"}[depth_source]
-    return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}."
+    kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
+            "projected": "all told as projected"}[box_kind]
+    return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}. Box kind: {box_kind} ({kind})."
 
 
 def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
@@ -112,7 +115,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"({meta['n_ignored']} ignored by the data's rules). Method: {meta['method_line']}. "
         f"Seeds: {len(summary['seeds'])}.",
         "",
-        prompts_line(summary, meta["depth_source"], meta["prompt_boxes"]),
+        prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"]),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",

@@ -24,7 +24,9 @@ class Setting:
     """One evaluated configuration: ``method`` run with each of ``seeds`` on prompts corrupted by ``box_noise``
     and a relative depth noise ``depth_noise`` (0: GT depth), with depths from ``depth_source`` ("gt": GT centre
     depths, "map": surface depths from the data's depth maps) and 2D boxes from ``prompt_boxes`` ("gt": the GT
-    rule, "projected": the projected 3D boxes; see ImageContext.prompts)."""
+    rule, "projected": the projected 3D boxes; see ImageContext.prompts), told to the method as ``box_kind``
+    ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" for all; see
+    ImageContext.projected)."""
 
     name: str
     method: Method
@@ -33,6 +35,7 @@ class Setting:
     depth_noise: float = 0.0
     depth_source: str = "gt"
     prompt_boxes: str = "gt"
+    box_kind: str = "auto"
 
     @property
     def effective_seeds(self) -> tuple[int, ...]:
@@ -142,7 +145,8 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
                                              setting.depth_source, setting.prompt_boxes)
-        out = setting.method.predict(ctx, boxes, depths, surface, sampler_seed(seed, image_id))
+        projected = ctx.projected(setting.prompt_boxes, setting.box_kind)
+        out = setting.method.predict(ctx, boxes, depths, surface, projected, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)
         surfaces.append(surface)

@@ -1,0 +1,86 @@
+"""Fit a 3D box to a *projected* 2D box: the 2D box that datasets labelled in 3D give (numpy only).
+
+A 2D box is either *tight* (the object's silhouette, as a 2D detector or a mask gives it) or *projected* (the
+extent of the eight projected corners of the object's 3D box, clipped to the image: the only 2D box of nuScenes in
+Omni3D, and what KITTI's 2D boxes in Omni3D match to within a few pixels). A projected box is an exact constraint:
+the true box's corners project onto it. The network does not know which kind it was given, so for a projected box
+the runtime moves the chosen box to meet it.
+
+The fit keeps the box's rotation, its aspect ratios and its depth z, and solves for three numbers per object: a
+uniform scale of the dimensions, ``exp(a)``, and a shift of the centre parallel to the image plane, ``(bx, by)``
+box widths / heights (the 2D box back-projected at z). It minimises, by damped Gauss-Newton, the gaps between the
+projected corners' extent and the given box on each side that is not cut by the image border (sides within
+``BORDER_PX`` of the border say nothing about the object), each as a fraction of the box's longer side, plus
+``PRIOR`` x (a, bx, by) so that a box with few free sides stays where the network put it. Every quantity is a
+ratio, so the fit commutes with a change of metric scale. A step is taken only where it lowers the cost; a box
+with a corner near or behind the camera plane is left as it is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from catfree3d.runtime.geometry import box_corners
+
+#: A box side within this many pixels of the image border is cut by it, and not fitted.
+BORDER_PX = 1.0
+#: Weight of the pull towards the network's box, per unit of log-scale and of shift (in box sizes).
+PRIOR = 0.05
+#: Bounds of the fitted log-scale and shifts.
+MAX_LOG_SCALE, MAX_SHIFT = 0.7, 0.5
+#: Gauss-Newton iterations; finite-difference step of the Jacobian.
+ITERATIONS, STEP = 12, 1e-5
+#: Corners must stay this fraction of the centre's depth in front of the camera.
+MIN_Z = 0.05
+
+
+def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, boxes: np.ndarray, K: np.ndarray,
+                           image_size: tuple[float, float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The centres (N, 3) m and dimensions (N, 3) [w, h, l] m of the boxes (camera frame, R (N, 3, 3) unchanged)
+    moved so that their projected corners meet the projected 2D boxes (N, 4) xyxy px of the image of
+    ``image_size`` (W, H) px with intrinsics K (3, 3). The centre keeps its depth z."""
+    center = np.asarray(center, dtype=np.float64)
+    dims = np.asarray(dims, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64)
+    boxes = np.asarray(boxes, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    n = len(center)
+    if n == 0:
+        return center.copy(), dims.copy()
+    W, H = (float(v) for v in np.asarray(image_size, dtype=np.float64))
+    lo, hi = -0.5 + BORDER_PX, np.array([W, H]) - 0.5 - BORDER_PX
+    free = np.concatenate([boxes[:, :2] > lo, boxes[:, 2:] < hi], axis=1)  # (N, 4): sides the fit uses
+    size = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+    # one box width / height back-projected at the centre's depth, m: the unit of the shifts
+    unit = center[:, 2:3] * np.stack([(boxes[:, 2] - boxes[:, 0]) / K[0, 0], (boxes[:, 3] - boxes[:, 1]) / K[1, 1]],
+                                     axis=1)
+
+    def moved(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shift = np.concatenate([x[:, 1:] * unit, np.zeros((n, 1))], axis=1)
+        return center + shift, dims * np.exp(x[:, :1])
+
+    def residuals(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c, d = moved(x)
+        corners = box_corners(c, d, R)  # (N, 8, 3)
+        z = corners[..., 2]
+        ok = np.all(z > MIN_Z * center[:, 2:3], axis=1)
+        uv = corners @ K.T
+        uv = uv[..., :2] / np.where(ok[:, None], z, 1.0)[..., None]
+        extent = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)  # (N, 4) xyxy
+        gaps = np.where(free, (extent - boxes) / size[:, None], 0.0)
+        return np.concatenate([gaps, PRIOR * x], axis=1), ok
+
+    x = np.zeros((n, 3))
+    damping = np.full(n, 1e-3)
+    r, ok = residuals(x)
+    usable = ok & free.any(axis=1)
+    for _ in range(ITERATIONS):
+        J = np.stack([(residuals(x + STEP * np.eye(3)[k])[0] - r) / STEP for k in range(3)], axis=2)  # (N, 7, 3)
+        JtJ = np.einsum("nri,nrj->nij", J, J) + damping[:, None, None] * np.eye(3)
+        step = -np.linalg.solve(JtJ, np.einsum("nri,nr->ni", J, r)[..., None])[..., 0]
+        trial = np.clip(x + step, [-MAX_LOG_SCALE, -MAX_SHIFT, -MAX_SHIFT], [MAX_LOG_SCALE, MAX_SHIFT, MAX_SHIFT])
+        r_new, ok_new = residuals(trial)
+        better = usable & ok_new & (np.sum(r_new ** 2, axis=1) < np.sum(r ** 2, axis=1))
+        x = np.where(better[:, None], trial, x)
+        r = np.where(better[:, None], r_new, r)
+        damping = np.where(better, damping * 0.3, damping * 10.0)
+    return moved(x)
