@@ -140,17 +140,19 @@ class Batch:
 
 def training_ranges(table: ObjectTable) -> dict[str, list[float]]:
     """What the model is trained on, for the bundle's ``training_ranges`` (spec): the 0.1st and 99.9th percentiles
-    of the prompt depths (centre and surface, m), of the shorter 2D box side in the backbone input (px) and of
-    every box dimension (m)."""
+    of the prompt depths (centre, and surface read in the GT and in the projected box, m), of the shorter side of
+    either prompt box in the backbone input (px) and of every box dimension (m)."""
     image_spec = spec().image
     scale = np.array([LetterboxTransform.for_spec(int(w), int(h), image_spec).scale.min() for w, h in table.size])
-    sides = np.minimum(table.boxes[:, 2] - table.boxes[:, 0], table.boxes[:, 3] - table.boxes[:, 1])
-    depths = np.concatenate([table.depth, table.surface[np.isfinite(table.surface)]])
+    boxes = np.concatenate([table.boxes, table.boxes_proj])
+    sides = np.minimum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]) * np.tile(scale[table.image], 2)
+    surfaces = np.concatenate([table.surface, table.surface_proj])
+    depths = np.concatenate([table.depth, surfaces[np.isfinite(surfaces)]])
 
     def span(values: np.ndarray) -> list[float]:
         return [float(v) for v in np.percentile(values, [0.1, 99.9])]
 
-    return {"depth_m": span(depths), "box_px": span(sides * scale[table.image]), "dims_m": span(table.dims.ravel())}
+    return {"depth_m": span(depths), "box_px": span(sides), "dims_m": span(table.dims.ravel())}
 
 
 def batch_corners(batch: Batch, x0: torch.Tensor, mcfg: ModelConfig) -> torch.Tensor:

@@ -24,7 +24,7 @@ from catfree3d.synth.outdoor_categories import (
     OUTDOOR_BY_NAME,
     OUTDOOR_CATEGORIES,
 )
-from catfree3d.synth.outdoor import _cast_shadow
+from catfree3d.synth.outdoor import cast_shadow
 from catfree3d.synth.randobj import random_object
 from catfree3d.synth.render import render_scene
 from catfree3d.synth.scene import allowed_categories, sample_scene
@@ -295,7 +295,7 @@ def test_sun_shadow_falls_on_the_ground_away_from_the_sun() -> None:
     mesh, _ = centred_mesh(parts)
     ground, el = 1.5, np.deg2rad(30)
     sun = np.array([0.0, -np.sin(el), np.cos(el)])  # towards the sun: up and ahead (+z)
-    shadow = _cast_shadow(mesh, np.eye(3), np.array([0.0, ground - 1.0, 0.0]), ground, sun, np.zeros(3))
+    shadow = cast_shadow(mesh, np.eye(3), np.array([0.0, ground - 1.0, 0.0]), ground, sun, np.zeros(3))
     v = shadow.tris.reshape(-1, 3)
     np.testing.assert_allclose(v[:, 1], ground - 0.005)  # on the ground (5 mm above it)
     assert abs(v[:, 0]).max() == pytest.approx(0.1)  # as wide as the post

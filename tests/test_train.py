@@ -233,3 +233,11 @@ def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Pat
         assert np.all(batch.surface.numpy()[given] == 1.0)
     with pytest.raises(InputError, match="proj_box_prob"):
         TrainConfig(proj_box_prob=1.5)
+    # the bundle's training ranges cover the depths and box sizes of both prompt boxes
+    from catfree3d.export.batches import training_ranges
+
+    ranges = training_ranges(table)
+    both = np.concatenate([table.surface, table.surface_proj, table.depth])
+    both = both[np.isfinite(both)]
+    assert ranges["depth_m"][0] <= np.percentile(both, 0.1) + 1e-9
+    assert ranges["depth_m"][1] >= np.percentile(both, 99.9) - 1e-9

@@ -180,7 +180,7 @@ def _contact_shadow(p: Parts, dims: np.ndarray, R: np.ndarray, t: np.ndarray, gr
     p.add(BOX, [t[0], ground - 0.006, t[2]], [dims[2] * 1.04, 0.002, dims[0] * 1.1], dark, rot=R)
 
 
-def _cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: np.ndarray,
+def cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: np.ndarray,
                  dark: np.ndarray) -> Mesh:
     """The hard shadow that an object casts on the ground plane y = ``ground`` (world frame, y down) in sunlight:
     every triangle of its ``mesh`` (object frame, posed p -> R p + t) projected along the sun's rays onto the
@@ -239,7 +239,7 @@ def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: 
         ground = pose[1][1] + dims[1] / 2
         if dims[0] * dims[2] > 0.3:
             _contact_shadow(shadows, dims, pose[0], pose[1], ground, asphalt * 0.35)
-        cast.append(_cast_shadow(mesh, pose[0], pose[1], ground, key, asphalt * shade))
+        cast.append(cast_shadow(mesh, pose[0], pose[1], ground, key, asphalt * shade))
     if len(shadows):
         scenery.append(build_mesh(shadows))
     scenery.extend(cast)
