@@ -99,7 +99,9 @@ class BoxPrompts:
     boxes (N, 4) float64 xyxy pixels (not yet checked against the image); depths (N,) float64 metres, NaN where the
     file gives none; labels: N JSON values (None where absent); K (3, 3) float64 and image_size (W, H) from an
     Omni3D image entry, or None; source: the name used in messages (file, plus the image key for mappings);
-    scores (N,) float64: a 2D detector's scores (NaN where absent), None when the file gives none.
+    scores (N,) float64: a 2D detector's scores (NaN where absent), None when the file gives none; projected (N,)
+    bool: the boxes that are projected 3D boxes (an Omni3D annotation without ``bbox2D_tight``, by the GT rule),
+    None when the file's boxes are all its own 2D boxes.
     """
 
     boxes: np.ndarray
@@ -109,6 +111,7 @@ class BoxPrompts:
     source: str
     image_size: tuple[int, int] | None = None
     scores: np.ndarray | None = None
+    projected: np.ndarray | None = None
 
     def check_image_size(self, image_size: tuple[int, int]) -> None:
         """InputError when the box file records another size (W, H) for this image than it has."""
@@ -639,9 +642,11 @@ def _omni3d_xyxy(ann: dict, key: str, where: str) -> np.ndarray:
     return np.array(_box_of(value, f"{where}: {key}"), dtype=np.float64)
 
 
-def _omni3d_box(ann: dict, where: str, K: np.ndarray | None, size: tuple[int, int] | None) -> list[float]:
+def _omni3d_box(ann: dict, where: str, K: np.ndarray | None, size: tuple[int, int] | None
+                ) -> tuple[list[float], bool]:
     """An annotation's 2D prompt box by the GT rule (:func:`catfree3d.gt_prompts.prompt_box_2d`), in an image of
-    ``size`` (W, H) px (None: not recorded) with intrinsics K (3, 3) (None: not recorded)."""
+    ``size`` (W, H) px (None: not recorded) with intrinsics K (3, 3) (None: not recorded), and whether it is the
+    projection of its 3D box (no ``bbox2D_tight``)."""
     tight, proj = _omni3d_xyxy(ann, "bbox2D_tight", where), _omni3d_xyxy(ann, "bbox2D_proj", where)
     corners = ann.get("bbox3D_cam")
     if corners is not None:
@@ -652,7 +657,7 @@ def _omni3d_box(ann: dict, where: str, K: np.ndarray | None, size: tuple[int, in
     if box is None:
         raise InputError(f"{where}: no 2D box: give bbox2D_tight, or bbox2D_proj with the image's width and height, "
                          "or bbox3D_cam with the image's width, height and K")
-    return box[0].tolist()
+    return box[0].tolist(), box[1] != "tight"
 
 
 def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
@@ -671,7 +676,7 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
                         else None))
     frames = {img.get("id"): (K, size) for img, _, K, size in entries}
     names = {c.get("id"): c.get("name") for c in data.get("categories") or [] if isinstance(c, dict)}
-    by_image: dict[object, list[tuple[list[float], float, Any]]] = {}
+    by_image: dict[object, list[tuple[tuple[list[float], bool], float, Any]]] = {}
     for j, ann in enumerate(anns):
         if not isinstance(ann, dict):
             raise InputError(f"{source}: annotation {j}: expected an object")
@@ -688,12 +693,13 @@ def _omni3d_prompts(data: dict, source: str) -> dict[str, BoxPrompts]:
         items = by_image.get(img.get("id"), [])
         check_count(len(items), where)
         out[img["file_path"]] = BoxPrompts(
-            boxes=np.array([b for b, _, _ in items], dtype=np.float64).reshape(-1, 4),
+            boxes=np.array([b for (b, _), _, _ in items], dtype=np.float64).reshape(-1, 4),
             depths=np.array([z for _, z, _ in items], dtype=np.float64),
             labels=tuple(label for _, _, label in items),
             K=K,
             source=where,
             image_size=size,
+            projected=np.array([proj for (_, proj), _, _ in items], dtype=bool),
         )
     return out
 

@@ -156,6 +156,7 @@ def predict_video(
     viz: Path | None,
     depth: float | None,
     depth_kind: str,
+    box_kind: str,
     given_K: tuple[np.ndarray, str, str] | None,
     fov: float | None,
     K_file: Path | None,
@@ -166,7 +167,7 @@ def predict_video(
     --intrinsics / --K (see the predict command)."""
     from catfree3d.box_formats import open_boxes, with_min_score
     from catfree3d.commands.predict import run_image
-    from catfree3d.commands.predict_inputs import Job, resolve_depths, resolve_K, resolve_sampling
+    from catfree3d.commands.predict_inputs import Job, resolve_box_kinds, resolve_depths, resolve_K, resolve_sampling
     from catfree3d.commands.predict_outputs import dumps, emit, fixed_inputs, note_assumed, note_out_of_range
     from catfree3d.detector import Detector3D
     from catfree3d.inputs import BoxPrompts, check_boxes, check_pixels, check_proposals
@@ -207,7 +208,8 @@ def predict_video(
         for index, seconds, rgb in reader.frames():
             prompts, xyxy, z, kinds = checked.get(-1 if every is not None else index,
                                                   (empty, np.zeros((0, 4)), np.zeros(0), ()))
-            job = Job(video, rgb, xyxy, z, kinds, prompts.labels, K, K_source, prompts.scores)
+            job = Job(video, rgb, xyxy, z, kinds, resolve_box_kinds(prompts, box_kind), prompts.labels, K, K_source,
+                      prompts.scores)
             doc, result = run_image(detector, job, **run)
             outside += [(f"{video}: frame {index}", i, b.out_of_range) for i, b in enumerate(result) if b.out_of_range]
             text = dumps({"frame": index, "time_s": round(seconds, 6), **doc}, True)

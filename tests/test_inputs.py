@@ -252,6 +252,14 @@ def test_box_file_omni3d_fallbacks(tmp_path: Path) -> None:
     source.for_image("v.jpg").check_image_size((640, 480))  # no size recorded: nothing to check
     t = source.for_image("elsewhere/t.jpg")
     assert t.boxes.tolist() == [[-0.5, 10, 99.5, 40]] and t.K is None
+    # the boxes taken from the projection are projected boxes: --box-kind auto tells the model so
+    from catfree3d.commands.predict_inputs import resolve_box_kinds
+
+    assert s.projected.tolist() == [True, True] and t.projected.tolist() == [True]
+    assert source.for_image("v.jpg").projected.tolist() == [False]
+    assert resolve_box_kinds(s, "auto") == ("projected", "projected")
+    assert resolve_box_kinds(source.for_image("v.jpg"), "auto") == ("tight",)
+    assert resolve_box_kinds(s, "tight") == ("tight", "tight")
     with pytest.raises(InputError, match=r"o\.json: no entry for image 'u\.jpg'"):
         source.for_image("u.jpg")
     data["annotations"].append({"image_id": 4, "id": 99, "bbox3D_cam": corners.tolist(), "depth": 1.0})

@@ -41,13 +41,13 @@ if TYPE_CHECKING:
     from catfree3d.detector import Detector3D
 
 
-def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: int, all_proposals: bool,
-              box_kind: str) -> tuple[dict[str, Any], Boxes3D]:
+def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: int, all_proposals: bool
+              ) -> tuple[dict[str, Any], Boxes3D]:
     """The output document of one image and its boxes."""
     from catfree3d.box3d import json_ready
 
     result = detector.predict(
-        job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, box_kind=box_kind, labels=job.labels,
+        job.rgb, job.boxes, job.depths, job.K, depth_kind=job.depth_kinds, box_kind=job.box_kinds, labels=job.labels,
         samples=samples,
         steps=steps, seed=seed, return_proposals=all_proposals, scores=job.scores,
     )
@@ -91,9 +91,10 @@ def predict(
         "camera z) | surface (the visible surface, e.g. a LiDAR or depth-sensor reading). --depth-map is surface."
     ),
     box_kind: str = typer.Option(
-        "tight", "--box-kind", help="What the 2D boxes are: tight (around the visible object, as a 2D detector "
+        "auto", "--box-kind", help="What the 2D boxes are: tight (around the visible object, as a 2D detector "
         "gives) | projected (a 3D box's projection clipped to the image, as nuScenes / KITTI labels in Omni3D "
-        "are: each 3D box is then fitted to it)."
+        "are: each 3D box is then fitted to it) | auto (projected for an Omni3D annotation without bbox2D_tight, "
+        "else tight)."
     ),
     intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy in pixels."),
     K_file: Optional[Path] = typer.Option(None, "--K", help='K.json: a 3x3 list, {"K": ...} or {fx, fy, cx, cy}.'),
@@ -140,10 +141,10 @@ def predict(
     samples, steps, seed = check_sampling_options(samples, steps, seed)
     if depth_kind not in DEPTH_KINDS:
         raise InputError(f"--depth-kind: expected one of {', '.join(DEPTH_KINDS)}, got {depth_kind!r}")
-    if box_kind not in BOX_KINDS:
-        raise InputError(f"--box-kind: expected one of {', '.join(BOX_KINDS)}, got {box_kind!r}")
+    if box_kind not in ("auto", *BOX_KINDS):
+        raise InputError(f"--box-kind: expected one of auto, {', '.join(BOX_KINDS)}, got {box_kind!r}")
     given_K = check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
-    run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals, box_kind=box_kind)
+    run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
     model = dict(providers=provider_list, threads=threads, variant=variant)
     if len(image) == 1 and is_video(Path(image[0])):
@@ -152,7 +153,7 @@ def predict(
         if resume:
             raise InputError("--resume: only for many images with an --out folder, not for a video")
         predict_video(Path(image[0]), boxes, boxes_format, min_score, bundle=bundle, model=model, run=run, out=out,
-                      viz=viz, depth=depth, depth_kind=depth_kind, given_K=given_K, fov=fov, K_file=K_file)
+                      viz=viz, depth=depth, depth_kind=depth_kind, box_kind=box_kind, given_K=given_K, fov=fov, K_file=K_file)
         return
     batch = is_batch(image)
     images = batch_images(image, out, viz, depth_map, jsonl, resume) if batch else [Path(image[0])]
@@ -163,7 +164,8 @@ def predict(
     for path in images:  # every image is checked before the first one runs
         per_image_map = depth_map_of(depth_map, path) if batch and depth_map is not None else depth_map
         plans.append(plan_image(path, source, depth=depth, depth_map=per_image_map, given_K=given_K, fov=fov,
-                                samples=samples, exif_orientation=exif_orientation, depth_kind=depth_kind))
+                                samples=samples, exif_orientation=exif_orientation, depth_kind=depth_kind,
+                                box_kind=box_kind))
     outputs = plan_outputs(plans, out, viz, jsonl, batch)
     check_paths(plans, outputs, source, K_file, bundle)
     todo = [plan for plan in plans if not (resume and is_complete(plan, outputs))]

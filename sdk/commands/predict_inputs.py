@@ -161,6 +161,16 @@ def resolve_depths(
     return check_depths(z, len(boxes), source), tuple(kinds)
 
 
+def resolve_box_kinds(prompts: BoxPrompts, box_kind: str) -> tuple[str, ...]:
+    """What each box is (catfree3d.detector.BOX_KINDS): ``box_kind`` (--box-kind) for every box, or with "auto"
+    "projected" for the boxes the file gives as projected 3D boxes (:attr:`BoxPrompts.projected`), else "tight"."""
+    n = len(prompts.boxes)
+    if box_kind != "auto":
+        return (box_kind,) * n
+    projected = prompts.projected if prompts.projected is not None else [False] * n
+    return tuple("projected" if p else "tight" for p in projected)
+
+
 @dataclass(frozen=True)
 class Plan:
     """One image's inputs checked from its header and files before any pixel is decoded: the image's size (W, H)
@@ -175,6 +185,7 @@ class Plan:
     K: np.ndarray
     K_source: str
     depth_kind: str
+    box_kind: str
 
 
 @dataclass(frozen=True)
@@ -186,6 +197,7 @@ class Job:
     boxes: np.ndarray
     depths: np.ndarray
     depth_kinds: tuple[str, ...]
+    box_kinds: tuple[str, ...]
     labels: tuple[Any, ...]
     K: np.ndarray
     K_source: str
@@ -203,6 +215,7 @@ def plan_image(
     samples: int | None,
     exif_orientation: str,
     depth_kind: str,
+    box_kind: str,
 ) -> Plan:
     """Check everything one image needs from headers and small files (no decoding), before any model runs."""
     import numpy as np
@@ -224,7 +237,7 @@ def plan_image(
         check_depth_map_header(depth_map, size)
     K, K_source, _ = resolve_K(size, prompts.K, prompts.source, given_K, fov)
     return Plan(image_path, header, size, prompts, boxes, depth_map if missing.size else None, K, K_source,
-                depth_kind)
+                depth_kind, box_kind)
 
 
 def prepare(plan: Plan, depth: float | None, exif_orientation: str) -> Job:
@@ -234,8 +247,8 @@ def prepare(plan: Plan, depth: float | None, exif_orientation: str) -> Job:
     rgb = load_image(plan.path, exif_orientation=exif_orientation)
     z, kinds = resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map,
                               plan.size, plan.depth_kind)
-    return Job(plan.path, rgb, plan.boxes, z, kinds, plan.prompts.labels, plan.K, plan.K_source,
-               plan.prompts.scores)
+    return Job(plan.path, rgb, plan.boxes, z, kinds, resolve_box_kinds(plan.prompts, plan.box_kind),
+               plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores)
 
 
 def resolve_sampling(bundle: Path | None, samples: int | None, steps: int | None,
