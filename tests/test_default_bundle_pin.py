@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 858b091d (sdk/models/default).
-PREDICTION_SHA256 = "d328fc41323bdec2a36b6e9da4624c0ed532afd516345c9c1fc864755f71bada"
+#: sha256 of the JSON below, from the bundle of checkpoint 575b92ab (sdk/models/default).
+PREDICTION_SHA256 = "ec7683d771da588e6d8dd22e3a99105f611859ed32cc1148c55c2fcf9e218db9"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
