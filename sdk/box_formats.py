@@ -91,7 +91,8 @@ def with_min_score(prompts: BoxPrompts, min_score: float | None) -> BoxPrompts:
         return prompts
     keep = ~(prompts.scores < min_score)
     return replace(prompts, boxes=prompts.boxes[keep], depths=prompts.depths[keep],
-                   labels=tuple(label for label, k in zip(prompts.labels, keep) if k), scores=prompts.scores[keep])
+                   labels=tuple(label for label, k in zip(prompts.labels, keep) if k), scores=prompts.scores[keep],
+                   projected=None if prompts.projected is None else prompts.projected[keep])
 
 
 # ------------------------------------------------------------------------------------------ catfree3d lists

@@ -134,3 +134,14 @@ def test_yolo_lines_in_a_json_named_file_are_refused_naming_yolo(tmp_path: Path)
     path = _write(tmp_path / "labels.json", "0 0.5 0.5 0.2 0.3\n")
     with pytest.raises(InputError, match="--boxes-format yolo"):
         open_boxes(path)
+
+
+def test_min_score_keeps_each_boxs_own_kind() -> None:
+    """--min-score drops a box with everything that belongs to it, its box kind included."""
+    from catfree3d.box_formats import with_min_score
+    from catfree3d.inputs import BoxPrompts
+
+    prompts = BoxPrompts(np.arange(12.0).reshape(3, 4), np.ones(3), ("a", "b", "c"), None, "x.json",
+                         scores=np.array([0.1, 0.9, 0.5]), projected=np.array([True, False, True]))
+    kept = with_min_score(prompts, 0.4)
+    assert kept.labels == ("b", "c") and kept.projected.tolist() == [False, True]
