@@ -41,13 +41,17 @@ def split_by_source(data: Path, out: Path) -> dict[str, Path]:
     return files
 
 
-def evaluate_sources(data: Path, out: Path, bundle: Path | None, seeds: int, depth_source: str = "gt",
-                     projected: tuple[str, ...] = ()) -> tuple[list[list], dict[str, dict]]:
-    """Every method on all photos and on each source's (files and evaluation folders under ``out``), plus the
-    model told that the boxes of each source in ``projected`` are projected 3D boxes: the Markdown table rows
-    and the results keyed ``<source>/<row>``."""
+def sources_of(data: Path, out: Path) -> dict[str, Path]:
+    """The files to evaluate: ``"all"`` (``data`` itself), then one per source (:func:`split_by_source`)."""
+    return {"all": data, **split_by_source(data, out)}
+
+
+def evaluate_sources(sources: dict[str, Path], image_root: Path, out: Path, bundle: Path | None, seeds: int,
+                     depth_source: str = "gt", projected: tuple[str, ...] = ()) -> tuple[list[list], dict[str, dict]]:
+    """Every method on each of ``sources`` (:func:`sources_of`; images under ``image_root``, evaluation folders
+    under ``out``), plus the model told that the boxes of each source in ``projected`` are projected 3D boxes:
+    the Markdown table rows and the results keyed ``<source>/<row>``."""
     rows, results = [], {}
-    sources = {"all": data, **split_by_source(data, out)}
     unknown = set(projected) - set(sources)
     if unknown:
         raise InputError(f"--projected: no source {min(unknown)!r} (sources: {', '.join(sources)})")
@@ -56,7 +60,7 @@ def evaluate_sources(data: Path, out: Path, bundle: Path | None, seeds: int, dep
                                                     if source in projected else [])
         for method, name, box_kind in runs:
             summary = run_eval(EvalConfig(data=path, out=out / source / name, method=method, bundle=bundle,
-                                          seeds=seeds, image_root=data.parent, depth_source=depth_source,
+                                          seeds=seeds, image_root=image_root, depth_source=depth_source,
                                           box_kind=box_kind))
             avg = summary["average"]["all"]
             results[f"{source}/{name}"] = {"iou3d": avg["iou3d"], "nhd": avg["nhd"], "n": summary["n_objects"],
@@ -73,14 +77,14 @@ def tight_vs_projected(path: Path) -> str:
     import numpy as np
     from catfree3d.data import IgnoreRules, load_omni3d
     from catfree3d.gt_prompts import projected_box_2d
+    from catfree3d.runtime.box_fit import sides_inside
 
     gaps = []
     for image in load_omni3d(path, rules=IgnoreRules.none(), check_images=False).images:
-        hi = np.array([image.width, image.height]) - 1.5
         for obj in image.objects:
             if np.all(np.isfinite(obj.bbox2D_tight)):
                 proj = projected_box_2d(obj, image.K, (image.width, image.height))
-                inside = np.concatenate([proj[:2] > 0.5, proj[2:] < hi])
+                inside = sides_inside(proj, (image.width, image.height))
                 gaps += np.abs(obj.bbox2D_tight - proj)[inside].tolist()
     if not gaps:
         return f"{path.stem}: no bbox2D_tight"
@@ -103,15 +107,17 @@ def main() -> None:
                         help="a source whose 2D boxes are projected 3D boxes: adds a 'model, projected' row")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    sources = sources_of(args.data, args.out)
     try:
-        rows, results = evaluate_sources(args.data, args.out, args.bundle, args.seeds, args.depth_source,
-                                         tuple(args.projected))
+        rows, results = evaluate_sources(sources, args.data.parent, args.out, args.bundle, args.seeds,
+                                         args.depth_source, tuple(args.projected))
     except InputError as exc:
         parser.error(str(exc))
     write_text_atomic(args.out / "real_photos.json", json.dumps(results, indent=2) + "\n")
     print(md_table(HEADERS, rows))
-    for path in split_by_source(args.data, args.out).values():
-        print(tight_vs_projected(path))
+    for source, path in sources.items():
+        if source != "all":
+            print(tight_vs_projected(path))
 
 
 if __name__ == "__main__":

@@ -116,12 +116,13 @@ def main() -> None:
         results[split] = rows
         lines += [f"## {split} test split (`{data.name}`)", "", split_table(rows), "", height_table(rows), ""]
     if args.real is not None:
-        from real_photos import HEADERS, evaluate_sources
+        from real_photos import HEADERS, evaluate_sources, sources_of
 
         # the photos' own evaluation folders (galleries show the photos, whose licences forbid copying them) and the
         # per-source annotation files go to a temporary folder, not to --out
         scratch = Path(tempfile.mkdtemp(prefix="catfree3d-real-"))
-        real_rows, results["real"] = evaluate_sources(args.real, scratch, args.bundle, 10, projected=("kitti",))
+        real_rows, results["real"] = evaluate_sources(sources_of(args.real, scratch), args.real.parent, scratch,
+                                                      args.bundle, 10, projected=("kitti",))
         lines += ["## Real photos (10 seeds)", "",
                   "KITTI's 2D boxes in Omni3D are its 3D boxes' projections, so the `kitti, model, projected` row "
                   "tells the model so (`--box-kind projected`).", "", md_table(HEADERS, real_rows), ""]

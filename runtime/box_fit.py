@@ -21,6 +21,9 @@ from __future__ import annotations
 import numpy as np
 from catfree3d.runtime.geometry import box_corners
 
+#: What a 2D box is: tight around the object's visible silhouette (a 2D detector, a mask), or the projection of its
+#: 3D box clipped to the image (the 2D boxes of data labelled in 3D: nuScenes and KITTI in Omni3D).
+BOX_KINDS = ("tight", "projected")
 #: A box side within this many pixels of the image border is cut by it, and not fitted.
 BORDER_PX = 1.0
 #: Weight of the pull towards the network's box, per unit of log-scale and of shift (in box sizes).
@@ -31,6 +34,14 @@ MAX_LOG_SCALE, MAX_SHIFT = 0.7, 0.5
 ITERATIONS, STEP = 12, 1e-5
 #: Corners must stay this fraction of the centre's depth in front of the camera.
 MIN_Z = 0.05
+
+
+def sides_inside(boxes: np.ndarray, image_size: tuple[float, float] | np.ndarray) -> np.ndarray:
+    """Which sides (..., 4) bool (x1, y1, x2, y2) of the boxes (..., 4) xyxy px lie inside the image of
+    ``image_size`` (W, H) px, more than ``BORDER_PX`` from its border [-0.5, W - 0.5] x [-0.5, H - 0.5]."""
+    boxes = np.asarray(boxes, dtype=np.float64)
+    hi = np.asarray(image_size, dtype=np.float64) - 0.5 - BORDER_PX
+    return np.concatenate([boxes[..., :2] > -0.5 + BORDER_PX, boxes[..., 2:] < hi], axis=-1)
 
 
 def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, boxes: np.ndarray, K: np.ndarray,
@@ -46,9 +57,7 @@ def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, 
     n = len(center)
     if n == 0:
         return center.copy(), dims.copy()
-    W, H = (float(v) for v in np.asarray(image_size, dtype=np.float64))
-    lo, hi = -0.5 + BORDER_PX, np.array([W, H]) - 0.5 - BORDER_PX
-    free = np.concatenate([boxes[:, :2] > lo, boxes[:, 2:] < hi], axis=1)  # (N, 4): sides the fit uses
+    free = sides_inside(boxes, image_size)  # (N, 4): the sides the fit uses
     size = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     # one box width / height back-projected at the centre's depth, m: the unit of the shifts
     unit = center[:, 2:3] * np.stack([(boxes[:, 2] - boxes[:, 0]) / K[0, 0], (boxes[:, 3] - boxes[:, 1]) / K[1, 1]],

@@ -35,6 +35,7 @@ from catfree3d.inputs import (
     load_image,
     map_in_metres,
 )
+from catfree3d.runtime.box_fit import BOX_KINDS
 from catfree3d.runtime.geometry import box_to_2d
 
 if TYPE_CHECKING:
@@ -48,9 +49,6 @@ __all__ = ["BOX_KINDS", "DEPTH_KINDS", "IMAGE_FORMATS", "ROUND_DIGITS", "Box3D",
 
 #: What the caller's depth measures: the box centre's camera z, or the visible surface (a depth map, a LiDAR return).
 DEPTH_KINDS = ("center", "surface")
-#: What the caller's 2D box is: tight around the object's visible silhouette (a 2D detector, a mask), or the
-#: projection of its 3D box clipped to the image (the 2D boxes of data labelled in 3D: nuScenes and KITTI in Omni3D).
-BOX_KINDS = ("tight", "projected")
 
 
 class Detector3D:
@@ -224,10 +222,8 @@ class Detector3D:
             raise InputError("give exactly one of depth (metres per box) and depth_map")
         if depth_kind is None:
             depth_kind = "surface" if depth_map is not None else "center"
-        kinds = (depth_kind,) * len(xyxy) if isinstance(depth_kind, str) else tuple(depth_kind)
-        check_kinds("depth_kind", kinds, DEPTH_KINDS, len(xyxy), depth_kind)
-        box_kinds = (box_kind,) * len(xyxy) if isinstance(box_kind, str) else tuple(box_kind)
-        check_kinds("box_kind", box_kinds, BOX_KINDS, len(xyxy), box_kind)
+        kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))
+        box_kinds = per_box_kinds("box_kind", box_kind, BOX_KINDS, len(xyxy))
         if depth_map is not None:
             z = check_depths(depths_from_map(map_in_metres(depth_map, (width, height), depth_scale), xyxy),
                              len(xyxy), "depth_map")
@@ -315,10 +311,13 @@ def image_to_rgb(image: Any, image_format: str = "RGB") -> np.ndarray:
     return load_image(image)
 
 
-def check_kinds(name: str, kinds: tuple[str, ...], allowed: tuple[str, ...], n: int, given: object) -> None:
-    """InputError unless ``kinds`` holds one of ``allowed`` per box (n boxes); ``given`` is the caller's value."""
+def per_box_kinds(name: str, given: str | Sequence[str], allowed: tuple[str, ...], n: int) -> tuple[str, ...]:
+    """One of ``allowed`` per box (n boxes) from the caller's ``given``: one string for all, or one per box;
+    InputError naming ``name`` otherwise."""
+    kinds = (given,) * n if isinstance(given, str) else tuple(given)
     if len(kinds) != n or any(k not in allowed for k in kinds):
         raise InputError(f"{name}: expected {' or '.join(allowed)}, or one of them per box ({n}), got {given!r}")
+    return kinds
 
 
 def _scores_of(scores: Sequence[float] | np.ndarray | None, n: int) -> list[float | None]:

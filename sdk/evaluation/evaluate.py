@@ -22,12 +22,14 @@ from catfree3d.evaluation.report import eval_report, write_json
 from catfree3d.evaluation.runner import Progress, Setting, run_settings
 from catfree3d.evaluation.scores import score, summarize
 from catfree3d.models_spec import ImageSpec
+from catfree3d.runtime.box_fit import BOX_KINDS
 
 DEPTH_SOURCES = ("gt", "noisy", "map")
 #: 2D prompt boxes: the GT rule (catfree3d.gt_prompts), or the projected 3D boxes clipped to the image.
 PROMPT_BOXES = ("gt", "projected")
-#: What the method is told the prompt boxes are (catfree3d.detector.BOX_KINDS), or "auto" (ImageContext.projected).
-EVAL_BOX_KINDS = ("auto", "tight", "projected")
+#: What the method is told the prompt boxes are (catfree3d.runtime.box_fit.BOX_KINDS), or "auto"
+#: (ImageContext.projected).
+EVAL_BOX_KINDS = ("auto", *BOX_KINDS)
 
 
 @dataclass(frozen=True)

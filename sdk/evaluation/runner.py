@@ -142,10 +142,10 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     image_id = ctx.record.id
     corners, confidence, surfaces = [], [], []
     start = time.perf_counter()
+    projected = ctx.projected(setting.prompt_boxes, setting.box_kind)
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
                                              setting.depth_source, setting.prompt_boxes)
-        projected = ctx.projected(setting.prompt_boxes, setting.box_kind)
         out = setting.method.predict(ctx, boxes, depths, surface, projected, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)

@@ -181,7 +181,7 @@ def _contact_shadow(p: Parts, dims: np.ndarray, R: np.ndarray, t: np.ndarray, gr
 
 
 def cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: np.ndarray,
-                 dark: np.ndarray) -> Mesh:
+                dark: np.ndarray) -> Mesh:
     """The hard shadow that an object casts on the ground plane y = ``ground`` (world frame, y down) in sunlight:
     every triangle of its ``mesh`` (object frame, posed p -> R p + t) projected along the sun's rays onto the
     plane, 5 mm above it, in the colour ``dark``. ``sun``: unit vector towards the sun (sun[1] < 0)."""
