@@ -3,7 +3,8 @@
 Prompts are what a user gives at inference: the GT 2D box (with the paper's box noise on some steps) and a depth
 drawn per object from three sources, as :class:`PromptSources` says: the GT centre depth (``surface`` 0), the
 visible-surface depth computed from the rendered depth map with the ``--depth-map`` rule (median of the valid
-depths in the box's central 50% x 50%; ``surface`` 1), or that surface depth with a multiplicative error as a
+depths in the box's central 50% x 50%; ``surface`` 1; with that region's depth spread, the ``dq`` fields, unless
+dropped), or that surface depth with a multiplicative error as a
 metric monocular depth network gives (``surface`` 1). Objects with no valid surface depth (sky, beyond the map's
 range) use the centre depth. Prompt vectors come from :func:`catfree3d.runtime.prompts.make_prompt` (numpy, the
 runtime's own code), box-parameter targets from :func:`catfree3d.runtime.box_params.encode`.
@@ -56,7 +57,8 @@ class ObjectTable:
     Per object: ``image`` index, GT 2D box (N,4) px (:func:`catfree3d.gt_prompts.gt_box_2d`), ``boxes_proj``
     (N,4) px its projected 3D box clipped to the image, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
     ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
-    box (NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3), size (I,2) (W, H) px.
+    box (NaN where none), ``spread`` / ``spread_proj`` (N, 4) the spread of those regions' depths (the prompt's
+    ``dq`` fields; NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3), size (I,2) (W, H) px.
     """
 
     image: np.ndarray
@@ -68,6 +70,8 @@ class ObjectTable:
     depth: np.ndarray
     surface: np.ndarray
     surface_proj: np.ndarray
+    spread: np.ndarray
+    spread_proj: np.ndarray
     group: list[str | None]
     objects: list[np.ndarray]
     K: np.ndarray
@@ -75,9 +79,9 @@ class ObjectTable:
 
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, surface_cache: Path | None = None) -> ObjectTable:
-        """The table of ``dataset``; surface depths read from its depth maps, or from ``surface_cache`` (.npy of
-        (2, N): in the GT and in the projected boxes) when that file exists (it is written after the first read:
-        decoding thousands of maps takes a minute)."""
+        """The table of ``dataset``; surface depths and spreads read from its depth maps, or from ``surface_cache``
+        (.npy of (2, N, 5): depth and spread in the GT and in the projected boxes) when that file exists (it is
+        written after the first read: decoding thousands of maps takes a minute)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "boxes_proj", "center", "dims", "R", "depth",
                                                  "group")}
         objects = []
@@ -105,13 +109,15 @@ class ObjectTable:
             per_image = []
             for rec, objs in zip(dataset.images, objects):
                 depth_map = record_depth_map(rec)
-                per_image.append([surface_depths(depth_map, arr[k][objs]) for k in ("boxes", "boxes_proj")])
+                per_image.append([np.column_stack(surface_depths(depth_map, arr[k][objs]))
+                                  for k in ("boxes", "boxes_proj")])
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])
             if surface_cache is not None:
                 surface_cache.parent.mkdir(parents=True, exist_ok=True)
                 np.save(surface_cache, surfaces)
         return cls(image=np.asarray(rows["image"], dtype=np.int64), group=rows["group"], objects=objects,
-                   K=np.stack([r.K for r in dataset.images]), surface=surfaces[0], surface_proj=surfaces[1],
+                   K=np.stack([r.K for r in dataset.images]), surface=surfaces[0, :, 0],
+                   surface_proj=surfaces[1, :, 0], spread=surfaces[0, :, 1:], spread_proj=surfaces[1, :, 1:],
                    size=np.array([[r.width, r.height] for r in dataset.images], dtype=np.float64), **arr)
 
 
@@ -162,13 +168,16 @@ def batch_corners(batch: Batch, x0: torch.Tensor, mcfg: ModelConfig) -> torch.Te
 
 
 def prompt_depths(table: ObjectTable, pick: np.ndarray, proj: np.ndarray, rng: np.random.Generator | None,
-                  tcfg: TrainConfig | None) -> tuple[np.ndarray, np.ndarray]:
-    """(depth (n,) m, surface (n,) bool) prompts of objects ``pick``: GT centre depths without ``rng``; else each
-    object draws its source with probabilities ``tcfg.depth_sources`` = (centre, surface, noisy surface), the
-    surface depth read in the box it is prompted with (the projected one where ``proj`` (n,) bool)."""
+                  tcfg: TrainConfig | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(depth (n,) m, surface (n,) bool, spread (n, 4)) prompts of objects ``pick``: GT centre depths without
+    ``rng``; else each object draws its source with probabilities ``tcfg.depth_sources`` = (centre, surface, noisy
+    surface), the surface depth and its spread read in the box it is prompted with (the projected one where
+    ``proj`` (n,) bool). A surface depth comes without its spread (NaN, as a single LiDAR or sensor reading) with
+    probability ``tcfg.map_context_drop``; the noisy source scales the whole map, which leaves the spread as it is."""
     z, surf = table.depth[pick].copy(), np.zeros(len(pick), dtype=bool)
+    spread = np.full((len(pick), table.spread.shape[1]), np.nan)
     if rng is None or tcfg is None:
-        return z, surf
+        return z, surf, spread
     source = rng.choice(3, size=len(pick), p=np.asarray(tcfg.depth_sources) / np.sum(tcfg.depth_sources))
     measured = np.where(proj, table.surface_proj[pick], table.surface[pick])
     noise = rng.standard_normal(len(pick))
@@ -176,7 +185,9 @@ def prompt_depths(table: ObjectTable, pick: np.ndarray, proj: np.ndarray, rng: n
     surf = (source > 0) & np.isfinite(measured)
     z = np.where(surf, measured, z * np.exp(tcfg.depth_noise * noise))
     z = np.where(surf & (source == 2), z * np.exp(sigma * noise), z)
-    return z, surf
+    with_map = surf & (rng.random(len(pick)) >= tcfg.map_context_drop)
+    spread[with_map] = np.where(proj[:, None], table.spread_proj[pick], table.spread[pick])[with_map]
+    return z, surf, spread
 
 
 def make_batch(
@@ -193,7 +204,7 @@ def make_batch(
     ``flips``; with ``rng`` and ``tcfg`` the prompts get the configured box noise and depth sources (training),
     without them GT boxes and GT centre depths (validation)."""
     sp = spec()
-    rows, idx, boxes_in, boxes_o, depth, surf, Ks, sizes, x0s, corners, groups = ([] for _ in range(11))
+    rows, idx, boxes_in, boxes_o, depth, surf, spreads, Ks, sizes, x0s, corners, groups = ([] for _ in range(12))
     noise = None
     if rng is not None and tcfg is not None and tcfg.box_noise_max > 0 and rng.random() < tcfg.box_noise_prob:
         noise = BoxNoise(*(rng.uniform(0.0, tcfg.box_noise_max, size=2)))
@@ -211,7 +222,7 @@ def make_batch(
             box, center, R, K = flip_labels(box, center, R, K, W)
         if noise is not None:
             box = perturb_boxes(box, (int(W), int(H)), noise, rng)
-        z, s = prompt_depths(table, pick, proj, rng, tcfg)
+        z, s, spread = prompt_depths(table, pick, proj, rng, tcfg)
         tf = LetterboxTransform.for_spec(int(W), int(H), sp.image)
         n = len(pick)
         idx.append(np.full(n, b))
@@ -219,6 +230,7 @@ def make_batch(
         boxes_o.append(box)
         depth.append(z)
         surf.append(s)
+        spreads.append(spread)
         Ks.append(np.broadcast_to(K, (n, 3, 3)))
         sizes.append(np.broadcast_to([W, H], (n, 2)))
         x0s.append(box_params.encode(sp.box_params, center, table.dims[pick], R, box, z, s, K, np.array([W, H])))
@@ -227,7 +239,7 @@ def make_batch(
     feats = cache.load(bucket, rows)
     boxes_np, depth_np, surf_np = np.concatenate(boxes_o), np.concatenate(depth), np.concatenate(surf)
     K_np, size_np = np.concatenate(Ks), np.concatenate(sizes)
-    prompt = make_prompt(mcfg.prompt_fields, boxes_np, depth_np, K_np, size_np, surf_np)
+    prompt = make_prompt(mcfg.prompt_fields, boxes_np, depth_np, K_np, size_np, surf_np, np.concatenate(spreads))
 
     def t(a: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a)).to(dtype)

@@ -32,7 +32,8 @@ class TrainConfig:
     the only 2D box of datasets labelled in 3D alone, such as nuScenes) instead of its tight box. Depth prompts (catfree3d.export.batches):
     each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
     exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
-    with s ~ U(0, ``noisy_depth_max``)). ``photometric``: cache photometrically augmented image copies
+    with s ~ U(0, ``noisy_depth_max``)); a surface depth comes without its depth-map spread (the prompt's ``dq``
+    fields, as from a single LiDAR return) with probability ``map_context_drop``. ``photometric``: cache photometrically augmented image copies
     (catfree3d.export.photometric) with this seed; None caches the images as they are.
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
     same mu gradient, but the box term weighted by eta_i / mean(eta) (detached), so the box gradient does not
@@ -74,6 +75,7 @@ class TrainConfig:
     depth_noise: float = 0.02
     depth_sources: tuple[float, ...] = (0.4, 0.35, 0.25)
     noisy_depth_max: float = 0.15
+    map_context_drop: float = 0.3
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
@@ -92,6 +94,8 @@ class TrainConfig:
                                  f"got {getattr(self, name)!r}")
         if not 0.0 <= self.proj_box_prob <= 1.0:
             raise InputError(f"training option proj_box_prob must be in [0, 1], got {self.proj_box_prob}")
+        if not 0.0 <= self.map_context_drop <= 1.0:
+            raise InputError(f"training option map_context_drop must be in [0, 1], got {self.map_context_drop}")
         if not (self.wta_weight >= 0 and self.t_power > 0):
             raise InputError(f"training options: wta_weight must be >= 0 and t_power > 0, got {self.wta_weight} "
                              f"and {self.t_power}")

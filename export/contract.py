@@ -46,7 +46,7 @@ def contract_record() -> dict[str, Any]:
 def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
                 ranges: dict[str, list[float]] | None = None) -> tuple[Spec, str]:
     """The bundle spec of ``model``: the template with the checkpoint's ``contract`` (or the template's own values
-    when None), the model's trained values (schedule table, T, objective, box normalisation, D) and the
+    when None), the model's trained values (schedule table, T, objective, box normalisation, D, prompt fields) and the
     ``training_ranges`` training recorded (None: none).
 
     Returns the validated spec and where its contract came from (:data:`FROM_CHECKPOINT` or
@@ -74,6 +74,11 @@ def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
                              regress_t=int(cfg.regress_t),
                              alphas_cumprod=[float(a) for a in np.asarray(model.alphas_cumprod, dtype=np.float64)])
     data["box_params"].update(log_dims_range=float(cfg.log_dims_range), scale=float(cfg.scale))
+    data["prompt"]["fields"] = list(cfg.prompt_fields)  # a checkpoint trained on fewer fields keeps its own
+    for graph in data["graphs"].values():
+        for tensor in graph["inputs"]:
+            if tensor["name"] == "prompt":
+                tensor["shape"] = [tensor["shape"][0], len(cfg.prompt_fields)]
     data["dims"]["D"] = int(cfg.d_model)
     data["training_ranges"] = ranges
     return parse_spec(data, source="spec.json", trained=True), source

@@ -80,8 +80,8 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     """Plausible values for every graph input at the given sizes (H, W input px, N objects, P proposals), keyed by
     the spec's names and shaped by the spec's shapes.
 
-    Boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m,
-    features are non-negative (ReLU6 maps), x_t is standard normal and t integer-valued in [0, T); any other input
+    Boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m
+    (half of them surface depths, most of those with a depth-map spread), features are non-negative (ReLU6 maps), x_t is standard normal and t integer-valued in [0, T); any other input
     (a graph added to the spec) is standard normal.
     """
     rng = np.random.default_rng(seed)
@@ -93,7 +93,10 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     wh = rng.uniform(0.1, 0.4, (n, 2)) * (W, H)
     boxes = np.concatenate([xy, xy + wh], axis=1)
     K = np.array([[1.1 * W, 0.0, W / 2], [0.0, 1.1 * W, H / 2], [0.0, 0.0, 1.0]])
-    prompt = make_prompt(spec.prompt_fields, boxes, rng.uniform(1.0, 10.0, n), K, (W, H), rng.random(n) < 0.5)
+    surface = rng.random(n) < 0.5
+    spread = np.where((surface & (rng.random(n) < 0.7))[:, None], np.sort(rng.normal(0.0, 0.5, (n, 4)), axis=1),
+                      np.nan)  # most surface depths with a depth-map spread
+    prompt = make_prompt(spec.prompt_fields, boxes, rng.uniform(1.0, 10.0, n), K, (W, H), surface, spread)
     values = {graphs["backbone"].input_names[0]: rng.uniform(-1.0, 1.0, shapes[graphs["backbone"].input_names[0]])}
     values.update({name: rng.uniform(0.0, 6.0, shapes[name]) for name in graphs["backbone"].output_names})
     values.update(zip(graphs["prompt_encoder"].input_names[-2:], (boxes, prompt)))

@@ -104,10 +104,12 @@ def compare_samplers(reference: Sampler, candidate: Sampler, image: np.ndarray, 
                      seed: int) -> dict[str, float]:
     """Largest differences between two samplers' predictions of one image (same inputs, same noise of ``seed``):
     every proposal's corners (m) and confidence. Every other object's depth is a surface depth where the bundle
-    takes them."""
+    takes them, with a depth-map spread."""
     surface = (np.arange(len(boxes)) % 2 == 1) & ("surface" in candidate.spec.prompt_fields)
+    spread = np.where(surface[:, None], np.linspace(-0.8, 0.4, 4), np.nan)
     a, b = (s.predict(image, boxes, depths, K, samples=samples, steps=steps, seed=seed, eta=eta,
-                      return_proposals=True, surface=surface).proposals for s in (reference, candidate))
+                      return_proposals=True, surface=surface, spread=spread).proposals
+            for s in (reference, candidate))
     assert a is not None and b is not None
     return {"corners_m": float(np.max(np.abs(a["corners"] - b["corners"]))),
             "confidence": float(np.max(np.abs(a["confidence"] - b["confidence"])))}

@@ -123,7 +123,7 @@ def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Calla
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
-    table = ObjectTable.from_dataset(dataset, cache_root / f"{cache_key(dataset, False)}-surfaces.npy")
+    table = ObjectTable.from_dataset(dataset, cache_root / f"{cache_key(dataset, False)}-depths.npy")
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects; feature cache ...")
     if rank == 0:
         bar = _bar_callback("features", rank == 0)

@@ -6,7 +6,8 @@ recovered numerically, not from names: the same model, its parameters filled wit
 exported with this torch's exporter, and each parameter is found as the initializer holding exactly its values
 (as stored, transposed or reshaped); that initializer of the bundle then gives the trained values. The
 exporter's initializer names are deterministic for one model config and one torch version, so the bundle must
-come from the same torch version and model config (checked, InputError naming what differs).
+come from the same torch version and model config (checked, InputError naming what differs), except that the
+new model may append prompt fields: their input weights start at zero (:func:`_widen_prompt_inputs`).
 """
 
 from __future__ import annotations
@@ -38,13 +39,35 @@ def initial_weights(source: str | Path, mcfg: ModelConfig) -> dict[str, torch.Te
     raise InputError(f"{path}: init_from: neither a bundle folder nor a checkpoint file")
 
 
-def _check_config(where: str, saved: dict | None, mcfg: ModelConfig) -> None:
+def _check_config(where: str, saved: dict | None, mcfg: ModelConfig, new_fields_ok: bool = False) -> None:
+    """InputError unless ``saved`` is ``mcfg`` (but for the objective; with ``new_fields_ok``, ``mcfg`` may also
+    append prompt fields to the saved ones)."""
     if not isinstance(saved, dict):
         raise InputError(f"{where}: records no model config to check against")
     ours = mcfg.to_dict()
     differ = sorted(k for k in ours if k != "objective" and saved.get(k) != ours[k])
+    old = saved.get("prompt_fields")
+    if new_fields_ok and isinstance(old, list) and ours["prompt_fields"][:len(old)] == old:
+        differ = [k for k in differ if k != "prompt_fields"]
     if differ:
         raise InputError(f"{where}: init_from: its model config differs in {', '.join(differ)}")
+
+
+def _widen_prompt_inputs(weights: dict[str, torch.Tensor], n_old: int, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
+    """Weights of a model with ``n_old`` prompt fields for ``mcfg``'s, which appends fields: every weight whose
+    input axis is the prompt (first) followed by anything else gets zero columns for the new fields, so the
+    widened model computes exactly what the old one did until training moves them."""
+    fresh = CatFree3D(mcfg).state_dict()
+    extra = mcfg.n_prompt - n_old
+    out = dict(weights)
+    for name, w in weights.items():
+        want = fresh[name].shape
+        if w.shape == want:
+            continue
+        if w.ndim != 2 or want != (w.shape[0], w.shape[1] + extra):
+            raise InputError(f"init_from: weight {name} is {tuple(w.shape)}, this model's is {tuple(want)}")
+        out[name] = torch.cat([w[:, :n_old], w.new_zeros(w.shape[0], extra), w[:, n_old:]], dim=1)
+    return out
 
 
 def _trained(name: str) -> bool:
@@ -53,18 +76,21 @@ def _trained(name: str) -> bool:
 
 def _from_checkpoint(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
     checkpoint = torch.load(path, map_location="cpu", weights_only=False)
-    _check_config(str(path), checkpoint.get("config"), mcfg)
-    return {k: v for k, v in checkpoint["model"].items() if _trained(k)}
+    saved = checkpoint.get("config")
+    _check_config(str(path), saved, mcfg, new_fields_ok=True)
+    weights = {k: v for k, v in checkpoint["model"].items() if _trained(k)}
+    return _widen_prompt_inputs(weights, len(saved["prompt_fields"]), mcfg)
 
 
 def _from_bundle(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
     bundle = Bundle.load(path)
-    _check_config(str(path), bundle.manifest.get("training", {}).get("model_config"), mcfg)
+    saved = bundle.manifest.get("training", {}).get("model_config")
+    _check_config(str(path), saved, mcfg, new_fields_ok=True)
     made_with = bundle.manifest.get("versions", {}).get("torch")
     if made_with != torch.__version__:
         raise InputError(f"{path}: init_from: exported with torch {made_with}, this is torch {torch.__version__} "
                          "(the weight names of the graphs depend on the exporter)")
-    probe = CatFree3D(mcfg).eval()
+    probe = CatFree3D(ModelConfig.from_dict({**saved, "objective": mcfg.objective})).eval()
     gen = torch.Generator().manual_seed(0)
     with torch.no_grad():
         for name, p in probe.named_parameters():
@@ -81,7 +107,7 @@ def _from_bundle(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
         for name, p in probe.named_parameters():
             if name.startswith(prefix):
                 out[name] = _find(name, p.detach().numpy(), fresh, shipped, str(path))
-    return out
+    return _widen_prompt_inputs(out, len(saved["prompt_fields"]), mcfg)
 
 
 def _initializers(proto: onnx.ModelProto) -> dict[str, np.ndarray]:

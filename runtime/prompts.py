@@ -12,6 +12,9 @@ w2d, h2d     bw / W, bh / H                                       yes
 ray_x/ray_y  (cx - cx0) / fx, (cy - cy0) / fy (the viewing ray)   yes
 log_aw/ah    log(bw / fx), log(bh / fy) (angular size, radians)   yes
 surface      1 when the depth is of the visible surface, else 0   yes
+dq10..dq90   log(q_p / q_50) of the depth map in the box's        yes
+             central region, p = 10, 25, 75, 90 (0 without map)
+map          1 when the dq fields come from a depth map, else 0   yes
 w3d, h3d     bw z / fx, bh z / fy (metres; format 1 only)         no
 z            z (metres; format 1 only)                            no
 ===========  ===================================================  =====================================
@@ -19,6 +22,11 @@ z            z (metres; format 1 only)                            no
 Format-2 bundles use only scale-invariant fields: the network never sees metres, so scaling every depth by k
 scales every box by k (the metric scale comes from the depth in :mod:`catfree3d.runtime.box_params`), and its
 confidence does not change with depth.
+
+The ``dq`` fields tell the network what one surface depth cannot: whether the depth map's central box region is
+one surface (all near 0), an object in front of a far background (dq10 well below 0: a lamp post before a wall,
+a bench seen through), or an occluder in front (dq90 well above 0). They are ratios of depths of one map, so they
+are unchanged by a scale error of the whole map (a metric depth network's usual error) and by scaling the scene.
 """
 
 from __future__ import annotations
@@ -31,8 +39,22 @@ from catfree3d.runtime.errors import InputError
 
 _Fields = dict[str, np.ndarray]
 
+#: Percentiles of the depth map's central box region that the ``dq<p>`` fields give, relative to its median.
+SPREAD_PERCENTILES = (10, 25, 75, 90)
+#: The dq fields are clipped to +-SPREAD_CLIP (a depth ratio of e^3 = 20).
+SPREAD_CLIP = 3.0
+
+
+def depth_spread(values: np.ndarray) -> np.ndarray:
+    """The dq fields (len(SPREAD_PERCENTILES),) of one box: log(q_p / median) of the valid depths ``values`` (M,) m
+    (M >= 1, finite, > 0) of its central region, clipped to +-SPREAD_CLIP."""
+    values = np.asarray(values, dtype=np.float64)
+    q = np.percentile(values, SPREAD_PERCENTILES)
+    return np.clip(np.log(q / np.median(values)), -SPREAD_CLIP, SPREAD_CLIP)
+
+
 #: Every known prompt field: name -> function of the basic quantities (cx, cy, bw, bh, W, H, fx, fy, cx0, cy0, z,
-#: surface), each (N,) float64.
+#: surface (N,), spread (N, 4) with 0 where there is no map, map (N,)), float64.
 FIELDS: dict[str, Callable[[_Fields], np.ndarray]] = {
     "u2d": lambda q: 2.0 * q["cx"] / q["W"] - 1.0,
     "v2d": lambda q: 2.0 * q["cy"] / q["H"] - 1.0,
@@ -46,15 +68,20 @@ FIELDS: dict[str, Callable[[_Fields], np.ndarray]] = {
     "log_aw": lambda q: np.log(np.maximum(q["bw"], 1e-6) / q["fx"]),
     "log_ah": lambda q: np.log(np.maximum(q["bh"], 1e-6) / q["fy"]),
     "surface": lambda q: q["surface"],
+    **{f"dq{p}": (lambda q, k=k: q["spread"][:, k]) for k, p in enumerate(SPREAD_PERCENTILES)},
+    "map": lambda q: q["map"],
 }
 
 
 def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                image_size: tuple[float, float] | np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
+                image_size: tuple[float, float] | np.ndarray, surface: np.ndarray | None = None,
+                spread: np.ndarray | None = None) -> np.ndarray:
     """Prompt vectors (N, len(fields)) float32.
 
     boxes (N, 4) xyxy px, depth (N,) m, K (3, 3) or (N, 3, 3), image_size (W, H) or (N, 2) px, surface (N,) bool
-    (None: every depth is a centre depth). Unknown field names raise ValueError (a spec from a newer version).
+    (None: every depth is a centre depth), spread (N, 4) the boxes' :func:`depth_spread` with NaN rows for boxes
+    whose depth map is not known (None: no box has one). Unknown field names raise ValueError (a spec from a newer
+    version).
     """
     boxes = np.asarray(boxes_xyxy, dtype=np.float64)
     z = np.asarray(depth, dtype=np.float64)
@@ -70,11 +97,16 @@ def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray
     if unknown:
         raise ValueError(f"unknown prompt field(s) {unknown} (known: {', '.join(FIELDS)})")
     size = np.asarray(image_size, dtype=np.float64)
+    spread = np.full((n, len(SPREAD_PERCENTILES)), np.nan) if spread is None else np.asarray(spread, np.float64)
+    if spread.shape != (n, len(SPREAD_PERCENTILES)):
+        raise InputError(f"spread must have shape ({n}, {len(SPREAD_PERCENTILES)}), got {spread.shape}")
+    known = np.isfinite(spread).all(axis=1)
     q = {
         "cx": (boxes[:, 0] + boxes[:, 2]) / 2.0, "cy": (boxes[:, 1] + boxes[:, 3]) / 2.0,
         "bw": boxes[:, 2] - boxes[:, 0], "bh": boxes[:, 3] - boxes[:, 1],
         "W": size[..., 0], "H": size[..., 1], "fx": K[..., 0, 0], "fy": K[..., 1, 1],
         "cx0": K[..., 0, 2], "cy0": K[..., 1, 2], "z": z,
         "surface": np.zeros(n) if surface is None else np.asarray(surface, dtype=np.float64).reshape(n),
+        "spread": np.where(known[:, None], np.nan_to_num(spread), 0.0), "map": known.astype(np.float64),
     }
     return np.stack([np.broadcast_to(FIELDS[f](q), (n,)) for f in fields], axis=-1).astype(np.float32)

@@ -11,7 +11,8 @@ import numpy as np
 
 from catfree3d.data import ImageRecord
 from catfree3d.errors import InputError
-from catfree3d.inputs import depths_from_map, load_depth_map
+from catfree3d.inputs import load_depth_map, map_depths
+from catfree3d.runtime.prompts import SPREAD_PERCENTILES
 
 
 def record_depth_map(record: ImageRecord) -> np.ndarray | None:
@@ -22,15 +23,18 @@ def record_depth_map(record: ImageRecord) -> np.ndarray | None:
                           scale=getattr(record, "depth_scale", None))
 
 
-def surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray) -> np.ndarray:
-    """Per-box surface depth (N,) m by the ``--depth-map`` rule; NaN where the box's central region holds no
-    valid depth (or there is no map). ``boxes`` (N, 4) xyxy px of the map's image."""
-    out = np.full(len(boxes), np.nan)
+def surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-box surface depth (N,) m by the ``--depth-map`` rule and its region's spread (N, 4) (the prompt's
+    ``dq`` fields); NaN where the box's central region holds no valid depth (or there is no map). ``boxes``
+    (N, 4) xyxy px of the map's image."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    out, spread = np.full(len(boxes), np.nan), np.full((len(boxes), len(SPREAD_PERCENTILES)), np.nan)
     if depth_map is None:
-        return out
-    for k, box in enumerate(np.asarray(boxes, dtype=np.float64).reshape(-1, 4)):
+        return out, spread
+    for k, box in enumerate(boxes):
         try:
-            out[k] = depths_from_map(depth_map, box[None])[0]
+            z, s = map_depths(depth_map, box[None])
+            out[k], spread[k] = z[0], s[0]
         except InputError:
             pass
-    return out
+    return out, spread

@@ -31,10 +31,12 @@ from catfree3d.inputs import (
     check_proposals,
     check_sampling,
     default_intrinsics,
-    depths_from_map,
     load_image,
+    map_depths,
     map_in_metres,
+    real_array,
 )
+from catfree3d.runtime.prompts import SPREAD_PERCENTILES
 from catfree3d.runtime.box_fit import BOX_KINDS
 from catfree3d.runtime.geometry import box_to_2d
 
@@ -130,12 +132,15 @@ class Detector3D:
         image: a path, an (H, W, 3) uint8 array in ``image_format`` channel order (``"RGB"``, the default, or
         ``"BGR"`` for OpenCV frames, e.g. ``cv2.VideoCapture``) or a PIL image. boxes: (N, 4) pixels in
         ``boxes_format``: ``"xyxy"`` (x1, y1, x2, y2), ``"xywh"`` (top-left x, y, width, height: COCO) or
-        ``"cxcywh"`` (centre and size). depth: metres, a scalar for all boxes or (N,); or instead ``depth_map``: an
+        ``"cxcywh"`` (centre and size). depth: metres, a scalar for all boxes or (N,); or ``depth_map``: an
         (H, W) array of metres or a depth file (16-bit PNG, .npy), read per box by the ``--depth-map`` rule (median
         of the valid depths in the box's central 50% x 50%; 0 and non-finite values are missing), times
-        ``depth_scale`` (default: PNG millimetres, arrays and .npy metres). depth_kind: "center" (the box centre's
-        camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it; implied
-        by ``depth_map``): the model then places the centre behind it; one string for all boxes or one per box.
+        ``depth_scale`` (default: PNG millimetres, arrays and .npy metres); with both, the map gives the depths of
+        the boxes whose ``depth`` is NaN. A box read from the map also gives the model the spread of its region's
+        depths (a thin object before a far background, an occluder in front). depth_kind: "center" (the box
+        centre's camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it;
+        the default for depths read from ``depth_map``): the model then places the centre behind it; one string
+        for all boxes or one per box.
         box_kind: "tight" (the default: a 2D detector's box, tight around the visible object) or "projected" (the
         projection of the object's 3D box clipped to the image, as datasets labelled in 3D give, e.g. nuScenes and
         KITTI in Omni3D): the chosen box is then moved so that its corners project onto the box
@@ -218,17 +223,27 @@ class Detector3D:
         width, height = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded[1]  # type: ignore[index]
         xyxy = check_boxes(to_xyxy(boxes, boxes_format), (width, height))
         check_proposals(len(xyxy), samples, "boxes")
-        if (depth is None) == (depth_map is None):
-            raise InputError("give exactly one of depth (metres per box) and depth_map")
-        if depth_kind is None:
-            depth_kind = "surface" if depth_map is not None else "center"
-        kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))
-        box_kinds = per_box_kinds("box_kind", box_kind, BOX_KINDS, len(xyxy))
+        if depth is None and depth_map is None:
+            raise InputError("give depth (metres per box) or depth_map")
+        spread = None
         if depth_map is not None:
-            z = check_depths(depths_from_map(map_in_metres(depth_map, (width, height), depth_scale), xyxy),
-                             len(xyxy), "depth_map")
+            z = np.full(len(xyxy), np.nan)
+            if depth is not None:  # the map fills the boxes whose depth is NaN
+                given = real_array(depth, "depth", max_ndim=1)
+                if given.ndim == 1 and given.shape != z.shape:
+                    raise InputError(f"depth: expected one depth per box ({len(z)}), got shape {given.shape}")
+                z = np.broadcast_to(given, z.shape).copy()
+            from_map = np.isnan(z)
+            spread = np.full((len(xyxy), len(SPREAD_PERCENTILES)), np.nan)
+            z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, (width, height), depth_scale),
+                                                       xyxy[from_map], "depth_map", np.flatnonzero(from_map).tolist())
+            z = check_depths(z, len(xyxy), "depth")
         else:
             z = check_depths(depth, len(xyxy))
+        if depth_kind is None:
+            depth_kind = ["surface" if m else "center" for m in from_map] if depth_map is not None else "center"
+        kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))
+        box_kinds = per_box_kinds("box_kind", box_kind, BOX_KINDS, len(xyxy))
         K = default_intrinsics((width, height)) if K is None else check_K_for_image(check_K(K), (width, height))
         if labels is not None and (isinstance(labels, (str, bytes)) or not isinstance(labels, Sequence)):
             raise TypeError(f"labels: expected a sequence of one label per box, got {type(labels).__name__}")
@@ -242,10 +257,11 @@ class Detector3D:
         projected = np.array([k == "projected" for k in box_kinds], dtype=bool)
         if rgb is not None:
             pred = self._pipeline.predict(rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed,
-                                          return_proposals=return_proposals, surface=surface, projected=projected)
+                                          return_proposals=return_proposals, surface=surface, projected=projected,
+                                          spread=spread)
         else:
             conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K, surface,  # type: ignore[index]
-                                                       projected=projected)
+                                                       projected=projected, spread=spread)
             drawn = self._pipeline.sample(conditions, samples=samples, steps=steps, seed=seed)
             pred = self._pipeline.decode(drawn, conditions.prompts, return_proposals)
         size = np.array([width, height], dtype=np.float64)

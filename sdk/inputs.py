@@ -23,7 +23,8 @@ Depth maps (``load_depth_map``): a 16-bit PNG in millimetres (0 = no depth) or a
 the image's size. The depth of a box (``depths_from_map``) is the **median of the valid depths (finite, > 0)
 over the pixels whose centres lie in the central 50% x 50% of the box after clipping it to the image** (the box's
 edges mostly show background). It is the depth of the visible surface, so it sits slightly in front of the
-object's centre.
+object's centre. ``map_depths`` gives it with the spread of that region's depths around it (the prompt's ``dq``
+fields), which tells the model whether it is one surface, a thin object before a far background, or an occluder.
 
 Limits (the README's input table lists them): every one is checked before the allocation it bounds, so a small
 hostile file cannot make the process allocate gigabytes: file bytes (``MAX_JSON_BYTES``, ``MAX_IMAGE_BYTES``,
@@ -59,6 +60,7 @@ import numpy as np
 
 from catfree3d.errors import InputError
 from catfree3d.gt_prompts import prompt_box_2d
+from catfree3d.runtime.prompts import SPREAD_PERCENTILES, depth_spread
 
 #: Horizontal field of view (degrees) assumed when no intrinsics are given (a common phone / webcam lens).
 DEFAULT_FOV_DEG = 60.0
@@ -901,8 +903,17 @@ def depths_from_map(
     xyxy pixels; ``indices`` the boxes' numbers used in messages (default 0..N-1). A box whose region holds no
     valid depth raises InputError.
     """
+    return map_depths(depth_map, boxes, source, indices)[0]
+
+
+def map_depths(
+    depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`depths_from_map`'s depths (N,) m and the spread of each region's depths around them (N, 4): the
+    prompt's ``dq`` fields (:func:`catfree3d.runtime.prompts.depth_spread`)."""
     height, width = depth_map.shape
     out = np.empty(len(boxes), dtype=np.float64)
+    spread = np.empty((len(boxes), len(SPREAD_PERCENTILES)), dtype=np.float64)
     for k, box in enumerate(boxes):
         i = k if indices is None else indices[k]
         c0, c1, r0, r1 = depth_region(box, (width, height))
@@ -914,4 +925,5 @@ def depths_from_map(
                 f"x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
             )
         out[k] = float(np.median(values))
-    return out
+        spread[k] = depth_spread(values)
+    return out, spread

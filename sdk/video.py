@@ -191,7 +191,7 @@ def predict_video(
         xyxy = check_boxes(prompts.boxes, size, prompts.source)
         if run["samples"] is not None:  # a default number is checked by resolve_sampling
             check_proposals(len(xyxy), run["samples"], prompts.source)
-        z, kinds = resolve_depths(prompts.depths, xyxy, prompts.source, depth, None, size, depth_kind)
+        z, kinds, _ = resolve_depths(prompts.depths, xyxy, prompts.source, depth, None, size, depth_kind)
         checked[frame] = (prompts, xyxy, z, kinds)
     K, K_source, _ = resolve_K(size, None, str(boxes), given_K, fov)
     outputs = [(label, path) for label, path in (("--out", out), ("--viz", viz)) if path is not None]

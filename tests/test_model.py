@@ -18,7 +18,7 @@ from catfree3d.models_spec import load_spec
 from catfree3d.runtime import box_params
 from catfree3d.runtime.ddim import ddim_step
 from catfree3d.runtime.geometry import box_corners, project_points
-from catfree3d.runtime.prompts import make_prompt
+from catfree3d.runtime.prompts import SPREAD_CLIP, depth_spread, make_prompt
 
 K = np.array([[420.0, 0.0, 300.0], [0.0, 410.0, 190.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 400)
@@ -61,6 +61,23 @@ def test_format2_prompt_holds_no_metres_and_marks_surface_depths() -> None:
     np.testing.assert_array_equal(near[:, fields.index("surface")], surface)
     with pytest.raises(ValueError, match="unknown prompt field"):
         make_prompt(["u2d", "zz"], boxes, z, K, SIZE)
+
+
+def test_depth_map_spread_fields_are_ratios_and_zero_without_a_map() -> None:
+    boxes, z = _prompts(3, 2)
+    fields = spec().prompt_fields
+    dq = [fields.index(f) for f in ("dq10", "dq25", "dq75", "dq90")]
+    region = np.array([2.0, 2.1, 2.2, 9.0, 9.5, 10.0, 10.0, 10.5])  # a thin object before a far wall
+    spread = np.stack([depth_spread(region), depth_spread(region * 5.0), np.full(4, np.nan)])
+    np.testing.assert_allclose(spread[0], spread[1])  # a scale error of the whole map changes nothing
+    assert spread[0][0] < -1.0 < 0.0 < spread[0][3]  # the near cluster shows as a low dq10
+    prompt = make_prompt(fields, boxes, z, K, SIZE, np.array([True, True, False]), spread)
+    np.testing.assert_allclose(prompt[:2][:, dq], spread[:2], rtol=1e-6)
+    np.testing.assert_array_equal(prompt[:, fields.index("map")], [1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(prompt[2, dq], 0.0)
+    assert np.array_equal(make_prompt(fields, boxes, z, K, SIZE), make_prompt(fields, boxes, z, K, SIZE, None,
+                                                                              np.full((3, 4), np.nan)))
+    assert abs(depth_spread(np.array([1.0, 1.0, 1000.0]))).max() <= SPREAD_CLIP
 
 
 @pytest.mark.parametrize("template", ["relative", "absolute"])
@@ -140,7 +157,7 @@ def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
     feats = [torch.randn(1, c, 12, 10, generator=g) for c in TAP_CHANNELS]
     feats[1], feats[2] = feats[1][:, :, :6, :5], feats[2][:, :, :3, :3]
     boxes = torch.tensor([[5.0, 8, 40, 60], [20, 30, 70, 90], [0, 0, 79, 95]])
-    prompt = torch.rand(3, 9, generator=g) + 0.2
+    prompt = torch.rand(3, len(spec().prompt_fields), generator=g) + 0.2
     with torch.no_grad():
         cond = tiny_model.prompt_encoder(*feats, boxes, prompt)
         alone = tiny_model.prompt_encoder(*feats, boxes[1:2], prompt[1:2])
@@ -166,7 +183,7 @@ def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
     image_index = torch.tensor([0, 0, 1, 2, 2, 2])
     boxes = torch.rand(6, 4, generator=g) * 40
     boxes[:, 2:] += boxes[:, :2] + 4
-    prompt = torch.rand(6, 9, generator=g) + 0.2
+    prompt = torch.rand(6, len(spec().prompt_fields), generator=g) + 0.2
     with torch.no_grad():
         batched = tiny_model.prompt_encoder(*feats, boxes, prompt, image_index)
         single = torch.cat([tiny_model.prompt_encoder(*[f[i:i + 1] for f in feats], boxes[image_index == i],
@@ -183,7 +200,7 @@ def test_torch_engine_in_the_sampler_runs_the_denoiser_and_the_ddim_loop(tiny_mo
     spec, _ = filled_spec(tiny_model)
     rng = np.random.default_rng(0)
     x_T, noise = rng.standard_normal((n, p, 12)), [rng.standard_normal((n, p, 12)) for _ in range(steps)]
-    cond, prompt = torch.randn(n, 32), torch.rand(n, 9) + 0.2
+    cond, prompt = torch.randn(n, 32), torch.rand(n, len(spec.prompt_fields)) + 0.2
     out = Sampler(TorchEngine(tiny_model), spec).sample(Conditions(cond, prompt), samples=p, steps=steps, eta=eta,
                                                         seed=np.random.default_rng(0))
     from catfree3d.runtime.ddim import time_pairs

@@ -63,8 +63,12 @@ def test_depth_map_in_python_treats_zero_and_nan_as_missing(detector, image, tmp
     assert [b.to_dict() for b in again] == [b.to_dict() for b in got]
     with pytest.raises(InputError, match="box 0: no valid depth"):
         detector.predict(image, BOXES[:1], depth_map=depth, K=K)
-    with pytest.raises(InputError, match="exactly one of depth"):
-        detector.predict(image, BOXES, 3.0, K, depth_map=depth)
+    with pytest.raises(InputError, match="give depth"):
+        detector.predict(image, BOXES, None, K)
+    # With both, the map gives the depths of the boxes whose depth is NaN, as surface depths.
+    mixed = detector.predict(image, boxes, [np.nan, 2.5], K, depth_map=depth)
+    assert [b.depth for b in mixed] == [4.0, 2.5] and [b.depth_kind for b in mixed] == ["surface", "center"]
+    assert mixed[0].to_dict() == got[0].to_dict()
 
 
 def test_results_outside_the_training_ranges_are_flagged(detector, image) -> None:

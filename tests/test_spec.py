@@ -22,7 +22,7 @@ def test_template_loads_with_the_documented_contract():
     assert tuple(spec.graphs) == GRAPH_NAMES
     assert spec.graphs["denoise_step"].output_names == ("x0", "mu")
     assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
-    assert len(spec.prompt_fields) == 9 and len(spec.box_params.names) == 12
+    assert len(spec.prompt_fields) == 14 and len(spec.box_params.names) == 12
     assert spec.format_version == 4 and spec.image.resize == "linear" and spec.box_params.encoding == "relative" and spec.training_ranges is None
     assert spec.confidence is None  # the exporter fits it
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"

@@ -159,6 +159,28 @@ def test_init_from_checkpoint_starts_from_its_weights(tiny_data: dict[str, Path]
                       model={**TINY_MODEL, "d_model": 48}))
 
 
+def test_init_from_a_checkpoint_with_fewer_prompt_fields_widens_them_with_zeros(tiny_data: dict[str, Path],
+                                                                                tmp_path: Path) -> None:
+    """A model trained before the depth-map spread fields warm-starts one that has them: the new fields' input
+    weights start at zero, so it computes exactly what the old one did."""
+    from catfree3d.export.config import spec
+
+    fields = list(spec().prompt_fields)
+    old_fields = fields[:fields.index("surface") + 1]
+    first = tmp_path / "first"
+    train(_config(tiny_data, first, steps=5, val=None, model={**TINY_MODEL, "prompt_fields": old_fields}))
+    trained = torch.load(first / "last.pt", weights_only=False)["model"]
+    second = tmp_path / "second"
+    train(_config(tiny_data, second, steps=1, val=None, lr=0.0, init_from=str(first / "last.pt")))
+    again = torch.load(second / "last.pt", weights_only=False)["model"]
+    n, extra = len(old_fields), len(fields) - len(old_fields)
+    widened = [k for k in trained if k.startswith(("prompt_encoder.", "denoiser.")) and trained[k].shape != again[k].shape]
+    assert sorted(widened) == ["prompt_encoder.prompt_mlp.0.weight", "prompt_encoder.query.0.weight"]
+    for k in widened:
+        assert torch.equal(again[k][:, :n], trained[k][:, :n]) and torch.equal(again[k][:, n + extra:], trained[k][:, n:])
+        assert not again[k][:, n:n + extra].any()
+
+
 def test_init_from_the_default_bundle_reproduces_its_graphs() -> None:
     """The weights read back from the shipped bundle's ONNX graphs give the graphs' outputs in torch."""
     from catfree3d.export.graphs import EXAMPLE_SIZES, WRAPPERS, example_inputs, scene_inputs

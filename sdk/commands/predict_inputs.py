@@ -138,9 +138,10 @@ def resolve_depths(
     depth_map: Path | None,
     size: tuple[int, int],
     depth_kind: str,
-) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Per-box depth (N,) metres and what each measures: the box file's own depth and --depth are of kind
-    ``depth_kind`` (--depth-kind); depths read from --depth-map are of the visible surface."""
+) -> tuple[np.ndarray, tuple[str, ...], np.ndarray | None]:
+    """Per-box depth (N,) metres, what each measures and the depth map (H, W) m the depths of kind "surface"
+    without a depth of their own were read from (None when none was). The box file's own depth and --depth are of
+    kind ``depth_kind`` (--depth-kind); depths read from --depth-map are of the visible surface."""
     import numpy as np
 
     from catfree3d.inputs import check_depths, depths_from_map, load_depth_map
@@ -148,6 +149,7 @@ def resolve_depths(
     z = prompts_depths.copy()
     kinds = [depth_kind] * len(z)
     missing = np.flatnonzero(np.isnan(z))
+    dmap = None
     if missing.size:
         if depth_map is not None:
             dmap = load_depth_map(depth_map, size)
@@ -158,7 +160,7 @@ def resolve_depths(
             z[missing] = depth
         else:
             raise InputError(f'{source}: box {missing[0]}: no depth (give the box a "depth", or --depth / --depth-map)')
-    return check_depths(z, len(boxes), source), tuple(kinds)
+    return check_depths(z, len(boxes), source), tuple(kinds), dmap
 
 
 def resolve_box_kinds(prompts: BoxPrompts, box_kind: str) -> tuple[str, ...]:
@@ -202,6 +204,16 @@ class Job:
     K: np.ndarray
     K_source: str
     scores: np.ndarray | None = None  #: (N,) the 2D detector's scores (NaN where none), None when the file has none
+    #: (H, W) m: the --depth-map the boxes without a depth of their own (NaN in ``given``) were read from
+    depth_map: np.ndarray | None = None
+    given: np.ndarray | None = None  #: (N,) the boxes file's depths, NaN where read from the map (with ``depth_map``)
+
+    def depth_arguments(self) -> dict[str, Any]:
+        """Detector3D.predict's depth arguments: the depths, or with a depth map the given ones and the map (which
+        fills the rest and gives the model each box's depth spread there)."""
+        if self.depth_map is None:
+            return {"depth": self.depths}
+        return {"depth": self.given, "depth_map": self.depth_map}
 
 
 def plan_image(
@@ -245,10 +257,10 @@ def prepare(plan: Plan, depth: float | None, exif_orientation: str) -> Job:
     from catfree3d.inputs import load_image
 
     rgb = load_image(plan.path, exif_orientation=exif_orientation)
-    z, kinds = resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map,
-                              plan.size, plan.depth_kind)
+    z, kinds, dmap = resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map,
+                                    plan.size, plan.depth_kind)
     return Job(plan.path, rgb, plan.boxes, z, kinds, resolve_box_kinds(plan.prompts, plan.box_kind),
-               plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores)
+               plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores, dmap, plan.prompts.depths)
 
 
 def resolve_sampling(bundle: Path | None, samples: int | None, steps: int | None,

@@ -91,15 +91,24 @@ class ImageContext:
         depths = perturb_depths(self.depths, depth_noise, rng)
         surface = np.zeros(len(depths), dtype=bool)
         if depth_source == "map":
-            if "depth_map" not in self.cache:
-                self.cache["depth_map"] = record_depth_map(self.record)
-                if self.cache["depth_map"] is None:
-                    raise InputError(f"{self.record.file_path}: image {self.record.id}: --depth-source map needs "
-                                     "a depth map (depth_path) for every image")
-            measured = surface_depths(self.cache["depth_map"], boxes)
+            measured = self.map_depths(boxes)[0]
             surface = np.isfinite(measured)
             depths = np.where(surface, measured, depths)
         return boxes, depths, surface
+
+    def map_depths(self, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surface depths (N,) m and their regions' spreads (N, 4) of boxes (N, 4) px by the ``--depth-map`` rule
+        (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none) on the image's depth map (read once);
+        InputError when the image has none."""
+        if "depth_map" not in self.cache:
+            self.cache["depth_map"] = record_depth_map(self.record)
+            if self.cache["depth_map"] is None:
+                raise InputError(f"{self.record.file_path}: image {self.record.id}: --depth-source map needs "
+                                 "a depth map (depth_path) for every image")
+        key = ("map_depths", np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
+        if key not in self.cache:
+            self.cache[key] = surface_depths(self.cache["depth_map"], boxes)
+        return self.cache[key]
 
     def projected(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:
         """Which prompt boxes (N,) bool the method is told are projected 3D boxes: ``box_kind`` "tight" none,

@@ -49,8 +49,11 @@ class ModelMethod:
         key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes(),
                  projected.tobytes())
         if key_c not in ctx.cache:
+            # Surface depths come from the image's depth map (--depth-source map): the model also sees the spread
+            # of each box's depths there, as Detector3D.predict(depth_map=...) gives it.
+            spread = np.where(surface[:, None], ctx.map_depths(boxes)[1], np.nan) if surface.any() else None
             ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
-                                                            projected=projected)
+                                                            projected=projected, spread=spread)
         return ctx.cache[key_c]
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
