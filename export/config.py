@@ -33,8 +33,9 @@ class TrainConfig:
     each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
     exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
     with s ~ U(0, ``noisy_depth_max``)); a surface depth comes without its depth-map spread (the prompt's ``dq``
-    fields, as from a single LiDAR return) with probability ``map_context_drop``. ``photometric``: cache photometrically augmented image copies
-    (catfree3d.export.photometric) with this seed; None caches the images as they are.
+    fields, as from a single LiDAR return) with probability ``map_context_drop``. ``photometric``: cache
+    photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
+    as they are.
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
     same mu gradient, but the box term weighted by eta_i / mean(eta) (detached), so the box gradient does not
     shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).

@@ -81,8 +81,9 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     the spec's names and shaped by the spec's shapes.
 
     Boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m
-    (half of them surface depths, most of those with a depth-map spread), features are non-negative (ReLU6 maps), x_t is standard normal and t integer-valued in [0, T); any other input
-    (a graph added to the spec) is standard normal.
+    (half of them surface depths, most of those with a depth-map spread), features are non-negative (ReLU6 maps),
+    x_t is standard normal and t integer-valued in [0, T); any other input (a graph added to the spec) is standard
+    normal.
     """
     rng = np.random.default_rng(seed)
     H, W, n = sizes["H"], sizes["W"], sizes["N"]

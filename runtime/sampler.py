@@ -291,8 +291,8 @@ class Sampler:
 
         ``depths`` (N,) m are the objects' depths: of the box centre, or of the visible surface where ``surface``
         (N,) bool says so; ``K`` (3, 3) the image's intrinsics; ``projected`` (N,) bool marks boxes that are
-        projected 3D boxes and ``spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``, ``steps``, ``eta`` default to the
-        spec's sampling section; ``image_spec`` to the spec's letterbox.
+        projected 3D boxes and ``spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
+        ``steps``, ``eta`` default to the spec's sampling section; ``image_spec`` to the spec's letterbox.
         """
         image_rgb = check_image(image_rgb)
         boxes, depths, K = check_objects(boxes, depths, K)

@@ -142,6 +142,30 @@ def test_depth_map_gives_the_median_of_the_central_region(scene: Path, tiny_bund
     assert [b["depth"] for b in json.loads(stdout)["boxes"]] == [1.0, 2.0, 3.0]
 
 
+def test_depth_map_prompts_carry_the_spread_of_each_region(scene: Path, tiny_bundle: Path, cli) -> None:
+    """--depth-map gives the model each box's depth spread, as Detector3D.predict(depth_map=...) does: the same
+    medians with a far background in a third of each region give other boxes than a flat map."""
+    boxes = [o["bbox"] for o in OBJECTS]
+    (scene / "boxes.json").write_text(json.dumps(boxes))
+    flat = np.full((H, W), 3000, np.uint16)
+    deep = flat.copy()
+    for box in boxes:
+        c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H))
+        deep[r0:r1, c0:c0 + (c1 - c0) // 3] = 20000
+    out = {}
+    for name, mm in (("flat", flat), ("deep", deep)):
+        cv2.imwrite(str(scene / f"{name}.png"), mm)
+        code, stdout, _ = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth-map",
+                              scene / f"{name}.png", "--K", scene / "K.json", "--bundle", tiny_bundle)
+        assert code == 0
+        out[name] = json.loads(stdout)["boxes"]
+    assert [b["depth"] for b in out["deep"]] == [3.0] * len(boxes)
+    assert all(a["center_cam"] != b["center_cam"] for a, b in zip(out["flat"], out["deep"]))
+    python = catfree3d.detector.Detector3D(tiny_bundle).predict(scene / "im.png", boxes, K=K,
+                                                                 depth_map=scene / "deep.png")
+    assert [b.to_dict() for b in python] == out["deep"]
+
+
 def test_all_proposals(scene: Path, tiny_bundle: Path, cli) -> None:
     code, stdout, _ = cli(
         "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,

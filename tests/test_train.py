@@ -174,7 +174,8 @@ def test_init_from_a_checkpoint_with_fewer_prompt_fields_widens_them_with_zeros(
     train(_config(tiny_data, second, steps=1, val=None, lr=0.0, init_from=str(first / "last.pt")))
     again = torch.load(second / "last.pt", weights_only=False)["model"]
     n, extra = len(old_fields), len(fields) - len(old_fields)
-    widened = [k for k in trained if k.startswith(("prompt_encoder.", "denoiser.")) and trained[k].shape != again[k].shape]
+    widened = [k for k in trained
+               if k.startswith(("prompt_encoder.", "denoiser.")) and trained[k].shape != again[k].shape]
     assert sorted(widened) == ["prompt_encoder.prompt_mlp.0.weight", "prompt_encoder.query.0.weight"]
     for k in widened:
         assert torch.equal(again[k][:, :n], trained[k][:, :n]) and torch.equal(again[k][:, n + extra:], trained[k][:, n:])

@@ -47,9 +47,8 @@ def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: in
     from catfree3d.box3d import json_ready
 
     result = detector.predict(
-        job.rgb, job.boxes, K=job.K, **job.depth_arguments(), depth_kind=job.depth_kinds, box_kind=job.box_kinds, labels=job.labels,
-        samples=samples,
-        steps=steps, seed=seed, return_proposals=all_proposals, scores=job.scores,
+        job.rgb, job.boxes, K=job.K, **job.depth_arguments(), depth_kind=job.depth_kinds, box_kind=job.box_kinds,
+        labels=job.labels, samples=samples, steps=steps, seed=seed, return_proposals=all_proposals, scores=job.scores,
     )
     doc = {
         "image": str(job.path),
