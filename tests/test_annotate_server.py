@@ -334,7 +334,8 @@ def test_the_command_prints_its_address_serves_and_stops_on_ctrl_c(scene: Path, 
 
 
 def test_starting_depths_of_drawn_boxes(scene: Path, tmp_path: Path) -> None:
-    """A drawn box starts at the depth map's depth, else --depth, else the 3 m default (no other objects)."""
+    """A drawn box starts at the depth map's depth, else --depth, else the 3 m default (no other objects); a depth
+    map's depth is of the visible surface, so the box centre lies behind it."""
     from catfree3d.annotate.session import DEFAULT_DEPTH_M
 
     dmap = np.full((512, 512), 4.25)
@@ -347,7 +348,10 @@ def test_starting_depths_of_drawn_boxes(scene: Path, tmp_path: Path) -> None:
             s = opened.session
             assert s.images[0].objects == []  # no --boxes: every box is drawn
             o = s.add(0, s.revision, [100, 100, 200, 220], "chair")
-            assert (o.depth, o.depth_source) == (depth, source)
-            assert s.box(0, o)["center_cam"][2] == pytest.approx(depth, abs=1e-5)
+            assert (o.depth, o.depth_source, o.surface) == (depth, source, source == "depth map")
+            if o.surface:
+                assert s.box(0, o)["center_cam"][2] > depth + 1e-3
+            else:
+                assert s.box(0, o)["center_cam"][2] == pytest.approx(depth, abs=1e-5)
         finally:
             opened.lock.close()

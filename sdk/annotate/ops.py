@@ -71,7 +71,7 @@ def _op_dim(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
 
 
 def _op_alt(s: Session, e: ImageEntry, o: Obj, value: Any) -> Any:
-    n = len(s.alternatives(s.images.index(e), o.bbox2D, o.depth))
+    n = len(s.alternatives(s.images.index(e), o.bbox2D, o.depth, o.surface))
     o.alt = (min(o.alt, n - 1) + _steps(value, "alt")) % n
     return o.alt
 

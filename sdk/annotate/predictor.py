@@ -48,10 +48,13 @@ class Predictor:
         self._features: OrderedDict[object, object] = OrderedDict()
         self._lock = threading.Lock()
 
-    def predict(self, key: object, rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray
+    def predict(self, key: object, rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
+                surface: np.ndarray | None = None, spread: np.ndarray | None = None
                 ) -> list[tuple[Candidate, list[Candidate]]]:
-        """Per object of boxes (N, 4) xyxy px at depths (N,) m: the model's box and every proposal (most
-        confident first). ``key`` names the image ``rgb`` (H, W, 3) uint8 for the feature cache."""
+        """Per object of boxes (N, 4) xyxy px at depths (N,) m (of the visible surface where ``surface`` (N,) bool,
+        with the depth map's ``spread`` (N, 4), as the runtime's ``encode_prompts`` takes them): the model's box and
+        every proposal (most confident first). ``key`` names the image ``rgb`` (H, W, 3) uint8 for the feature
+        cache."""
         p = self.pipeline
         with self._lock:
             features = self._features.get(key)
@@ -65,7 +68,7 @@ class Predictor:
                     self._features.popitem(last=False)
         boxes = np.asarray(boxes, dtype=np.float64)
         depths = np.asarray(depths, dtype=np.float64)
-        conditions = p.encode_prompts(features, boxes, depths, K)
+        conditions = p.encode_prompts(features, boxes, depths, K, surface, spread=spread)
         drawn = p.sample(conditions, samples=self.samples, seed=self.seed)
         pred = p.decode(drawn, conditions.prompts, return_proposals=True)
         props = pred.proposals

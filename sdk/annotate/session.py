@@ -68,6 +68,12 @@ class Obj:
     edits: list[dict] = field(default_factory=list)  #: annotator_edits: {"op", "value", "time"} in order
     model: dict | None = None  #: the model's own box for the first prompt (filled on first prediction)
 
+    @property
+    def surface(self) -> bool:
+        """Whether the depth is of the visible surface (read from the depth map; the slider then moves that surface
+        depth and the model places the centre behind it), not of the box centre."""
+        return self.depth_source == "depth map"
+
 
 @dataclass(frozen=True)
 class Alternative:
@@ -110,6 +116,7 @@ class Session:
         self._cache: OrderedDict[tuple, list[Alternative]] = OrderedDict()
         self._boxes: dict[int, tuple[tuple, dict[str, Any]]] = {}
         self._rgb: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._maps: OrderedDict[int, np.ndarray | None] = OrderedDict()
 
     def reserve_ids(self, largest: int) -> None:
         """Never give a new object an id <= ``largest`` (ids used elsewhere in the labels file)."""
@@ -141,22 +148,50 @@ class Session:
                 self._rgb.popitem(last=False)
         return rgb
 
+    def depth_map(self, index: int) -> np.ndarray | None:
+        """The image's depth map (H, W) m (NaN = no depth), None without one (a few kept in memory)."""
+        from catfree3d.inputs import load_depth_map
+
+        with self.lock:
+            if index in self._maps:
+                self._maps.move_to_end(index)
+                return self._maps[index]
+        entry = self.image(index)
+        dmap = load_depth_map(entry.depth_map, entry.size) if entry.depth_map is not None else None
+        with self.lock:
+            self._maps[index] = dmap
+            while len(self._maps) > 4:
+                self._maps.popitem(last=False)
+        return dmap
+
+    def _spread(self, index: int, bbox: list[float]) -> np.ndarray:
+        """The depth-map spread (4,) of a box's central region (the prompt's ``dq`` fields), NaN without a map or
+        a valid depth there."""
+        from catfree3d.depth_prompts import surface_depths
+
+        return surface_depths(self.depth_map(index), np.array([bbox]))[1][0]
+
     # -------------------------------------------------------------------------------------- predictions
 
-    def alternatives(self, index: int, bbox: list[float], depth: float) -> list[Alternative]:
-        """The candidate boxes for a 2D box at a depth: the model's choice, its distinct proposals, then the best
-        boxes at the neighbouring depths (NEIGHBOUR_DEPTH_FACTORS) when distinct; at most MAX_ALTERNATIVES.
+    def alternatives(self, index: int, bbox: list[float], depth: float, surface: bool = False
+                     ) -> list[Alternative]:
+        """The candidate boxes for a 2D box at a depth (of the box centre, or of the visible surface where
+        ``surface``: the model also sees the depth map's spread in the box): the model's choice, its distinct
+        proposals, then the best boxes at the neighbouring depths (NEIGHBOUR_DEPTH_FACTORS) when distinct; at most
+        MAX_ALTERNATIVES.
 
         One model call (the three depths are three objects of one batch); results are cached by input."""
-        key = (index, tuple(round(v, 6) for v in bbox), round(depth, 6))
+        key = (index, tuple(round(v, 6) for v in bbox), round(depth, 6), surface)
         with self.lock:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
         entry = self.image(index)
         depths = [depth] + [depth * f for f in NEIGHBOUR_DEPTH_FACTORS]
-        results = self.predictor.predict(index, self.rgb(index), np.array([bbox] * len(depths)), np.array(depths),
-                                         entry.K)
+        n = len(depths)
+        spread = np.tile(self._spread(index, bbox), (n, 1)) if surface else None  # a ratio: the same at any depth
+        results = self.predictor.predict(index, self.rgb(index), np.array([bbox] * n), np.array(depths), entry.K,
+                                         np.full(n, surface), spread)
         best, proposals = results[0]
         found = [Alternative(best, "model")]
         candidates = [Alternative(c, f"proposal {j + 1}") for j, c in enumerate(proposals)]
@@ -177,13 +212,13 @@ class Session:
         of alternatives: center_cam, dimensions, R_cam, bbox3D_cam (metres, camera frame), confidence."""
         from catfree3d.box3d import json_ready
 
-        key = (index, tuple(o.bbox2D), o.depth, o.alt, json.dumps(o.adj.to_dict()))
+        key = (index, tuple(o.bbox2D), o.depth, o.surface, o.alt, json.dumps(o.adj.to_dict()))
         if depth is None:
             with self.lock:
                 kept = self._boxes.get(o.id)
             if kept is not None and kept[0] == key:
                 return kept[1]
-        alts = self.alternatives(index, o.bbox2D, o.depth if depth is None else depth)
+        alts = self.alternatives(index, o.bbox2D, o.depth if depth is None else depth, o.surface)
         alt = alts[min(o.alt, len(alts) - 1)]
         center, dims, R, corners = apply(alt.box.center, alt.box.dims, alt.box.R, o.adj)
         out = {
@@ -205,7 +240,7 @@ class Session:
         """The model's own box (alternative 0, no adjustment) for the object's current prompt, JSON-ready."""
         from catfree3d.box3d import json_ready
 
-        box = self.alternatives(index, o.bbox2D, o.depth)[0].box
+        box = self.alternatives(index, o.bbox2D, o.depth, o.surface)[0].box
         return {"depth": json_ready(o.depth), "center_cam": json_ready(box.center), "dimensions": json_ready(box.dims),
                 "R_cam": json_ready(box.R), "bbox3D_cam": json_ready(box.corners),
                 "confidence": json_ready(box.confidence)}
@@ -250,12 +285,13 @@ class Session:
     def initial_depth(self, index: int, bbox: list[float]) -> tuple[float, str]:
         """Depth (m) and its source for a new box: the depth map, else --depth, else the median of the image's
         other objects, else DEFAULT_DEPTH_M."""
-        from catfree3d.inputs import depths_from_map, load_depth_map
+        from catfree3d.inputs import depths_from_map
 
         entry = self.image(index)
         if entry.depth_map is not None:
             try:
-                dmap = load_depth_map(entry.depth_map, entry.size)
+                dmap = self.depth_map(index)
+                assert dmap is not None  # the entry has a depth map
                 return float(depths_from_map(dmap, np.array([bbox]))[0]), "depth map"
             except InputError:
                 pass  # no valid depth under this box: fall through to the next source
