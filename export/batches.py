@@ -3,8 +3,8 @@
 Prompts are what a user gives at inference: the GT 2D box (with the paper's box noise on some steps) and a depth
 drawn per object from three sources, as :class:`PromptSources` says: the GT centre depth (``surface`` 0), the
 visible-surface depth computed from the rendered depth map with the ``--depth-map`` rule (median of the valid
-depths in the box's central 50% x 50%; ``surface`` 1; with that region's depth spread, the ``dq`` fields, unless
-dropped), or that surface depth with a multiplicative error as a
+depths in the box's central 50% x 50%; ``surface`` 1; with the spread of the box's depths, the ``dq`` fields,
+unless dropped), or that surface depth with a multiplicative error as a
 metric monocular depth network gives (``surface`` 1). Objects with no valid surface depth (sky, beyond the map's
 range) use the centre depth. Prompt vectors come from :func:`catfree3d.runtime.prompts.make_prompt` (numpy, the
 runtime's own code), box-parameter targets from :func:`catfree3d.runtime.box_params.encode`.
@@ -57,7 +57,7 @@ class ObjectTable:
     Per object: ``image`` index, GT 2D box (N,4) px (:func:`catfree3d.gt_prompts.gt_box_2d`), ``boxes_proj``
     (N,4) px its projected 3D box clipped to the image, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
     ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
-    box (NaN where none), ``spread`` / ``spread_proj`` (N, 4) the spread of those regions' depths (the prompt's
+    box (NaN where none), ``spread`` / ``spread_proj`` (N, 4) the spread of those boxes' depths (the prompt's
     ``dq`` fields; NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3), size (I,2) (W, H) px.
     """
 

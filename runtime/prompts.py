@@ -12,8 +12,9 @@ w2d, h2d     bw / W, bh / H                                       yes
 ray_x/ray_y  (cx - cx0) / fx, (cy - cy0) / fy (the viewing ray)   yes
 log_aw/ah    log(bw / fx), log(bh / fy) (angular size, radians)   yes
 surface      1 when the depth is of the visible surface, else 0   yes
-dq10..dq90   log(q_p / q_50) of the depth map in the box's        yes
-             central region, p = 10, 25, 75, 90 (0 without map)
+dq10..dq75   log(q_p / z) of the depth map over the whole box,    yes
+             p = 10, 25, 50, 75, z the surface depth of its
+             central region (0 without a map)
 map          1 when the dq fields come from a depth map, else 0   yes
 w3d, h3d     bw z / fx, bh z / fy (metres; format 1 only)         no
 z            z (metres; format 1 only)                            no
@@ -23,10 +24,11 @@ Format-2 bundles use only scale-invariant fields: the network never sees metres,
 scales every box by k (the metric scale comes from the depth in :mod:`catfree3d.runtime.box_params`), and its
 confidence does not change with depth.
 
-The ``dq`` fields tell the network what one surface depth cannot: whether the depth map's central box region is
-one surface (all near 0), an object in front of a far background (dq10 well below 0: a lamp post before a wall,
-a bench seen through), or an occluder in front (dq90 well above 0). They are ratios of depths of one map, so they
-are unchanged by a scale error of the whole map (a metric depth network's usual error) and by scaling the scene.
+The ``dq`` fields tell the network what one surface depth cannot: whether the whole box shows the surface that
+its central region does (all near 0), a thin object in front of the far background that fills the centre (dq10
+well below 0: a lamp post before a wall, a bench seen through), or an occluder in front of the centre (dq50 and
+dq75 well above 0). They are ratios of depths of one map, so they are unchanged by a scale error of the whole
+map (a metric depth network's usual error) and by scaling the scene.
 """
 
 from __future__ import annotations
@@ -39,18 +41,18 @@ from catfree3d.runtime.errors import InputError
 
 _Fields = dict[str, np.ndarray]
 
-#: Percentiles of the depth map's central box region that the ``dq<p>`` fields give, relative to its median.
-SPREAD_PERCENTILES = (10, 25, 75, 90)
+#: Percentiles of the depth map over the whole box that the ``dq<p>`` fields give, relative to the surface depth.
+SPREAD_PERCENTILES = (10, 25, 50, 75)
 #: The dq fields are clipped to +-SPREAD_CLIP (a depth ratio of e^3 = 20).
 SPREAD_CLIP = 3.0
 
 
-def depth_spread(values: np.ndarray) -> np.ndarray:
-    """The dq fields (len(SPREAD_PERCENTILES),) of one box: log(q_p / median) of the valid depths ``values`` (M,) m
-    (M >= 1, finite, > 0) of its central region, clipped to +-SPREAD_CLIP."""
-    values = np.asarray(values, dtype=np.float64)
-    q = np.percentile(values, SPREAD_PERCENTILES)
-    return np.clip(np.log(q / np.median(values)), -SPREAD_CLIP, SPREAD_CLIP)
+def depth_spread(values: np.ndarray, surface: float) -> np.ndarray:
+    """The dq fields (len(SPREAD_PERCENTILES),) of one box: log(q_p / surface) of the valid depths ``values`` (M,) m
+    (M >= 1, finite, > 0) of the whole box, ``surface`` m its surface depth (the median of its central region),
+    clipped to +-SPREAD_CLIP."""
+    q = np.percentile(np.asarray(values, dtype=np.float64), SPREAD_PERCENTILES)
+    return np.clip(np.log(q / surface), -SPREAD_CLIP, SPREAD_CLIP)
 
 
 #: Every known prompt field: name -> function of the basic quantities (cx, cy, bw, bh, W, H, fx, fy, cx0, cy0, z,

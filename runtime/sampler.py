@@ -194,7 +194,7 @@ class Sampler:
         ``surface`` (N,) bool: which depths are of the visible surface (None: all are centre depths). A bundle of
         spec format 1 has no surface prompt and refuses surface depths. ``projected`` (N,) bool: which boxes are
         projected 3D boxes (None: all are tight); the network does not see it, the decoding fits to them.
-        ``spread`` (N, 4): the spread of each box's depth-map region around its surface depth
+        ``spread`` (N, 4): the spread of each box's depth-map depths around its surface depth
         (:func:`catfree3d.runtime.prompts.depth_spread`; NaN rows, or None, where the depth map is not known); a
         bundle whose prompt has no ``dq`` fields ignores it.
         """

@@ -136,8 +136,8 @@ class Detector3D:
         (H, W) array of metres or a depth file (16-bit PNG, .npy), read per box by the ``--depth-map`` rule (median
         of the valid depths in the box's central 50% x 50%; 0 and non-finite values are missing), times
         ``depth_scale`` (default: PNG millimetres, arrays and .npy metres); with both, the map gives the depths of
-        the boxes whose ``depth`` is NaN. A box read from the map also gives the model the spread of its region's
-        depths (a thin object before a far background, an occluder in front). depth_kind: "center" (the box
+        the boxes whose ``depth`` is NaN. A box read from the map also gives the model the spread of the map's depths
+        over the box (a thin object before a far background, an occluder in front). depth_kind: "center" (the box
         centre's camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it;
         the default for depths read from ``depth_map``): the model then places the centre behind it; one string
         for all boxes or one per box.

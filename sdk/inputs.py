@@ -23,7 +23,7 @@ Depth maps (``load_depth_map``): a 16-bit PNG in millimetres (0 = no depth) or a
 the image's size. The depth of a box (``depths_from_map``) is the **median of the valid depths (finite, > 0)
 over the pixels whose centres lie in the central 50% x 50% of the box after clipping it to the image** (the box's
 edges mostly show background). It is the depth of the visible surface, so it sits slightly in front of the
-object's centre. ``map_depths`` gives it with the spread of that region's depths around it (the prompt's ``dq``
+object's centre. ``map_depths`` gives it with the spread of the whole box's depths around it (the prompt's ``dq``
 fields), which tells the model whether it is one surface, a thin object before a far background, or an occluder.
 
 Limits (the README's input table lists them): every one is checked before the allocation it bounds, so a small
@@ -876,13 +876,15 @@ def map_in_metres(depth_map: PathLike | np.ndarray, image_size: tuple[int, int],
     return depth
 
 
-def depth_region(box: np.ndarray, image_size: tuple[int, int]) -> tuple[int, int, int, int]:
-    """Pixel index ranges [c0, c1) x [r0, r1) of a box's central region (see the module docstring); never empty."""
+def depth_region(box: np.ndarray, image_size: tuple[int, int],
+                 fraction: float = DEPTH_REGION_FRACTION) -> tuple[int, int, int, int]:
+    """Pixel index ranges [c0, c1) x [r0, r1) of a box's central region (see the module docstring; ``fraction``
+    1: the whole box), after clipping the box to the image; never empty."""
     width, height = image_size
     x1, y1 = max(box[0], -0.5), max(box[1], -0.5)
     x2, y2 = min(box[2], width - 0.5), min(box[3], height - 0.5)
     cx, cy = (x1 + x2) / 2.0, (y1 + y2) / 2.0
-    hx, hy = (x2 - x1) * DEPTH_REGION_FRACTION / 2.0, (y2 - y1) * DEPTH_REGION_FRACTION / 2.0
+    hx, hy = (x2 - x1) * fraction / 2.0, (y2 - y1) * fraction / 2.0
     c0, c1 = math.ceil(cx - hx), math.floor(cx + hx) + 1
     r0, r1 = math.ceil(cy - hy), math.floor(cy + hy) + 1
     if c1 <= c0:  # thinner than one pixel centre: the column nearest the centre
@@ -909,7 +911,7 @@ def depths_from_map(
 def map_depths(
     depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`depths_from_map`'s depths (N,) m and the spread of each region's depths around them (N, 4): the
+    """:func:`depths_from_map`'s depths (N,) m and the spread of each whole box's depths around them (N, 4): the
     prompt's ``dq`` fields (:func:`catfree3d.runtime.prompts.depth_spread`)."""
     height, width = depth_map.shape
     out = np.empty(len(boxes), dtype=np.float64)
@@ -925,5 +927,7 @@ def map_depths(
                 f"x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
             )
         out[k] = float(np.median(values))
-        spread[k] = depth_spread(values)
+        b0, b1, s0, s1 = depth_region(box, (width, height), 1.0)
+        whole = depth_map[s0:s1, b0:b1]
+        spread[k] = depth_spread(whole[np.isfinite(whole)], out[k])  # holds the central region's valid depths
     return out, spread

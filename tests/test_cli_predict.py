@@ -144,14 +144,17 @@ def test_depth_map_gives_the_median_of_the_central_region(scene: Path, tiny_bund
 
 def test_depth_map_prompts_carry_the_spread_of_each_region(scene: Path, tiny_bundle: Path, cli) -> None:
     """--depth-map gives the model each box's depth spread, as Detector3D.predict(depth_map=...) does: the same
-    medians with a far background in a third of each region give other boxes than a flat map."""
+    medians with a far background around each box's central region (a thin object before a wall) give other
+    boxes than a flat map."""
     boxes = [o["bbox"] for o in OBJECTS]
     (scene / "boxes.json").write_text(json.dumps(boxes))
     flat = np.full((H, W), 3000, np.uint16)
     deep = flat.copy()
     for box in boxes:
+        x1, y1, x2, y2 = box
+        deep[y1:y2 + 1, x1:x2 + 1] = 20000
         c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H))
-        deep[r0:r1, c0:c0 + (c1 - c0) // 3] = 20000
+        deep[r0:r1, c0:c1] = 3000
     out = {}
     for name, mm in (("flat", flat), ("deep", deep)):
         cv2.imwrite(str(scene / f"{name}.png"), mm)

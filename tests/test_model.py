@@ -66,18 +66,18 @@ def test_format2_prompt_holds_no_metres_and_marks_surface_depths() -> None:
 def test_depth_map_spread_fields_are_ratios_and_zero_without_a_map() -> None:
     boxes, z = _prompts(3, 2)
     fields = spec().prompt_fields
-    dq = [fields.index(f) for f in ("dq10", "dq25", "dq75", "dq90")]
-    region = np.array([2.0, 2.1, 2.2, 9.0, 9.5, 10.0, 10.0, 10.5])  # a thin object before a far wall
-    spread = np.stack([depth_spread(region), depth_spread(region * 5.0), np.full(4, np.nan)])
+    dq = [fields.index(f) for f in ("dq10", "dq25", "dq50", "dq75")]
+    box = np.array([2.0, 2.1, 2.2, 9.0, 9.5, 10.0, 10.0, 10.5])  # a thin object before the far wall of the centre
+    spread = np.stack([depth_spread(box, 10.0), depth_spread(box * 5.0, 50.0), np.full(4, np.nan)])
     np.testing.assert_allclose(spread[0], spread[1])  # a scale error of the whole map changes nothing
-    assert spread[0][0] < -1.0 < 0.0 < spread[0][3]  # the near cluster shows as a low dq10
+    assert spread[0][0] < -1.0 < spread[0][2] < 0.0  # the near object shows as a low dq10
     prompt = make_prompt(fields, boxes, z, K, SIZE, np.array([True, True, False]), spread)
     np.testing.assert_allclose(prompt[:2][:, dq], spread[:2], rtol=1e-6)
     np.testing.assert_array_equal(prompt[:, fields.index("map")], [1.0, 1.0, 0.0])
     np.testing.assert_array_equal(prompt[2, dq], 0.0)
     assert np.array_equal(make_prompt(fields, boxes, z, K, SIZE), make_prompt(fields, boxes, z, K, SIZE, None,
                                                                               np.full((3, 4), np.nan)))
-    assert abs(depth_spread(np.array([1.0, 1.0, 1000.0]))).max() <= SPREAD_CLIP
+    assert abs(depth_spread(np.array([1.0, 1.0, 1000.0]), 1000.0)).max() <= SPREAD_CLIP
 
 
 @pytest.mark.parametrize("template", ["relative", "absolute"])

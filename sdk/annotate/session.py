@@ -165,8 +165,8 @@ class Session:
         return dmap
 
     def _spread(self, index: int, bbox: list[float]) -> np.ndarray:
-        """The depth-map spread (4,) of a box's central region (the prompt's ``dq`` fields), NaN without a map or
-        a valid depth there."""
+        """The depth-map spread (4,) of a box (the prompt's ``dq`` fields), NaN without a map or a valid depth in
+        its central region."""
         from catfree3d.depth_prompts import surface_depths
 
         return surface_depths(self.depth_map(index), np.array([bbox]))[1][0]

@@ -97,9 +97,9 @@ class ImageContext:
         return boxes, depths, surface
 
     def map_depths(self, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Surface depths (N,) m and their regions' spreads (N, 4) of boxes (N, 4) px by the ``--depth-map`` rule
-        (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none) on the image's depth map (read once);
-        InputError when the image has none."""
+        """Surface depths (N,) m and the spreads of the boxes' depths around them (N, 4) of boxes (N, 4) px by the
+        ``--depth-map`` rule (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none) on the image's depth
+        map (read once); InputError when the image has none."""
         if "depth_map" not in self.cache:
             self.cache["depth_map"] = record_depth_map(self.record)
             if self.cache["depth_map"] is None:
