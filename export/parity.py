@@ -108,7 +108,7 @@ def compare_samplers(reference: Sampler, candidate: Sampler, image: np.ndarray, 
     surface = (np.arange(len(boxes)) % 2 == 1) & ("surface" in candidate.spec.prompt_fields)
     spread = np.where(surface[:, None], np.linspace(-0.8, 0.4, 4), np.nan)
     a, b = (s.predict(image, boxes, depths, K, samples=samples, steps=steps, seed=seed, eta=eta,
-                      return_proposals=True, surface=surface, spread=spread).proposals
+                      return_proposals=True, surface=surface, map_spread=spread).proposals
             for s in (reference, candidate))
     assert a is not None and b is not None
     return {"corners_m": float(np.max(np.abs(a["corners"] - b["corners"]))),

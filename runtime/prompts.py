@@ -77,11 +77,11 @@ FIELDS: dict[str, Callable[[_Fields], np.ndarray]] = {
 
 def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray, K: np.ndarray,
                 image_size: tuple[float, float] | np.ndarray, surface: np.ndarray | None = None,
-                spread: np.ndarray | None = None) -> np.ndarray:
+                map_spread: np.ndarray | None = None) -> np.ndarray:
     """Prompt vectors (N, len(fields)) float32.
 
     boxes (N, 4) xyxy px, depth (N,) m, K (3, 3) or (N, 3, 3), image_size (W, H) or (N, 2) px, surface (N,) bool
-    (None: every depth is a centre depth), spread (N, 4) the boxes' :func:`depth_spread` with NaN rows for boxes
+    (None: every depth is a centre depth), map_spread (N, 4) the boxes' :func:`depth_spread` with NaN rows for boxes
     whose depth map is not known (None: no box has one). Unknown field names raise ValueError (a spec from a newer
     version).
     """
@@ -99,9 +99,10 @@ def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray
     if unknown:
         raise ValueError(f"unknown prompt field(s) {unknown} (known: {', '.join(FIELDS)})")
     size = np.asarray(image_size, dtype=np.float64)
-    spread = np.full((n, len(SPREAD_PERCENTILES)), np.nan) if spread is None else np.asarray(spread, np.float64)
+    spread = np.full((n, len(SPREAD_PERCENTILES)), np.nan) if map_spread is None else \
+        np.asarray(map_spread, np.float64)
     if spread.shape != (n, len(SPREAD_PERCENTILES)):
-        raise InputError(f"spread must have shape ({n}, {len(SPREAD_PERCENTILES)}), got {spread.shape}")
+        raise InputError(f"map_spread must have shape ({n}, {len(SPREAD_PERCENTILES)}), got {spread.shape}")
     known = np.isfinite(spread).all(axis=1)
     q = {
         "cx": (boxes[:, 0] + boxes[:, 2]) / 2.0, "cy": (boxes[:, 1] + boxes[:, 3]) / 2.0,

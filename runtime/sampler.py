@@ -188,13 +188,13 @@ class Sampler:
 
     def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                        surface: np.ndarray | None = None, clock: Clock = no_clock,
-                       projected: np.ndarray | None = None, spread: np.ndarray | None = None) -> Conditions:
+                       projected: np.ndarray | None = None, map_spread: np.ndarray | None = None) -> Conditions:
         """Conditions for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3).
 
         ``surface`` (N,) bool: which depths are of the visible surface (None: all are centre depths). A bundle of
         spec format 1 has no surface prompt and refuses surface depths. ``projected`` (N,) bool: which boxes are
         projected 3D boxes (None: all are tight); the network does not see it, the decoding fits to them.
-        ``spread`` (N, 4): the spread of each box's depth-map depths around its surface depth
+        ``map_spread`` (N, 4): the spread of each box's depth-map depths around its surface depth
         (:func:`catfree3d.runtime.prompts.depth_spread`; NaN rows, or None, where the depth map is not known); a
         bundle whose prompt has no ``dq`` fields ignores it.
         """
@@ -206,7 +206,7 @@ class Sampler:
                              "format-2 bundle")
         size = features.transform.original_size
         with clock("prompt_vectors"):
-            prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface, spread)
+            prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface, map_spread)
             boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
         with clock("prompt_encoder"):
             cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
@@ -286,12 +286,12 @@ class Sampler:
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,
                 eta: float | None = None, return_proposals: bool = False, clock: Clock = no_clock,
                 image_spec: ImageSpec | None = None, surface: np.ndarray | None = None,
-                projected: np.ndarray | None = None, spread: np.ndarray | None = None) -> Prediction:
+                projected: np.ndarray | None = None, map_spread: np.ndarray | None = None) -> Prediction:
         """3D boxes (camera frame, m) of the objects in boxes (N, 4) xyxy px of the image (H, W, 3) uint8 RGB.
 
         ``depths`` (N,) m are the objects' depths: of the box centre, or of the visible surface where ``surface``
         (N,) bool says so; ``K`` (3, 3) the image's intrinsics; ``projected`` (N,) bool marks boxes that are
-        projected 3D boxes and ``spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
+        projected 3D boxes and ``map_spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
         ``steps``, ``eta`` default to the spec's sampling section; ``image_spec`` to the spec's letterbox.
         """
         image_rgb = check_image(image_rgb)
@@ -304,7 +304,7 @@ class Sampler:
             return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, none),
                                return_proposals)
         features = self.encode_image(image_rgb, clock, image_spec)
-        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, projected, spread)
+        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, projected, map_spread)
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
         return self.decode(drawn, conditions.prompts, return_proposals, clock)
 

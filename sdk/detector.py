@@ -258,10 +258,10 @@ class Detector3D:
         if rgb is not None:
             pred = self._pipeline.predict(rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed,
                                           return_proposals=return_proposals, surface=surface, projected=projected,
-                                          spread=spread)
+                                          map_spread=spread)
         else:
             conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K, surface,  # type: ignore[index]
-                                                       projected=projected, spread=spread)
+                                                       projected=projected, map_spread=spread)
             drawn = self._pipeline.sample(conditions, samples=samples, steps=steps, seed=seed)
             pred = self._pipeline.decode(drawn, conditions.prompts, return_proposals)
         size = np.array([width, height], dtype=np.float64)

@@ -49,10 +49,10 @@ class Predictor:
         self._lock = threading.Lock()
 
     def predict(self, key: object, rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
-                surface: np.ndarray | None = None, spread: np.ndarray | None = None
+                surface: np.ndarray | None = None, map_spread: np.ndarray | None = None
                 ) -> list[tuple[Candidate, list[Candidate]]]:
         """Per object of boxes (N, 4) xyxy px at depths (N,) m (of the visible surface where ``surface`` (N,) bool,
-        with the depth map's ``spread`` (N, 4), as the runtime's ``encode_prompts`` takes them): the model's box and
+        with the depth map's ``map_spread`` (N, 4), as the runtime's ``encode_prompts`` takes them): the model's box and
         every proposal (most confident first). ``key`` names the image ``rgb`` (H, W, 3) uint8 for the feature
         cache."""
         p = self.pipeline
@@ -68,7 +68,7 @@ class Predictor:
                     self._features.popitem(last=False)
         boxes = np.asarray(boxes, dtype=np.float64)
         depths = np.asarray(depths, dtype=np.float64)
-        conditions = p.encode_prompts(features, boxes, depths, K, surface, spread=spread)
+        conditions = p.encode_prompts(features, boxes, depths, K, surface, map_spread=map_spread)
         drawn = p.sample(conditions, samples=self.samples, seed=self.seed)
         pred = p.decode(drawn, conditions.prompts, return_proposals=True)
         props = pred.proposals

@@ -53,7 +53,7 @@ class ModelMethod:
             # of each box's depths there, as Detector3D.predict(depth_map=...) gives it.
             spread = np.where(surface[:, None], ctx.map_depths(boxes)[1], np.nan) if surface.any() else None
             ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
-                                                            projected=projected, spread=spread)
+                                                            projected=projected, map_spread=spread)
         return ctx.cache[key_c]
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
