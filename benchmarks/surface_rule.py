@@ -1,9 +1,13 @@
-"""How far the ``--depth-map`` rule's depth lies from the box centre, for the median and lower percentiles.
+"""How far the ``--depth-map`` rule's depth lies from the box centre, for the median and lower percentiles of the
+box's central region and of the whole box.
 
 For the first ``--limit`` images of a split with depth maps, each evaluated object's central region (the
-``--depth-map`` rule's: the central 50% x 50% of its GT 2D box) gives a depth per percentile. Printed: the offset
-e = (centre depth - rule depth) / largest box dimension, its median, the share of objects with |e| > 0.5 and > 1
-(gross errors, e.g. background seen through a table), and its spread p90 - p10.
+``--depth-map`` rule's: the central 50% x 50% of its GT 2D box) and its whole GT 2D box give a depth per
+percentile. Printed: the offset e = (centre depth - rule depth) / largest box dimension, its median, the share of
+objects with |e| > 0.5 and > 1 (gross errors, e.g. background seen through a table), and its spread p90 - p10;
+then the share of gross errors per category. The model's prompt takes the central median as the depth and the
+whole box's percentiles around it as the ``dq`` fields (:mod:`catfree3d.runtime.prompts`), so it can tell which
+one to believe.
 
     python benchmarks/surface_rule.py --data data/outdoor/test.json --limit 250
 """
@@ -20,7 +24,9 @@ from catfree3d.depth_prompts import record_depth_map
 from catfree3d.gt_prompts import gt_box_2d
 from catfree3d.inputs import depth_region
 
-PERCENTILES = {"median (the rule)": 50, "p40": 40, "p25": 25, "p10": 10}
+#: (rule name, region fraction of the box, percentile).
+RULES = (("median (the rule)", 0.5, 50), ("p40", 0.5, 40), ("p25", 0.5, 25), ("p10", 0.5, 10),
+         ("whole box p25", 1.0, 25), ("whole box p10", 1.0, 10))
 
 
 def main() -> None:
@@ -28,7 +34,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, required=True)
     parser.add_argument("--limit", type=int, default=250)
     args = parser.parse_args()
-    offsets: dict[str, list[float]] = {k: [] for k in PERCENTILES}
+    offsets: dict[str, list[float]] = {name: [] for name, _, _ in RULES}
+    categories: list[str] = []
     for rec in load_omni3d(args.data).images[: args.limit]:
         depth = record_depth_map(rec)
         if depth is None:
@@ -37,17 +44,29 @@ def main() -> None:
             if obj.ignore:
                 continue
             box = gt_box_2d(obj, rec.K, (rec.width, rec.height))[0]
-            c0, c1, r0, r1 = depth_region(box, (rec.width, rec.height))
-            values = depth[r0:r1, c0:c1]
-            values = values[np.isfinite(values)]
-            if values.size:
-                for name, q in PERCENTILES.items():
-                    offsets[name].append((obj.depth - np.percentile(values, q)) / max(obj.dimensions))
+            regions = {}
+            for fraction in (0.5, 1.0):
+                c0, c1, r0, r1 = depth_region(box, (rec.width, rec.height), fraction)
+                values = depth[r0:r1, c0:c1]
+                regions[fraction] = values[np.isfinite(values)]
+            if not regions[0.5].size:
+                continue
+            categories.append(obj.category)
+            for name, fraction, q in RULES:
+                offsets[name].append((obj.depth - np.percentile(regions[fraction], q)) / max(obj.dimensions))
     print("| rule | objects | median offset | abs offset > 0.5 | abs offset > 1 | p90 - p10 |\n|---|---|---|---|---|---|")
     for name, e in offsets.items():
         e_arr = np.array(e)
         print(f"| {name} | {len(e_arr)} | {np.median(e_arr):+.3f} | {100 * np.mean(np.abs(e_arr) > 0.5):.1f}% | "
               f"{100 * np.mean(np.abs(e_arr) > 1):.1f}% | {np.percentile(e_arr, 90) - np.percentile(e_arr, 10):.3f} |")
+    names = [name for name, _, _ in RULES]
+    print("\n| category | objects | " + " | ".join(f"{n}: abs offset > 1" for n in names) + " |")
+    print("|---|---|" + "---|" * len(names))
+    cats = np.array(categories)
+    for cat in sorted(set(categories)):
+        pick = cats == cat
+        shares = [100 * np.mean(np.abs(np.array(offsets[n])[pick]) > 1) for n in names]
+        print(f"| {cat} | {int(pick.sum())} | " + " | ".join(f"{s:.0f}%" for s in shares) + " |")
 
 
 if __name__ == "__main__":
