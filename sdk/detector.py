@@ -36,9 +36,9 @@ from catfree3d.inputs import (
     map_in_metres,
     real_array,
 )
-from catfree3d.runtime.prompts import SPREAD_PERCENTILES
 from catfree3d.runtime.box_fit import BOX_KINDS
 from catfree3d.runtime.geometry import box_to_2d
+from catfree3d.runtime.prompts import SPREAD_PERCENTILES
 
 if TYPE_CHECKING:
     from catfree3d.boxes import Boxes3D
@@ -51,6 +51,29 @@ __all__ = ["BOX_KINDS", "DEPTH_KINDS", "IMAGE_FORMATS", "ROUND_DIGITS", "Box3D",
 
 #: What the caller's depth measures: the box centre's camera z, or the visible surface (a depth map, a LiDAR return).
 DEPTH_KINDS = ("center", "surface")
+
+
+def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
+                depth_map: str | os.PathLike[str] | np.ndarray | None, depth_scale: float | None, xyxy: np.ndarray,
+                size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Per-box depths (N,) m of boxes (N, 4) xyxy px of an image of ``size`` (W, H): ``depth``, with the NaN ones
+    (all of them without ``depth``) read from ``depth_map`` by the ``--depth-map`` rule; the depth-map spreads
+    (N, 4) of those (NaN rows elsewhere; None without a map) and which ones they are (N,) bool."""
+    if depth is None and depth_map is None:
+        raise InputError("give depth (metres per box) or depth_map")
+    if depth_map is None:
+        return check_depths(depth, len(xyxy)), None, np.zeros(len(xyxy), dtype=bool)
+    z = np.full(len(xyxy), np.nan)
+    if depth is not None:
+        given = real_array(depth, "depth", max_ndim=1)
+        if given.ndim == 1 and given.shape != z.shape:
+            raise InputError(f"depth: expected one depth per box ({len(z)}), got shape {given.shape}")
+        z = np.broadcast_to(given, z.shape).copy()
+    from_map = np.isnan(z)
+    spread = np.full((len(xyxy), len(SPREAD_PERCENTILES)), np.nan)
+    z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, size, depth_scale), xyxy[from_map],
+                                               "depth_map", np.flatnonzero(from_map).tolist())
+    return check_depths(z, len(xyxy), "depth"), spread, from_map
 
 
 class Detector3D:
@@ -223,25 +246,9 @@ class Detector3D:
         width, height = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded[1]  # type: ignore[index]
         xyxy = check_boxes(to_xyxy(boxes, boxes_format), (width, height))
         check_proposals(len(xyxy), samples, "boxes")
-        if depth is None and depth_map is None:
-            raise InputError("give depth (metres per box) or depth_map")
-        spread = None
-        if depth_map is not None:
-            z = np.full(len(xyxy), np.nan)
-            if depth is not None:  # the map fills the boxes whose depth is NaN
-                given = real_array(depth, "depth", max_ndim=1)
-                if given.ndim == 1 and given.shape != z.shape:
-                    raise InputError(f"depth: expected one depth per box ({len(z)}), got shape {given.shape}")
-                z = np.broadcast_to(given, z.shape).copy()
-            from_map = np.isnan(z)
-            spread = np.full((len(xyxy), len(SPREAD_PERCENTILES)), np.nan)
-            z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, (width, height), depth_scale),
-                                                       xyxy[from_map], "depth_map", np.flatnonzero(from_map).tolist())
-            z = check_depths(z, len(xyxy), "depth")
-        else:
-            z = check_depths(depth, len(xyxy))
+        z, spread, from_map = _box_depths(depth, depth_map, depth_scale, xyxy, (width, height))
         if depth_kind is None:
-            depth_kind = ["surface" if m else "center" for m in from_map] if depth_map is not None else "center"
+            depth_kind = ["surface" if m else "center" for m in from_map]
         kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))
         box_kinds = per_box_kinds("box_kind", box_kind, BOX_KINDS, len(xyxy))
         K = default_intrinsics((width, height)) if K is None else check_K_for_image(check_K(K), (width, height))
