@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 575b92ab (sdk/models/default).
-PREDICTION_SHA256 = "ec7683d771da588e6d8dd22e3a99105f611859ed32cc1148c55c2fcf9e218db9"
+#: sha256 of the JSON below, from the bundle of checkpoint 58994381 (sdk/models/default).
+PREDICTION_SHA256 = "d84a923325de4cafd6042d58b4c66b04676c7ca37e1cb13aa45da0322b6cabdf"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
