@@ -25,8 +25,8 @@ def record_depth_map(record: ImageRecord) -> np.ndarray | None:
 
 def surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-box surface depth (N,) m by the ``--depth-map`` rule and the spread of the box's depths around it (N, 4)
-    (the prompt's ``dq`` fields); NaN where the box's central region holds no valid depth (or there is no map). ``boxes``
-    (N, 4) xyxy px of the map's image."""
+    (the prompt's ``dq`` fields); NaN where the box's central region holds no valid depth (or there is no map).
+    ``boxes`` (N, 4) xyxy px of the map's image."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     out, spread = np.full(len(boxes), np.nan), np.full((len(boxes), len(SPREAD_PERCENTILES)), np.nan)
     if depth_map is None:

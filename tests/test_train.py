@@ -178,7 +178,8 @@ def test_init_from_a_checkpoint_with_fewer_prompt_fields_widens_them_with_zeros(
                if k.startswith(("prompt_encoder.", "denoiser.")) and trained[k].shape != again[k].shape]
     assert sorted(widened) == ["prompt_encoder.prompt_mlp.0.weight", "prompt_encoder.query.0.weight"]
     for k in widened:
-        assert torch.equal(again[k][:, :n], trained[k][:, :n]) and torch.equal(again[k][:, n + extra:], trained[k][:, n:])
+        assert torch.equal(again[k][:, :n], trained[k][:, :n])
+        assert torch.equal(again[k][:, n + extra:], trained[k][:, n:])
         assert not again[k][:, n:n + extra].any()
 
 
