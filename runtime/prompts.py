@@ -110,6 +110,6 @@ def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray
         "W": size[..., 0], "H": size[..., 1], "fx": K[..., 0, 0], "fy": K[..., 1, 1],
         "cx0": K[..., 0, 2], "cy0": K[..., 1, 2], "z": z,
         "surface": np.zeros(n) if surface is None else np.asarray(surface, dtype=np.float64).reshape(n),
-        "spread": np.where(known[:, None], np.nan_to_num(spread), 0.0), "map": known.astype(np.float64),
+        "spread": np.where(known[:, None], spread, 0.0), "map": known.astype(np.float64),
     }
     return np.stack([np.broadcast_to(FIELDS[f](q), (n,)) for f in fields], axis=-1).astype(np.float32)

@@ -905,7 +905,17 @@ def depths_from_map(
     xyxy pixels; ``indices`` the boxes' numbers used in messages (default 0..N-1). A box whose region holds no
     valid depth raises InputError.
     """
-    return map_depths(depth_map, boxes, source, indices)[0]
+    out = np.empty(len(boxes), dtype=np.float64)
+    for k, box in enumerate(boxes):
+        values = _valid_depths(depth_map, box)
+        if values.size == 0:
+            c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]))
+            raise InputError(
+                f"{source}: box {k if indices is None else indices[k]}: no valid depth (finite, > 0) in its central "
+                f"region x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
+            )
+        out[k] = float(np.median(values))
+    return out
 
 
 def map_depths(
@@ -913,21 +923,15 @@ def map_depths(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`depths_from_map`'s depths (N,) m and the spread of each whole box's depths around them (N, 4): the
     prompt's ``dq`` fields (:func:`catfree3d.runtime.prompts.depth_spread`)."""
-    height, width = depth_map.shape
-    out = np.empty(len(boxes), dtype=np.float64)
+    out = depths_from_map(depth_map, boxes, source, indices)
     spread = np.empty((len(boxes), len(SPREAD_PERCENTILES)), dtype=np.float64)
     for k, box in enumerate(boxes):
-        i = k if indices is None else indices[k]
-        c0, c1, r0, r1 = depth_region(box, (width, height))
-        values = depth_map[r0:r1, c0:c1]
-        values = values[np.isfinite(values)]
-        if values.size == 0:
-            raise InputError(
-                f"{source}: box {i}: no valid depth (finite, > 0) in its central region "
-                f"x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
-            )
-        out[k] = float(np.median(values))
-        b0, b1, s0, s1 = depth_region(box, (width, height), 1.0)
-        whole = depth_map[s0:s1, b0:b1]
-        spread[k] = depth_spread(whole[np.isfinite(whole)], out[k])  # holds the central region's valid depths
+        spread[k] = depth_spread(_valid_depths(depth_map, box, 1.0), out[k])  # the whole box holds its centre
     return out, spread
+
+
+def _valid_depths(depth_map: np.ndarray, box: np.ndarray, fraction: float = DEPTH_REGION_FRACTION) -> np.ndarray:
+    """The valid depths (M,) m of ``depth_map`` (H, W) in the region of ``box`` (:func:`depth_region`)."""
+    c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), fraction)
+    values = depth_map[r0:r1, c0:c1]
+    return values[np.isfinite(values)]

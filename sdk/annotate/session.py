@@ -135,34 +135,30 @@ class Session:
                 return o
         raise NotFound(f"image {index}: object {obj_id}: no such object")
 
+    def _kept(self, store: OrderedDict[int, Any], index: int, read: Any) -> Any:
+        """``store[index]``, else ``read()`` kept there (the 4 most recently used images' values)."""
+        with self.lock:
+            if index in store:
+                store.move_to_end(index)
+                return store[index]
+        value = read()
+        with self.lock:
+            store[index] = value
+            while len(store) > 4:
+                store.popitem(last=False)
+        return value
+
     def rgb(self, index: int) -> np.ndarray:
         """The image's (H, W, 3) uint8 RGB pixels (a few kept in memory)."""
-        with self.lock:
-            if index in self._rgb:
-                self._rgb.move_to_end(index)
-                return self._rgb[index]
-        rgb = load_image(self.image(index).path)
-        with self.lock:
-            self._rgb[index] = rgb
-            while len(self._rgb) > 4:
-                self._rgb.popitem(last=False)
-        return rgb
+        return self._kept(self._rgb, index, lambda: load_image(self.image(index).path))
 
     def depth_map(self, index: int) -> np.ndarray | None:
         """The image's depth map (H, W) m (NaN = no depth), None without one (a few kept in memory)."""
         from catfree3d.inputs import load_depth_map
 
-        with self.lock:
-            if index in self._maps:
-                self._maps.move_to_end(index)
-                return self._maps[index]
         entry = self.image(index)
-        dmap = load_depth_map(entry.depth_map, entry.size) if entry.depth_map is not None else None
-        with self.lock:
-            self._maps[index] = dmap
-            while len(self._maps) > 4:
-                self._maps.popitem(last=False)
-        return dmap
+        return self._kept(self._maps, index, lambda: load_depth_map(entry.depth_map, entry.size)
+                          if entry.depth_map is not None else None)
 
     def _spread(self, index: int, bbox: list[float]) -> np.ndarray:
         """The depth-map spread (4,) of a box (the prompt's ``dq`` fields), NaN without a map or a valid depth in
