@@ -6,14 +6,17 @@ Omni3D, and what KITTI's 2D boxes in Omni3D match to within a few pixels). A pro
 the true box's corners project onto it. The network does not know which kind it was given, so for a projected box
 the runtime moves the chosen box to meet it.
 
-The fit keeps the box's rotation, its aspect ratios and its depth z, and solves for three numbers per object: a
-uniform scale of the dimensions, ``exp(a)``, and a shift of the centre parallel to the image plane, ``(bx, by)``
-box widths / heights (the 2D box back-projected at z). It minimises, by damped Gauss-Newton, the gaps between the
-projected corners' extent and the given box on each side that is not cut by the image border (sides within
-``BORDER_PX`` of the border say nothing about the object), each as a fraction of the box's longer side, plus
-``PRIOR`` x (a, bx, by) so that a box with few free sides stays where the network put it. Every quantity is a
-ratio, so the fit commutes with a change of metric scale. A step is taken only where it lowers the cost; a box
-with a corner near or behind the camera plane is left as it is.
+The fit keeps the box's rotation, its footprint's aspect ratio w / l and its depth z, and solves for four numbers
+per object: a scale of the footprint (w and l), ``exp(a)``, a scale of the height h, ``exp(b)``, and a shift of the
+centre parallel to the image plane, ``(bx, by)`` box widths / heights (the 2D box back-projected at z). Four numbers
+for the four sides of a box: the left and right sides mostly set the footprint, the top and bottom the height. Where
+the network's height is off relative to its footprint (real cars it sees as too low), one scale of all three
+dimensions could mend the one only by spoiling the other. The fit minimises, by damped Gauss-Newton, the gaps
+between the projected corners' extent and the given box on each side that is not cut by the image border (sides
+within ``BORDER_PX`` of the border say nothing about the object), each as a fraction of the box's longer side, plus
+``PRIOR`` x (a, b, bx, by) so that a box with few free sides stays where the network put it. Every quantity is a
+ratio, so the fit commutes with a change of metric scale. A step is taken only where it lowers the cost; a box with
+a corner near or behind the camera plane is left as it is.
 """
 
 from __future__ import annotations
@@ -64,8 +67,8 @@ def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, 
                                      axis=1)
 
     def moved(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        shift = np.concatenate([x[:, 1:] * unit, np.zeros((n, 1))], axis=1)
-        return center + shift, dims * np.exp(x[:, :1])
+        shift = np.concatenate([x[:, 2:] * unit, np.zeros((n, 1))], axis=1)
+        return center + shift, dims * np.exp(x[:, [0, 1, 0]])
 
     def residuals(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c, d = moved(x)
@@ -78,15 +81,16 @@ def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, 
         gaps = np.where(free, (extent - boxes) / size[:, None], 0.0)
         return np.concatenate([gaps, PRIOR * x], axis=1), ok
 
-    x = np.zeros((n, 3))
+    x = np.zeros((n, 4))
     damping = np.full(n, 1e-3)
     r, ok = residuals(x)
     usable = ok & free.any(axis=1)
     for _ in range(ITERATIONS):
-        J = np.stack([(residuals(x + STEP * np.eye(3)[k])[0] - r) / STEP for k in range(3)], axis=2)  # (N, 7, 3)
-        JtJ = np.einsum("nri,nrj->nij", J, J) + damping[:, None, None] * np.eye(3)
+        J = np.stack([(residuals(x + STEP * np.eye(4)[k])[0] - r) / STEP for k in range(4)], axis=2)  # (N, 8, 4)
+        JtJ = np.einsum("nri,nrj->nij", J, J) + damping[:, None, None] * np.eye(4)
         step = -np.linalg.solve(JtJ, np.einsum("nri,nr->ni", J, r)[..., None])[..., 0]
-        trial = np.clip(x + step, [-MAX_LOG_SCALE, -MAX_SHIFT, -MAX_SHIFT], [MAX_LOG_SCALE, MAX_SHIFT, MAX_SHIFT])
+        lim = np.array([MAX_LOG_SCALE, MAX_LOG_SCALE, MAX_SHIFT, MAX_SHIFT])
+        trial = np.clip(x + step, -lim, lim)
         r_new, ok_new = residuals(trial)
         better = usable & ok_new & (np.sum(r_new ** 2, axis=1) < np.sum(r ** 2, axis=1))
         x = np.where(better[:, None], trial, x)

@@ -42,7 +42,16 @@ def test_a_box_too_small_and_off_centre_is_moved_onto_its_projection() -> None:
     np.testing.assert_allclose(c[:, 2], center[:, 2])  # the depth is the user's: never moved
     np.testing.assert_allclose(d, dims, rtol=0.03)  # the prior pulls a little towards the guess
     np.testing.assert_allclose(_projected(c, d, R), boxes, atol=2.0)
-    np.testing.assert_allclose(d / dims, np.repeat((d / dims)[:, :1], 3, axis=1), rtol=1e-9)  # the aspect ratios stay
+    np.testing.assert_allclose((d / dims)[:, 0], (d / dims)[:, 2], rtol=1e-9)  # the footprint keeps its w / l
+
+
+def test_a_box_too_low_gets_its_height_back_and_keeps_its_footprint() -> None:
+    # the network's failure on real cars: the right footprint, a height 15% low
+    center, dims, R = _truth()
+    boxes = _projected(center, dims, R)
+    c, d = fit_to_projected_boxes(center, dims * [1.0, 0.85, 1.0], R, boxes, K, SIZE)
+    np.testing.assert_allclose(d, dims, rtol=0.02)
+    np.testing.assert_allclose(_projected(c, d, R), boxes, atol=1.5)
 
 
 def test_sides_cut_by_the_image_border_are_not_fitted() -> None:
