@@ -6,6 +6,8 @@ with ``catfree3d eval``'s own code; prints a Markdown table (IoU3D %, NHD) and w
 
 ``--projected SOURCE`` (repeatable) adds a row of the model told that SOURCE's 2D boxes are projected 3D boxes
 (``catfree3d eval --box-kind projected``): KITTI's ``bbox2D_tight`` in Omni3D are the projections of its 3D boxes.
+A second table gives each object's dimensions against its GT ones, told tight and, for those sources, projected:
+where the fit to a projected box has to mend the network's box.
 
     python benchmarks/real_photos.py --data path/to/real-mini/real_mini.json --out out/real_photos --projected kitti
 """
@@ -16,6 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 from catfree3d.atomic import write_text_atomic
 from catfree3d.errors import InputError
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
@@ -74,7 +77,6 @@ def evaluate_sources(sources: dict[str, Path], image_root: Path, out: Path, bund
 def tight_vs_projected(path: Path) -> str:
     """How far a file's ``bbox2D_tight`` lie from its clipped projected 3D boxes, over the box sides inside the
     image (px): one line, to tell whether its 2D boxes are silhouettes or projections."""
-    import numpy as np
     from catfree3d.data import IgnoreRules, load_omni3d
     from catfree3d.gt_prompts import projected_box_2d
     from catfree3d.runtime.box_fit import sides_inside
@@ -92,6 +94,44 @@ def tight_vs_projected(path: Path) -> str:
             f"{np.median(gaps):.1f} px, 90th percentile {np.percentile(gaps, 90):.1f} px, max {max(gaps):.1f} px")
 
 
+def _height_footprint(dims: np.ndarray) -> str:
+    """``"h / long x short"`` of dimensions [w, h, l] (m)."""
+    w, h, l = dims
+    return f"{h:.2f} / {max(w, l):.2f} x {min(w, l):.2f}"
+
+
+def dims_table(sources: dict[str, Path], image_root: Path, bundle: Path | None,
+               projected: tuple[str, ...] = ()) -> list[list]:
+    """Rows of each evaluated object of every source but ``"all"`` (Omni3D test ignore rules, GT 2D-box rule, GT
+    centre depth, seed 0): source, category, depth (m), then the height and the footprint, longer x shorter side
+    (m; a box turned a quarter about its vertical axis is the same box with w and l swapped), of the GT box, of the
+    model's box told tight, and (sources in ``projected``) told projected."""
+    from catfree3d.data import IgnoreRules, load_omni3d
+    from catfree3d.detector import Detector3D
+    from catfree3d.gt_prompts import gt_box_2d
+
+    detector = Detector3D(bundle)
+    rows = []
+    for source, path in sources.items():
+        if source == "all":
+            continue
+        for image in load_omni3d(path, image_root=image_root, rules=IgnoreRules.test()).images:
+            objects = [o for o in image.objects if not o.ignore]
+            if not objects:
+                continue
+            boxes = [gt_box_2d(o, image.K, (image.width, image.height))[0] for o in objects]
+            depths = [o.depth for o in objects]
+            kinds = ("tight", "projected") if source in projected else ("tight",)
+            preds = [detector.predict(image.file_path, boxes, depths, image.K, box_kind=k) for k in kinds]
+            for i, obj in enumerate(objects):
+                sizes = [obj.dimensions] + [p[i].dimensions for p in preds]
+                rows.append([source, obj.category, f"{obj.depth:.1f}"]
+                            + [_height_footprint(d) for d in sizes] + [""] * (2 - len(preds)))
+    return rows
+
+
+#: Header of the table of :func:`dims_table`' rows.
+DIMS_HEADERS = ["photos", "category", "depth (m)", "GT h / footprint (m)", "model, tight", "model, projected"]
 #: Header of the table of :func:`evaluate_sources`' rows.
 HEADERS = ["photos", "method", "objects", "IoU3D (%)", "NHD"]
 
@@ -115,6 +155,8 @@ def main() -> None:
         parser.error(str(exc))
     write_text_atomic(args.out / "real_photos.json", json.dumps(results, indent=2) + "\n")
     print(md_table(HEADERS, rows))
+    print()
+    print(md_table(DIMS_HEADERS, dims_table(sources, args.data.parent, args.bundle, tuple(args.projected))))
     for source, path in sources.items():
         if source != "all":
             print(tight_vs_projected(path))
