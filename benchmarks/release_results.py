@@ -116,16 +116,19 @@ def main() -> None:
         results[split] = rows
         lines += [f"## {split} test split (`{data.name}`)", "", split_table(rows), "", height_table(rows), ""]
     if args.real is not None:
-        from real_photos import HEADERS, evaluate_sources, sources_of
+        from real_photos import DIMS_HEADERS, HEADERS, dims_table, evaluate_sources, sources_of
 
         # the photos' own evaluation folders (galleries show the photos, whose licences forbid copying them) and the
         # per-source annotation files go to a temporary folder, not to --out
         scratch = Path(tempfile.mkdtemp(prefix="catfree3d-real-"))
-        real_rows, results["real"] = evaluate_sources(sources_of(args.real, scratch), args.real.parent, scratch,
-                                                      args.bundle, 10, projected=("kitti",))
+        sources = sources_of(args.real, scratch)
+        real_rows, results["real"] = evaluate_sources(sources, args.real.parent, scratch, args.bundle, 10,
+                                                      projected=("kitti",))
         lines += ["## Real photos (10 seeds)", "",
                   "KITTI's 2D boxes in Omni3D are its 3D boxes' projections, so the `kitti, model, projected` row "
-                  "tells the model so (`--box-kind projected`).", "", md_table(HEADERS, real_rows), ""]
+                  "tells the model so (`--box-kind projected`).", "", md_table(HEADERS, real_rows), "",
+                  "Each object's height and footprint (longer x shorter side), seed 0:", "",
+                  md_table(DIMS_HEADERS, dims_table(sources, args.real.parent, args.bundle, ("kitti",))), ""]
     write_text_atomic(args.out / "results.json", json.dumps(results, indent=2) + "\n")
     write_text_atomic(args.out / "RESULTS.md", "\n".join(lines))
 
