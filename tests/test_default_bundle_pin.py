@@ -1,7 +1,8 @@
 """The shipped default bundle's predictions on the shipped example are pinned byte for byte (sha256 of the JSON).
 
 A refactoring of the runtime, the sampler or the CLI must not change a single byte of what a user gets. The pin
-changes only with the bundle or the output format; update it then, with the command in the test's docstring.
+changes only with the bundle, the output format or a new release of numpy, onnxruntime or opencv; update it then,
+with the command in the test's docstring.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 58994381 (sdk/models/default).
-PREDICTION_SHA256 = "d84a923325de4cafd6042d58b4c66b04676c7ca37e1cb13aa45da0322b6cabdf"
+#: sha256 of the JSON below, from the bundle of checkpoint 58994381 (sdk/models/default) with numpy 2.4.6,
+#: onnxruntime 1.32.0 and opencv 5.1.0 (other releases of these may move the last printed digits: re-pin then).
+PREDICTION_SHA256 = "e3cabe99e95091c6c4742e66094d8abf1ccc107a7da05fae55b34ff89c8840ee"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:
