@@ -106,8 +106,8 @@ def dims_table(sources: dict[str, Path], image_root: Path, bundle: Path | None,
     centre depth, seed 0): source, category, depth (m), then the height and the footprint, longer x shorter side
     (m; a box turned a quarter about its vertical axis is the same box with w and l swapped), of the GT box, of the
     model's box told tight, and (sources in ``projected``) told projected."""
-    from catfree3d.data import IgnoreRules, load_omni3d
     from catfree3d.detector import Detector3D
+    from catfree3d.evaluation.evaluate import load_eval_data
     from catfree3d.gt_prompts import gt_box_2d
 
     detector = Detector3D(bundle)
@@ -115,14 +115,15 @@ def dims_table(sources: dict[str, Path], image_root: Path, bundle: Path | None,
     for source, path in sources.items():
         if source == "all":
             continue
-        for image in load_omni3d(path, image_root=image_root, rules=IgnoreRules.test()).images:
+        for image in load_eval_data(path, image_root).images:
             objects = [o for o in image.objects if not o.ignore]
             if not objects:
                 continue
             boxes = [gt_box_2d(o, image.K, (image.width, image.height))[0] for o in objects]
             depths = [o.depth for o in objects]
             kinds = ("tight", "projected") if source in projected else ("tight",)
-            preds = [detector.predict(image.file_path, boxes, depths, image.K, box_kind=k) for k in kinds]
+            detector.set_image(image.file_path)  # the backbone once per image, for both kinds
+            preds = [detector.predict_boxes(boxes, depths, image.K, box_kind=k) for k in kinds]
             for i, obj in enumerate(objects):
                 sizes = [obj.dimensions] + [p[i].dimensions for p in preds]
                 rows.append([source, obj.category, f"{obj.depth:.1f}"]

@@ -85,11 +85,11 @@ def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, 
     damping = np.full(n, 1e-3)
     r, ok = residuals(x)
     usable = ok & free.any(axis=1)
+    lim = np.array([MAX_LOG_SCALE, MAX_LOG_SCALE, MAX_SHIFT, MAX_SHIFT])
     for _ in range(ITERATIONS):
         J = np.stack([(residuals(x + STEP * np.eye(4)[k])[0] - r) / STEP for k in range(4)], axis=2)  # (N, 8, 4)
         JtJ = np.einsum("nri,nrj->nij", J, J) + damping[:, None, None] * np.eye(4)
         step = -np.linalg.solve(JtJ, np.einsum("nri,nr->ni", J, r)[..., None])[..., 0]
-        lim = np.array([MAX_LOG_SCALE, MAX_LOG_SCALE, MAX_SHIFT, MAX_SHIFT])
         trial = np.clip(x + step, -lim, lim)
         r_new, ok_new = residuals(trial)
         better = usable & ok_new & (np.sum(r_new ** 2, axis=1) < np.sum(r ** 2, axis=1))
