@@ -4,11 +4,13 @@ For the first ``--limit`` images of an Omni3D file (a synthetic split or real ph
 predicted as eval does with the GT 2D box rule (tight boxes told tight), the GT centre depth, seed 0. Printed
 (Markdown), per category and over all objects: the median ratio of the model's height to the GT's, of its
 footprint's longer side and of its shorter side (a box turned a quarter about its vertical axis is the same box
-with w and l swapped), and the share of objects whose height is more than 10% low. A ratio near 1 on the
-synthetic splits and well below 1 on photos of the same categories says the error comes with the photos'
-appearance, not with the geometry of the views.
+with w and l swapped), and the share of objects whose height is more than 10% low; then the same over all
+objects by the image's shape (width / height) and by whether the image border cuts the object. A ratio near 1 on
+the synthetic splits, for every image shape and cut or not, and well below 1 on photos of the same categories
+says the error comes with the photos' appearance, not with the geometry of the views. ``--category`` keeps one
+category.
 
-    python benchmarks/height_bias.py --data data/outdoor/test.json --limit 250
+    python benchmarks/height_bias.py --data data/outdoor/test.json --limit 250 --category car
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from catfree3d.evaluation.evaluate import load_eval_data
 from catfree3d.evaluation.model_method import load_pipeline
 from catfree3d.evaluation.report import md_table
 
-HEADERS = ["category", "objects", "height ratio", "long side ratio", "short side ratio", "height > 10% low"]
+HEADERS = ["objects", "count", "height ratio", "long side ratio", "short side ratio", "height > 10% low"]
 
 
 def _shape(dims: np.ndarray) -> np.ndarray:
@@ -31,20 +33,31 @@ def _shape(dims: np.ndarray) -> np.ndarray:
     return np.stack([dims[:, 1], np.maximum(dims[:, 0], dims[:, 2]), np.minimum(dims[:, 0], dims[:, 2])], axis=1)
 
 
-def ratios(data: Path, limit: int, image_root: Path | None, bundle: Path | None,
-           threads: int | None) -> dict[str, list[np.ndarray]]:
-    """Per category, one (3,) array per evaluated object: the model's height, longer and shorter footprint side
-    over the GT's."""
+#: Image shapes (width / height) of the second table: (name, lower bound); a shape takes the last bound below it.
+SHAPES = (("image aspect under 1.5", 0.0), ("image aspect 1.5-2.5", 1.5), ("image aspect 2.5 and over", 2.5))
+#: An object is cut by the image border when its truncation exceeds this.
+CUT = 0.05
+
+
+def ratios(data: Path, limit: int, image_root: Path | None, bundle: Path | None, threads: int | None,
+           category: str | None = None) -> dict[str, list[np.ndarray]]:
+    """One (3,) array per evaluated object (of ``category`` only, when given): the model's height, longer and
+    shorter footprint side over the GT's, listed under its category, its image shape (:data:`SHAPES`) and
+    ``"cut by the border"`` or ``"whole"``."""
     pipeline, _ = load_pipeline(bundle, threads)
     out: dict[str, list[np.ndarray]] = {}
     for record in load_eval_data(data, image_root).images[:limit]:
         ctx = ImageContext.from_record(record)
-        if not ctx.objects:
+        keep = [k for k, obj in enumerate(ctx.objects) if category in (None, obj.category)]
+        if not keep:
             continue
-        pred = pipeline.predict(ctx.image_rgb, ctx.boxes, ctx.depths, record.K, seed=0)
-        gt = np.array([obj.dimensions for obj in ctx.objects])
-        for obj, r in zip(ctx.objects, _shape(pred.dims) / _shape(gt)):
-            out.setdefault(obj.category, []).append(r)
+        pred = pipeline.predict(ctx.image_rgb, ctx.boxes[keep], ctx.depths[keep], record.K, seed=0)
+        gt = np.array([ctx.objects[k].dimensions for k in keep])
+        shape = [name for name, lo in SHAPES if record.width / record.height >= lo][-1]
+        for k, r in zip(keep, _shape(pred.dims) / _shape(gt)):
+            obj = ctx.objects[k]
+            for key in (obj.category, shape, "cut by the border" if obj.truncation > CUT else "whole"):
+                out.setdefault(key, []).append(r)
     return out
 
 
@@ -60,11 +73,16 @@ def main() -> None:
     parser.add_argument("--image-root", type=Path, default=None, help="folder relative image paths resolve to")
     parser.add_argument("--bundle", type=Path, default=None)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--category", default=None, help="only this category's objects")
     args = parser.parse_args()
-    per_cat = ratios(args.data, args.limit, args.image_root, args.bundle, args.threads)
-    rows = [_row(cat, per_cat[cat]) for cat in sorted(per_cat)]
-    rows.append(_row("all objects", [r for v in per_cat.values() for r in v]))
+    got = ratios(args.data, args.limit, args.image_root, args.bundle, args.threads, args.category)
+    split = [name for name, _ in SHAPES] + ["cut by the border", "whole"]
+    categories = sorted(k for k in got if k not in split)
+    rows = [_row(cat, got[cat]) for cat in categories]
+    rows.append(_row("all of them", [r for cat in categories for r in got[cat]]))
     print(md_table(HEADERS, rows))
+    print()
+    print(md_table(HEADERS, [_row(name, got[name]) for name in split if name in got]))
 
 
 if __name__ == "__main__":
