@@ -62,6 +62,7 @@ def ratios(data: Path, limit: int, image_root: Path | None, bundle: Path | None,
 
 
 def _row(name: str, values: list[np.ndarray]) -> list[object]:
+    """A table row: ``name``, the objects, the medians of the three ratios, the share more than 10% low."""
     v = np.array(values)
     return [name, len(v), *(f"{x:.2f}" for x in np.median(v, axis=0)), f"{100.0 * np.mean(v[:, 0] < 0.9):.0f}%"]
 
