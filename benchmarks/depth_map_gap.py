@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from catfree3d.data import load_omni3d
+from catfree3d.data import Omni3DDataset
 from catfree3d.evaluation.context import ImageContext
 from catfree3d.evaluation.evaluate import load_eval_data
 from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
@@ -43,13 +43,15 @@ def at_depth(corners: np.ndarray, depth: np.ndarray) -> np.ndarray:
     return corners - centre + centre * (depth / centre[:, 0, 2])[:, None, None]
 
 
-def measure(data: Path, limit: int, bundle: Path | None, threads: int | None) -> dict[str, dict[str, list]]:
-    """Per category: the IoU3D of each of :data:`BOXES` and the centre-depth error (m) of the surface-prompt box,
-    one entry per evaluated object whose central region holds a valid depth."""
+def measure(data: Omni3DDataset, limit: int, bundle: Path | None,
+            threads: int | None) -> dict[str, dict[str, list]]:
+    """Per category of the first ``limit`` images of ``data`` (loaded by eval's rules): the IoU3D of each of
+    :data:`BOXES` and the centre-depth error (m) of the surface-prompt box, one entry per evaluated object whose
+    central region holds a valid depth."""
     pipeline, _ = load_pipeline(bundle, threads)
     method = ModelMethod(pipeline)
     out: dict[str, dict[str, list]] = {}
-    for record in load_eval_data(data, None).images[:limit]:
+    for record in data.images[:limit]:
         ctx = ImageContext.from_record(record)
         if not ctx.objects:
             continue
@@ -77,8 +79,9 @@ def main() -> None:
     parser.add_argument("--bundle", type=Path, default=None)
     parser.add_argument("--threads", type=int, default=None)
     args = parser.parse_args()
-    groups = {c.name: c.group or "-" for c in load_omni3d(args.data, check_images=False).categories.values()}
-    per_cat = measure(args.data, args.limit, args.bundle, args.threads)
+    data = load_eval_data(args.data, None)
+    groups = {c.name: c.group or "-" for c in data.categories.values()}
+    per_cat = measure(data, args.limit, args.bundle, args.threads)
     rows, means = [], {}
     for cat in sorted(per_cat, key=lambda c: (groups.get(c, "-"), c)):
         r = per_cat[cat]

@@ -40,12 +40,12 @@ CUT = 0.05
 
 
 def ratios(data: Path, limit: int, image_root: Path | None, bundle: Path | None, threads: int | None,
-           category: str | None = None) -> dict[str, list[np.ndarray]]:
-    """One (3,) array per evaluated object (of ``category`` only, when given): the model's height, longer and
-    shorter footprint side over the GT's, listed under its category, its image shape (:data:`SHAPES`) and
-    ``"cut by the border"`` or ``"whole"``."""
+           category: str | None = None) -> list[tuple[str, str, bool, np.ndarray]]:
+    """One entry per evaluated object (of ``category`` only, when given): its category, its image's shape
+    (:data:`SHAPES`), whether the image border cuts it, and the model's height, longer and shorter footprint side
+    over the GT's (3,)."""
     pipeline, _ = load_pipeline(bundle, threads)
-    out: dict[str, list[np.ndarray]] = {}
+    out = []
     for record in load_eval_data(data, image_root).images[:limit]:
         ctx = ImageContext.from_record(record)
         keep = [k for k, obj in enumerate(ctx.objects) if category in (None, obj.category)]
@@ -56,8 +56,7 @@ def ratios(data: Path, limit: int, image_root: Path | None, bundle: Path | None,
         shape = [name for name, lo in SHAPES if record.width / record.height >= lo][-1]
         for k, r in zip(keep, _shape(pred.dims) / _shape(gt)):
             obj = ctx.objects[k]
-            for key in (obj.category, shape, "cut by the border" if obj.truncation > CUT else "whole"):
-                out.setdefault(key, []).append(r)
+            out.append((obj.category, shape, obj.truncation > CUT, r))
     return out
 
 
@@ -77,13 +76,15 @@ def main() -> None:
     parser.add_argument("--category", default=None, help="only this category's objects")
     args = parser.parse_args()
     got = ratios(args.data, args.limit, args.image_root, args.bundle, args.threads, args.category)
-    split = [name for name, _ in SHAPES] + ["cut by the border", "whole"]
-    categories = sorted(k for k in got if k not in split)
-    rows = [_row(cat, got[cat]) for cat in categories]
-    rows.append(_row("all of them", [r for cat in categories for r in got[cat]]))
+    categories = sorted({cat for cat, _, _, _ in got})
+    rows = [_row(cat, [r for c, _, _, r in got if c == cat]) for cat in categories]
+    rows.append(_row("all of them", [r for _, _, _, r in got]))
     print(md_table(HEADERS, rows))
     print()
-    print(md_table(HEADERS, [_row(name, got[name]) for name in split if name in got]))
+    groups = [(name, [r for _, shape, _, r in got if shape == name]) for name, _ in SHAPES]
+    groups += [("cut by the border", [r for _, _, cut, r in got if cut]),
+               ("whole", [r for _, _, cut, r in got if not cut])]
+    print(md_table(HEADERS, [_row(name, values) for name, values in groups if values]))
 
 
 if __name__ == "__main__":
