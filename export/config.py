@@ -45,6 +45,8 @@ class TrainConfig:
     mean over objects of the smallest box error among the object's ``n_train`` noisy copies (which share one t), so
     the copies may spread over the modes; ``t_power`` draws t = floor(T u^t_power), u ~ U(0, 1): 1 is the paper's
     uniform t, above 1 weights the low-noise end, where a model must use x_t (multi-step DDIM then refines).
+    ``dz_weight`` > 0 adds that weight times the surface-to-centre offset's own L1 error in reference sizes
+    (catfree3d.export.diffusion.dz_l1), which the eta weighting of the box term does not discount.
     """
 
     data: str = ""
@@ -86,6 +88,7 @@ class TrainConfig:
     init_from: str | None = None
     wta_weight: float = 0.0
     t_power: float = 1.0
+    dz_weight: float = 0.0
     model: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -97,9 +100,9 @@ class TrainConfig:
             raise InputError(f"training option proj_box_prob must be in [0, 1], got {self.proj_box_prob}")
         if not 0.0 <= self.map_context_drop <= 1.0:
             raise InputError(f"training option map_context_drop must be in [0, 1], got {self.map_context_drop}")
-        if not (self.wta_weight >= 0 and self.t_power > 0):
-            raise InputError(f"training options: wta_weight must be >= 0 and t_power > 0, got {self.wta_weight} "
-                             f"and {self.t_power}")
+        if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0):
+            raise InputError(f"training options: wta_weight and dz_weight must be >= 0 and t_power > 0, got "
+                             f"{self.wta_weight}, {self.dz_weight} and {self.t_power}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable dict of every field."""

@@ -70,3 +70,17 @@ def training_loss(
     if wta_weight > 0:
         loss = loss + wta_weight * torch.stack([e.min(dim=1).values.mean() for e in errs]).mean()
     return loss, {"chamfer": float(err.detach().mean()), "mu": float(mu.detach().mean())}
+
+
+def dz_l1(outputs: list[torch.Tensor], x0: torch.Tensor, surface: torch.Tensor, index: int, scale: float) -> torch.Tensor:
+    """The surface-to-centre offset's own error: mean over the surface-prompted objects, their copies and the
+    head's stages of |dz_hat - dz| in reference sizes r (x0's ``index`` column divided by the signal ``scale``).
+
+    outputs: each stage's x0 (N,P,B); x0 (N,B) the GT parameters; surface (N,) 1.0 for surface prompts (a centre
+    prompt's dz is 0 on both sides). Unlike the box term it is not weighted by eta, so the objects whose offset
+    is hardest to read (an open object before a far background, where mu is high) still pull ``dz`` to the GT.
+    0 when no object has a surface prompt.
+    """
+    n = surface.sum().clamp(min=1.0)
+    errs = [((x[..., index] - x0[:, None, index]).abs().mean(dim=1) * surface).sum() / n for x in outputs]
+    return torch.stack(errs).mean() / scale

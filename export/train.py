@@ -34,7 +34,7 @@ from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners,
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.contract import contract_record
 from catfree3d.export.curves import plot_curves
-from catfree3d.export.diffusion import q_sample, training_loss
+from catfree3d.export.diffusion import dz_l1, q_sample, training_loss
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
@@ -251,6 +251,9 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
             outputs, mu = model(batch, x_t, t)
             loss, parts = training_loss(outputs, mu, batch.corners, lambda x0: batch_corners(batch, x0, mcfg),
                                         tcfg.lambda_reg, tcfg.eta_weighting == "normalized", tcfg.wta_weight)
+            if tcfg.dz_weight > 0:
+                dz = dz_l1(outputs, batch.x0, batch.surface, mcfg.param_names.index("dz"), mcfg.scale)
+                loss, parts = loss + tcfg.dz_weight * dz, {**parts, "dz": float(dz.detach())}
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:

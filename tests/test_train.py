@@ -103,7 +103,9 @@ def test_kill_9_then_resume_equals_uninterrupted(tiny_data: dict[str, Path], tmp
     assert 0 < killed_at < steps, "the run must be killed mid-way"
 
     base = dict(data=str(tiny_data["train"]), steps=steps, threads=1, **options)
-    train(TrainConfig(**base, out=str(cut)), resume=True)
+    res = subprocess.run(CLI + ["--resume", "--out", str(cut), "--threads", "1"], capture_output=True, text=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})  # the run's saved options: no --data needed
+    assert res.returncode == 0, res.stderr[-2000:]
     full = tmp_path / "full"
     train(TrainConfig(**base, out=str(full)))
     a = torch.load(full / "last.pt", weights_only=False)
@@ -140,6 +142,10 @@ def test_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == ["error: training option objective must be one of diffusion, regress, "
                                                "got 'guess'"]
+    res = subprocess.run(CLI + ["--resume", "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [("error: --data is required (only --resume of a run in --out can do "
+                                                "without it)")]
 
 
 def test_init_from_checkpoint_starts_from_its_weights(tiny_data: dict[str, Path], tmp_path: Path) -> None:
@@ -225,6 +231,28 @@ def test_wta_term_and_t_power() -> None:
     assert loss(1.0) > loss(0.0)
     with pytest.raises(InputError, match="t_power"):
         TrainConfig(t_power=0.0)
+
+
+def test_dz_term_counts_only_surface_prompts_in_reference_sizes(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    """dz_l1 is |dz_hat - dz| / scale averaged over the surface-prompted objects (centre prompts add nothing); a run
+    with dz_weight logs the term and still trains."""
+    from catfree3d.export.diffusion import dz_l1
+
+    x0 = torch.zeros(2, 12)
+    x0[:, 11] = torch.tensor([2.0, 0.0])  # object 0: dz 1 r (scale 2); object 1 a centre prompt
+    out = torch.zeros(2, 3, 12)
+    out[1, :, 11] = 5.0  # a centre prompt's dz is ignored whatever it is
+    surface = torch.tensor([1.0, 0.0])
+    assert float(dz_l1([out], x0, surface, 11, 2.0)) == pytest.approx(1.0)
+    out[0, :, 11] = 2.0
+    assert float(dz_l1([out, out], x0, surface, 11, 2.0)) == 0.0
+    assert float(dz_l1([out], x0, torch.zeros(2), 11, 2.0)) == 0.0
+    with pytest.raises(InputError, match="dz_weight"):
+        TrainConfig(dz_weight=-1.0)
+    run = tmp_path / "dz"
+    train(_config(tiny_data, run, steps=6, val_every=6, dz_weight=1.0, depth_sources=(0.0, 1.0, 0.0)))
+    rows = [r for r in _log(run) if "loss" in r]
+    assert len(rows) == 6 and all(np.isfinite(r["dz"]) and r["dz"] > 0 for r in rows)
 
 
 def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Path]) -> None:

@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("train")
     def train_command(
-        data: Path = typer.Option(..., "--data", help="Training annotations (Omni3D JSON)."),
+        data: Optional[Path] = typer.Option(None, "--data", help="Training annotations (Omni3D JSON); not needed with --resume."),
         out: Path = typer.Option(..., "--out", help="Run folder: config.json, log.jsonl, curves.png, last.pt."),
         val: Optional[Path] = typer.Option(None, "--val", help="Validation annotations (Omni3D JSON)."),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON file of training options (and 'model')."),
@@ -48,8 +48,10 @@ def register(app: typer.Typer) -> None:
         """Train on cached backbone features; prints the final metrics as JSON."""
         from catfree3d.export.config import TrainConfig
         from catfree3d.export.model import ModelConfig
-        from catfree3d.export.train import train
+        from catfree3d.export.train import CHECKPOINT, train
 
+        if data is None and not (resume and (out / CHECKPOINT).exists()):
+            raise InputError("--data is required (only --resume of a run in --out can do without it)")
         values: dict = {}
         if config is not None:
             try:
@@ -67,7 +69,7 @@ def register(app: typer.Typer) -> None:
         for key, value in (("scale", scale), ("d_model", d_model), ("stages", stages)):
             if value is not None:
                 model[key] = value
-        values.update(data=str(data), out=str(out), val=str(val) if val else None, model=model)
+        values.update(data=str(data or ""), out=str(out), val=str(val) if val else None, model=model)
         tcfg = TrainConfig.from_dict(values, str(config or "options"))
         unknown = sorted(set(model) - set(ModelConfig().to_dict()))
         if unknown:
