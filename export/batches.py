@@ -78,8 +78,9 @@ class ObjectTable:
     size: np.ndarray
 
     @classmethod
-    def from_dataset(cls, dataset: Omni3DDataset, surface_cache: Path | None = None) -> ObjectTable:
-        """The table of ``dataset``; surface depths and spreads read from its depth maps, or from ``surface_cache``
+    def from_dataset(cls, dataset: Omni3DDataset, percentile: float, surface_cache: Path | None = None) -> ObjectTable:
+        """The table of ``dataset``; surface depths (the depth-map rule at ``percentile``, 0-100: the contract's
+        ``depth_map_percentile``) and spreads read from its depth maps, or from ``surface_cache``
         (.npy of (2, N, 5): depth and spread in the GT and in the projected boxes) when that file exists (it is
         written after the first read: decoding thousands of maps takes a minute)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "boxes_proj", "center", "dims", "R", "depth",
@@ -109,7 +110,7 @@ class ObjectTable:
             per_image = []
             for rec, objs in zip(dataset.images, objects):
                 depth_map = record_depth_map(rec)
-                per_image.append([np.column_stack(surface_depths(depth_map, arr[k][objs]))
+                per_image.append([np.column_stack(surface_depths(depth_map, arr[k][objs], percentile))
                                   for k in ("boxes", "boxes_proj")])
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])
             if surface_cache is not None:

@@ -3,7 +3,8 @@
 At training time :func:`contract_record` stores, in every checkpoint (key ``"contract"``), the spec format, the
 image section the feature cache was built with (letterbox ``input_long_side``, ``stride``, ``pad_value``;
 normalisation ``normalize_mean``, ``normalize_std``), the named DDIM time-pair rule and the backbone's tap channels
-(the spec symbols ``C8``, ``C16``, ``C32``). At export :func:`filled_spec` writes the checkpoint's record, not the
+(the spec symbols ``C8``, ``C16``, ``C32``) and the depth-map rule its surface prompts were read with
+(``prompt.depth_map_percentile``). At export :func:`filled_spec` writes the checkpoint's record, not the
 template of the day, into the bundle's ``spec.json``, so editing ``models_spec/spec.json`` later never changes how
 an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports with the template's
 values, and the export report says so (``contract: "template"``).
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.export.backbone import TAP_CHANNELS
-from catfree3d.models_spec import SPEC_FORMAT_VERSION, Spec, parse_spec, template_dict
+from catfree3d.models_spec import LEGACY_DEPTH_MAP_PERCENTILE, SPEC_FORMAT_VERSION, Spec, parse_spec, template_dict
 from catfree3d.runtime.errors import InputError
 
 if TYPE_CHECKING:
@@ -40,7 +41,8 @@ def contract_record() -> dict[str, Any]:
     as training uses them now (the template spec and :data:`catfree3d.export.backbone.TAP_CHANNELS`)."""
     data = template_dict()
     return {"format_version": SPEC_FORMAT_VERSION, "image": data["image"],
-            "time_pairs": data["sampling"]["time_pairs"], "dims": dict(zip(tap_symbols(data), TAP_CHANNELS))}
+            "time_pairs": data["sampling"]["time_pairs"], "dims": dict(zip(tap_symbols(data), TAP_CHANNELS)),
+            "depth_map_percentile": data["prompt"]["depth_map_percentile"]}
 
 
 def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
@@ -70,6 +72,8 @@ def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
         data["image"] = dict(contract["image"])
         data["sampling"]["time_pairs"] = contract["time_pairs"]
         data["dims"].update(contract["dims"])
+    # The depth-map rule training read its surface prompts with; a record from before the field: the median.
+    data["prompt"]["depth_map_percentile"] = (contract or {}).get("depth_map_percentile", LEGACY_DEPTH_MAP_PERCENTILE)
     data["diffusion"].update(T=int(cfg.T), schedule=cfg.schedule, objective=cfg.objective,
                              regress_t=int(cfg.regress_t),
                              alphas_cumprod=[float(a) for a in np.asarray(model.alphas_cumprod, dtype=np.float64)])

@@ -39,6 +39,7 @@ from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
 from catfree3d.export.warm_start import initial_weights
+from catfree3d.models_spec import LEGACY_DEPTH_MAP_PERCENTILE
 
 CHECKPOINT = "last.pt"
 
@@ -106,25 +107,27 @@ def _dist_info() -> tuple[int, int]:
 
 def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.optim.Optimizer,
                      sched: torch.optim.lr_scheduler.LRScheduler, step: int, metrics: dict, elapsed: float,
-                     ranges: dict[str, list[float]]) -> None:
+                     ranges: dict[str, list[float]], contract: dict[str, Any]) -> None:
     state = {"model": net.state_dict(), "config": net.config.to_dict(), "train_config": tcfg.to_dict(),
              "training_ranges": ranges,
              "alphas_cumprod": net.alphas_cumprod.tolist(), "optimizer": opt.state_dict(),
              "scheduler": sched.state_dict(), "rng": torch.get_rng_state(), "step": step, "metrics": metrics,
-             "elapsed_s": elapsed, "contract": contract_record()}
+             "elapsed_s": elapsed, "contract": contract}
     buf = io.BytesIO()
     torch.save(state, buf)
     write_bytes_atomic(path, buf.getvalue())
 
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
-               rank: int, max_images: int | None = None,
+               rank: int, percentile: float, max_images: int | None = None,
                augment: int | None = None) -> tuple[ObjectTable, FeatureCache]:
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
-    table = ObjectTable.from_dataset(dataset, cache_root / f"{cache_key(dataset, False)}-depths.npy")
-    say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects; feature cache ...")
+    depths = cache_root / f"{cache_key(dataset, False)}-depths-p{percentile:g}.npy"
+    table = ObjectTable.from_dataset(dataset, percentile, depths)
+    say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: percentile "
+        f"{percentile:g} of each box's central region); feature cache ...")
     if rank == 0:
         bar = _bar_callback("features", rank == 0)
         try:
@@ -187,11 +190,15 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(out / "config.json", json.dumps(tcfg.to_dict(), indent=2) + "\n")
+    # A resumed run keeps the contract it started with (one from before the depth-map field was trained on the median).
+    contract = checkpoint.get("contract") if checkpoint is not None else contract_record()
+    contract = {"depth_map_percentile": LEGACY_DEPTH_MAP_PERCENTILE, **(contract or {})}
+    percentile = float(contract["depth_map_percentile"])
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"
     cache_threads = tcfg.cache_threads or tcfg.threads
-    table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, tcfg.max_train_images,
-                              tcfg.photometric)
-    val = _load_data(tcfg.val, cache_root, False, cache_threads, say, rank) if tcfg.val else None
+    table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, percentile,
+                              tcfg.max_train_images, tcfg.photometric)
+    val = _load_data(tcfg.val, cache_root, False, cache_threads, say, rank, percentile) if tcfg.val else None
 
     torch.manual_seed(tcfg.seed)
     net = CatFree3D(mcfg)
@@ -234,7 +241,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     def checkpoint_now() -> None:
         if rank == 0:
             _save_checkpoint(ckpt_path, net, tcfg, opt, sched, step, metrics,
-                             elapsed_before + time.monotonic() - start, ranges)
+                             elapsed_before + time.monotonic() - start, ranges, contract)
 
     net.train()
     try:

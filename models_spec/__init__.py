@@ -25,6 +25,7 @@ from catfree3d.models_spec.schema import (
     BOX_ENCODINGS,
     DTYPES,
     GRAPH_NAMES,
+    LEGACY_DEPTH_MAP_PERCENTILE,
     READABLE_FORMAT_VERSIONS,
     RESIZE_RULES,
     SPEC_FORMAT_VERSION,
@@ -42,7 +43,8 @@ from catfree3d.models_spec.schema import (
     TrainingRanges,
 )
 
-__all__ = ["DTYPES", "GRAPH_NAMES", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES", "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
+__all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_PERCENTILE", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES",
+           "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
            "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DiffusionSpec", "GraphSpec",
            "ImageSpec", "ParitySpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
            "parse_spec", "template_dict"]

@@ -7,8 +7,8 @@ import copy
 from typing import Any, Mapping
 
 from catfree3d.models_spec.fields import FieldReader
-from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, READABLE_FORMAT_VERSIONS, RESIZE_RULES,
-                                          SYMBOL,
+from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, LEGACY_DEPTH_MAP_PERCENTILE,
+                                          READABLE_FORMAT_VERSIONS, RESIZE_RULES, SYMBOL,
                                           TIME_PAIR_RULES, BoxParamSpec, ConfidenceSpec, DiffusionSpec, GraphSpec,
                                           ImageSpec, ParitySpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
 
@@ -38,7 +38,13 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
     if image.input_long_side % image.stride:
         r.fail("image.input_long_side", f"{image.input_long_side} is not a multiple of stride {image.stride}")
 
-    prompt_fields = r.names(r.section(data, "prompt"), "prompt.fields")
+    prompt = r.section(data, "prompt")
+    prompt_fields = r.names(prompt, "prompt.fields")
+    percentile = LEGACY_DEPTH_MAP_PERCENTILE
+    if prompt.get("depth_map_percentile") is not None:
+        percentile = r.number(prompt, "prompt.depth_map_percentile", positive=True)
+        if percentile > 100:
+            r.fail("prompt.depth_map_percentile", f"must be <= 100, got {percentile:g}")
 
     bp = r.section(data, "box_params")
     names = r.names(bp, "box_params.names")
@@ -126,7 +132,8 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
 
     return Spec(data=copy.deepcopy(data), source=source, trained=trained, image=image, prompt_fields=prompt_fields,
                 box_params=box_params, diffusion=diffusion, sampling=sampling, graphs=graphs, parity=parity,
-                dims=dims, training_ranges=ranges, confidence=confidence, format_version=version)
+                dims=dims, training_ranges=ranges, confidence=confidence, format_version=version,
+                depth_map_percentile=percentile)
 
 
 def _confidence(r: FieldReader, cf: dict) -> ConfidenceSpec:

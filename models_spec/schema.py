@@ -28,6 +28,9 @@ BOX_ENCODINGS = {"absolute": 11, "relative": 12}
 #: ``linspace_floor``: times = floor(linspace(-1, T-1, steps+1)) reversed, pairs (t_now, t_next), the last t_next
 #: is -1 (ends with x0).
 TIME_PAIR_RULES = ("linspace_floor",)
+#: The depth-map rule of a bundle whose spec has no ``prompt.depth_map_percentile`` (every bundle before the field):
+#: the median of the valid depths in the box's central region.
+LEGACY_DEPTH_MAP_PERCENTILE = 50.0
 #: The template shipped with the package.
 TEMPLATE_PATH = Path(__file__).with_name("spec.json")
 #: The three graphs of a bundle, in pipeline order.
@@ -205,6 +208,7 @@ class Spec:
     training_ranges: TrainingRanges | None = None
     confidence: ConfidenceSpec | None = None
     format_version: int = SPEC_FORMAT_VERSION
+    depth_map_percentile: float = LEGACY_DEPTH_MAP_PERCENTILE
 
     def sizes(self, **dynamic: int) -> dict[str, int]:
         """Symbol sizes for :meth:`TensorSpec.resolve`: the fixed ``dims`` plus the given dynamic ones."""

@@ -49,8 +49,8 @@ SPREAD_CLIP = 3.0
 
 def depth_spread(values: np.ndarray, surface: float) -> np.ndarray:
     """The dq fields (len(SPREAD_PERCENTILES),) of one box: log(q_p / surface) of the valid depths ``values`` (M,) m
-    (M >= 1, finite, > 0) of the whole box, ``surface`` m its surface depth (the median of its central region),
-    clipped to +-SPREAD_CLIP."""
+    (M >= 1, finite, > 0) of the whole box, ``surface`` m its surface depth (the depth-map rule's percentile of its
+    central region), clipped to +-SPREAD_CLIP."""
     q = np.percentile(np.asarray(values, dtype=np.float64), SPREAD_PERCENTILES)
     return np.clip(np.log(q / surface), -SPREAD_CLIP, SPREAD_CLIP)
 

@@ -55,9 +55,10 @@ DEPTH_KINDS = ("center", "surface")
 
 def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
                 depth_map: str | os.PathLike[str] | np.ndarray | None, depth_scale: float | None, xyxy: np.ndarray,
-                size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                size: tuple[int, int], percentile: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Per-box depths (N,) m of boxes (N, 4) xyxy px of an image of ``size`` (W, H): ``depth``, with the NaN ones
-    (all of them without ``depth``) read from ``depth_map`` by the ``--depth-map`` rule; the depth-map spreads
+    (all of them without ``depth``) read from ``depth_map`` by the ``--depth-map`` rule at the bundle's
+    ``percentile``; the depth-map spreads
     (N, 4) of those (NaN rows elsewhere; None without a map) and which ones they are (N,) bool."""
     if depth is None and depth_map is None:
         raise InputError("give depth (metres per box) or depth_map")
@@ -72,7 +73,7 @@ def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
     from_map = np.isnan(z)
     spread = np.full((len(xyxy), len(SPREAD_PERCENTILES)), np.nan)
     z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, size, depth_scale), xyxy[from_map],
-                                               "depth_map", np.flatnonzero(from_map).tolist())
+                                               "depth_map", np.flatnonzero(from_map).tolist(), percentile=percentile)
     return check_depths(z, len(xyxy), "depth"), spread, from_map
 
 
@@ -246,7 +247,8 @@ class Detector3D:
         width, height = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded[1]  # type: ignore[index]
         xyxy = check_boxes(to_xyxy(boxes, boxes_format), (width, height))
         check_proposals(len(xyxy), samples, "boxes")
-        z, spread, from_map = _box_depths(depth, depth_map, depth_scale, xyxy, (width, height))
+        z, spread, from_map = _box_depths(depth, depth_map, depth_scale, xyxy, (width, height),
+                                          self.bundle.spec.depth_map_percentile)
         if depth_kind is None:
             depth_kind = ["surface" if m else "center" for m in from_map]
         kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))

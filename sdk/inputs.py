@@ -20,11 +20,13 @@ Box files (:class:`BoxSource`), one of:
   covering them all (images matched by file name), or a folder with one such JSON per image (``<stem>.json``).
 
 Depth maps (``load_depth_map``): a 16-bit PNG in millimetres (0 = no depth) or a ``.npy`` array in metres, of
-the image's size. The depth of a box (``depths_from_map``) is the **median of the valid depths (finite, > 0)
+the image's size. The depth of a box (``depths_from_map``) is **a percentile of the valid depths (finite, > 0)
 over the pixels whose centres lie in the central 50% x 50% of the box after clipping it to the image** (the box's
-edges mostly show background). It is the depth of the visible surface, so it sits slightly in front of the
-object's centre. ``map_depths`` gives it with the spread of the whole box's depths around it (the prompt's ``dq``
-fields), which tells the model whether it is one surface, a thin object before a far background, or an occluder.
+edges mostly show background): the bundle's ``prompt.depth_map_percentile``, the rule its surface prompts were
+trained with (50, the median, for a bundle without the field). It is the depth of the visible surface, so it sits
+in front of the object's centre. ``map_depths`` gives it with the spread of the whole box's depths around it (the
+prompt's ``dq`` fields), which tells the model whether it is one surface, a thin object before a far background,
+or an occluder.
 
 Limits (the README's input table lists them): every one is checked before the allocation it bounds, so a small
 hostile file cannot make the process allocate gigabytes: file bytes (``MAX_JSON_BYTES``, ``MAX_IMAGE_BYTES``,
@@ -897,9 +899,11 @@ def depth_region(box: np.ndarray, image_size: tuple[int, int],
 
 
 def depths_from_map(
-    depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None
+    depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None, *,
+    percentile: float,
 ) -> np.ndarray:
-    """Per-box depth (N,) metres: the median of the valid depths in each box's central region.
+    """Per-box depth (N,) metres: the ``percentile``-th percentile (0-100; the bundle's
+    ``Spec.depth_map_percentile``, 50 = the median) of the valid depths in each box's central region.
 
     ``depth_map`` (H, W) metres with NaN for no depth (as :func:`load_depth_map` gives); ``boxes`` (N, 4) checked
     xyxy pixels; ``indices`` the boxes' numbers used in messages (default 0..N-1). A box whose region holds no
@@ -914,16 +918,17 @@ def depths_from_map(
                 f"{source}: box {k if indices is None else indices[k]}: no valid depth (finite, > 0) in its central "
                 f"region x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
             )
-        out[k] = float(np.median(values))
+        out[k] = float(np.percentile(values, percentile))
     return out
 
 
 def map_depths(
-    depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None
+    depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None, *,
+    percentile: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`depths_from_map`'s depths (N,) m and the spread of each whole box's depths around them (N, 4): the
     prompt's ``dq`` fields (:func:`catfree3d.runtime.prompts.depth_spread`)."""
-    out = depths_from_map(depth_map, boxes, source, indices)
+    out = depths_from_map(depth_map, boxes, source, indices, percentile=percentile)
     spread = np.empty((len(boxes), len(SPREAD_PERCENTILES)), dtype=np.float64)
     for k, box in enumerate(boxes):
         spread[k] = depth_spread(_valid_depths(depth_map, box, 1.0), out[k])  # the whole box holds its centre

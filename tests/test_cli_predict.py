@@ -142,6 +142,43 @@ def test_depth_map_gives_the_median_of_the_central_region(scene: Path, tiny_bund
     assert [b["depth"] for b in json.loads(stdout)["boxes"]] == [1.0, 2.0, 3.0]
 
 
+@pytest.fixture(scope="module")
+def p25_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny bundle's network exported from a checkpoint whose contract records the p25 depth-map rule."""
+    torch = pytest.importorskip("torch")
+    from catfree3d.export.contract import contract_record
+    from catfree3d.export.onnx_export import export_checkpoint
+    from conftest import build_tiny_bundle
+
+    state = torch.load(build_tiny_bundle(tmp_path_factory)[1], map_location="cpu", weights_only=False)
+    root = tmp_path_factory.mktemp("p25")
+    torch.save({**state, "contract": {**contract_record(), "depth_map_percentile": 25}}, root / "last.pt")
+    export_checkpoint(root / "last.pt", root / "bundle")
+    return root / "bundle"
+
+
+def test_depth_map_is_read_by_the_bundles_own_rule(scene: Path, tiny_bundle: Path, p25_bundle: Path, cli) -> None:
+    """Each bundle reads a map by the percentile it was trained with: a post filling a third of each box's central
+    region before a far wall gives the wall's depth to a median-trained bundle and the post's to a p25 one, in the
+    CLI and in Python alike."""
+    boxes = [o["bbox"] for o in OBJECTS]
+    (scene / "boxes.json").write_text(json.dumps(boxes))
+    mm = np.full((H, W), 9000, np.uint16)
+    for i, box in enumerate(boxes):
+        c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H))
+        mm[r0:r1, c0:c0 + (c1 - c0) // 3 + 1] = 1000 * (i + 1)
+    cv2.imwrite(str(scene / "depth.png"), mm)
+    for bundle, expected in ((tiny_bundle, [9.0] * 3), (p25_bundle, [1.0, 2.0, 3.0])):
+        code, stdout, _ = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth-map",
+                              scene / "depth.png", "--K", scene / "K.json", "--bundle", bundle)
+        assert code == 0
+        out = json.loads(stdout)["boxes"]
+        assert [b["depth"] for b in out] == expected
+        python = catfree3d.detector.Detector3D(bundle).predict(scene / "im.png", boxes, K=K,
+                                                               depth_map=scene / "depth.png")
+        assert [b.to_dict() for b in python] == out
+
+
 def test_depth_map_prompts_carry_the_spread_of_each_region(scene: Path, tiny_bundle: Path, cli) -> None:
     """--depth-map gives the model each box's depth spread, as Detector3D.predict(depth_map=...) does: the same
     medians with a far background around each box's central region (a thin object before a wall) give other

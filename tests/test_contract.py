@@ -28,6 +28,17 @@ def test_the_record_holds_letterbox_normalisation_time_pairs_and_taps():
     assert record["image"]["normalize_std"] == template.image.normalize_std
     assert record["time_pairs"] == template.sampling.time_pairs == "linspace_floor"
     assert record["dims"] == {"C8": TAP_CHANNELS[0], "C16": TAP_CHANNELS[1], "C32": TAP_CHANNELS[2]}
+    assert record["depth_map_percentile"] == template.depth_map_percentile == 25
+
+
+def test_the_bundle_keeps_the_depth_map_rule_its_checkpoint_was_trained_with(model):
+    """A bundle's maps are read by the rule its surface prompts were trained on: the record's percentile; a
+    checkpoint from before the field (and one without a record) was trained on the median."""
+    record = contract_record()
+    assert filled_spec(model, {**record, "depth_map_percentile": 30})[0].depth_map_percentile == 30
+    record.pop("depth_map_percentile")
+    assert filled_spec(model, record)[0].depth_map_percentile == 50
+    assert filled_spec(model, None)[0].depth_map_percentile == 50
 
 
 def test_the_bundle_spec_takes_the_checkpoints_record_not_todays_template(model):

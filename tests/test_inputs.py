@@ -22,6 +22,7 @@ from catfree3d.inputs import (
     load_depth_map,
     load_image,
     load_K,
+    map_depths,
     parse_intrinsics,
 )
 from catfree3d.runtime.geometry import box_corners, box_to_2d
@@ -316,16 +317,28 @@ def test_depth_map_rejects(tmp_path: Path) -> None:
         load_depth_map(tmp_path / "none.png", (8, 6))
 
 
-def test_box_depth_is_median_of_central_region() -> None:
+def test_box_depth_is_a_percentile_of_central_region() -> None:
     depth = np.full((100, 100), 9.0)  # background
     depth[30:70, 30:70] = 3.0  # the object: a quarter of the box, all of its central region
     depth[45:55, 45:55] = np.nan  # a hole in the middle is skipped
     depth[40, 40] = 100.0  # one outlier does not move a median
     box = np.array([[10.0, 10.0, 89.0, 89.0]])
     assert np.nanmedian(depth[10:90, 10:90]) == 9.0  # the whole box would give the background
-    assert depths_from_map(depth, box).tolist() == [3.0]
+    assert depths_from_map(depth, box, percentile=50).tolist() == [3.0]
     # the region is clipped to the image first: a box half outside still samples its visible centre
-    assert depths_from_map(depth, np.array([[20.0, -60.0, 80.0, 79.0]])).tolist() == [3.0]
+    assert depths_from_map(depth, np.array([[20.0, -60.0, 80.0, 79.0]]), percentile=50).tolist() == [3.0]
+
+
+def test_box_depth_percentile_reads_the_near_quarter_of_an_open_object() -> None:
+    """A thin object before a far wall fills a third of its box's central region: the median reads the wall, the
+    25th percentile (the rule of bundles with ``prompt.depth_map_percentile`` 25) the object."""
+    depth = np.full((100, 100), 8.0)  # the wall behind
+    depth[:, 40:54] = 2.0  # a post: 14 of the central region's 40 columns
+    box = np.array([[10.0, 10.0, 89.0, 89.0]])
+    assert depths_from_map(depth, box, percentile=50).tolist() == [8.0]
+    assert depths_from_map(depth, box, percentile=25).tolist() == [2.0]
+    z, spread = map_depths(depth, box, percentile=25)
+    assert z.tolist() == [2.0] and spread.shape == (1, 4)
 
 
 def test_box_depth_without_valid_pixels_names_the_box() -> None:
@@ -333,9 +346,9 @@ def test_box_depth_without_valid_pixels_names_the_box() -> None:
     depth[:, :10] = 2.0
     boxes = np.array([[0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 40.0, 40.0]])
     with pytest.raises(InputError, match=r"d\.png: box 7: no valid depth \(finite, > 0\) in its central region"):
-        depths_from_map(depth, boxes, "d.png", indices=[4, 7])
+        depths_from_map(depth, boxes, "d.png", indices=[4, 7], percentile=50)
 
 
 def test_tiny_box_samples_its_nearest_pixel() -> None:
     depth = np.arange(100, dtype=np.float64).reshape(10, 10) + 1.0
-    assert depths_from_map(depth, np.array([[4.8, 2.9, 5.1, 3.2]])).tolist() == [depth[3, 5]]
+    assert depths_from_map(depth, np.array([[4.8, 2.9, 5.1, 3.2]]), percentile=25).tolist() == [depth[3, 5]]

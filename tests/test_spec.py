@@ -102,6 +102,9 @@ def test_fitted_confidence_section_is_read():
         ("sampling.eta", -0.1, r"sampling.eta: must be >= 0"),
         ("dims.D", None, r"dims.D: missing"),
         ("parity.corners_m", 0, r"parity.corners_m: must be > 0"),
+        ("prompt.depth_map_percentile", 0, r"prompt.depth_map_percentile: must be > 0"),
+        ("prompt.depth_map_percentile", 101, r"prompt.depth_map_percentile: must be <= 100, got 101"),
+        ("prompt.depth_map_percentile", "25", r"prompt.depth_map_percentile: expected a finite number"),
     ],
 )
 def test_invalid_fields_are_named(path, value, message):
@@ -121,6 +124,14 @@ def test_format1_bundle_spec_still_loads():
     old["box_params"]["max_dims"] = [1.0, 2.0]
     with pytest.raises(SpecError, match=r"box_params.max_dims: expected a number or 3 numbers"):
         parse_spec(old, trained=True)
+
+
+def test_a_bundle_without_the_depth_map_rule_reads_maps_by_the_median():
+    """Bundles from before ``prompt.depth_map_percentile`` were trained on the median of the box's central region."""
+    data = _trained()
+    assert parse_spec(data, trained=True).depth_map_percentile == 25
+    del data["prompt"]["depth_map_percentile"]
+    assert parse_spec(data, trained=True).depth_map_percentile == 50
 
 
 def test_the_shipped_bundle_spec_is_read():

@@ -64,6 +64,21 @@ def test_smoke_loss_falls_and_run_files_are_written(tiny_data: dict[str, Path], 
     assert saved["model"]["d_model"] == 32 and saved["model"]["scale"] == 2.0
     ckpt = torch.load(out / "last.pt", weights_only=False)
     assert ckpt["step"] == 60 and len(ckpt["alphas_cumprod"]) == ckpt["config"]["T"]
+    # the surface prompts were read by the template's depth-map rule, which the checkpoint's contract records
+    assert ckpt["contract"]["depth_map_percentile"] == 25
+    assert list(tiny_data["cache"].glob("train-*-depths-p25.npy"))
+
+
+def test_surface_prompts_follow_the_depth_map_percentile(tiny_data: dict[str, Path]) -> None:
+    """The training table's surface depths are the depth-map rule at the given percentile: a nearer percentile
+    never reads a farther depth, and open objects before a far background read nearer."""
+    from catfree3d.export.batches import ObjectTable
+
+    dataset = load_omni3d(tiny_data["train"])
+    near, median = ObjectTable.from_dataset(dataset, 25.0), ObjectTable.from_dataset(dataset, 50.0)
+    both = np.isfinite(near.surface) & np.isfinite(median.surface)
+    assert both.sum() > 10 and np.all(near.surface[both] <= median.surface[both])
+    assert np.any(near.surface[both] < median.surface[both])
 
 
 def test_regress_objective_trains(tiny_data: dict[str, Path], tmp_path: Path) -> None:
@@ -263,7 +278,7 @@ def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Pat
     from catfree3d.export.features import build_cache
 
     dataset = load_omni3d(tiny_data["train"])
-    table = ObjectTable.from_dataset(dataset)
+    table = ObjectTable.from_dataset(dataset, 50.0)
     cache = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch")
     images = [i for i, objs in enumerate(table.objects) if len(objs)][:2]
     picks = [table.objects[i] for i in images]

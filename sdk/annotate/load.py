@@ -42,8 +42,9 @@ def image_root(paths: list[Path]) -> Path:
     return Path(os.path.commonpath([str(p.resolve().parent) for p in paths]))
 
 
-def load_entries(inputs: Inputs, out: Path) -> tuple[list[ImageEntry], Path, dict]:
+def load_entries(inputs: Inputs, out: Path, percentile: float) -> tuple[list[ImageEntry], Path, dict]:
     """The session's images with their objects, the image root, and what the labels file holds for other images.
+    Boxes without a depth read it from the depth map at ``percentile`` (the bundle's depth-map rule).
 
     Every input is validated first (InputError with the file and item); nothing is predicted here."""
     from catfree3d.inputs import (
@@ -105,7 +106,8 @@ def load_entries(inputs: Inputs, out: Path) -> tuple[list[ImageEntry], Path, dic
             sources = ["boxes file" if np.isfinite(v) else "" for v in z]
             missing = np.flatnonzero(np.isnan(z))
             if missing.size and dmap is not None:
-                z[missing] = depths_from_map(dmap, boxes[missing], str(inputs.depth_map), indices=missing.tolist())
+                z[missing] = depths_from_map(dmap, boxes[missing], str(inputs.depth_map), indices=missing.tolist(),
+                                             percentile=percentile)
                 for k in missing:
                     sources[k] = "depth map"
             elif missing.size:

@@ -94,7 +94,10 @@ def open_session(inputs: Inputs, out: Path, *, export: Path | None = None, bundl
         raise InputError("--export: must differ from --out (the export holds only the accepted objects)")
     lock = _lock(out)
     try:
-        entries, root, kept = load_entries(inputs, out)
+        from catfree3d.runtime.bundle import default_bundle_path, read_spec
+
+        percentile = read_spec(default_bundle_path() if bundle is None else bundle).depth_map_percentile
+        entries, root, kept = load_entries(inputs, out, percentile)
         from catfree3d.annotate.predictor import Predictor
 
         predictor = Predictor(bundle, threads=threads, samples=samples, seed=seed)

@@ -165,7 +165,7 @@ class Session:
         its central region."""
         from catfree3d.depth_prompts import surface_depths
 
-        return surface_depths(self.depth_map(index), np.array([bbox]))[1][0]
+        return surface_depths(self.depth_map(index), np.array([bbox]), self.predictor.depth_map_percentile)[1][0]
 
     # -------------------------------------------------------------------------------------- predictions
 
@@ -279,8 +279,8 @@ class Session:
             return o
 
     def initial_depth(self, index: int, bbox: list[float]) -> tuple[float, str]:
-        """Depth (m) and its source for a new box: the depth map, else --depth, else the median of the image's
-        other objects, else DEFAULT_DEPTH_M."""
+        """Depth (m) and its source for a new box: the depth map (by the bundle's depth-map rule), else --depth,
+        else the median of the image's other objects, else DEFAULT_DEPTH_M."""
         from catfree3d.inputs import depths_from_map
 
         entry = self.image(index)
@@ -288,7 +288,8 @@ class Session:
             try:
                 dmap = self.depth_map(index)
                 assert dmap is not None  # the entry has a depth map
-                return float(depths_from_map(dmap, np.array([bbox]))[0]), "depth map"
+                depth = depths_from_map(dmap, np.array([bbox]), percentile=self.predictor.depth_map_percentile)
+                return float(depth[0]), "depth map"
             except InputError:
                 pass  # no valid depth under this box: fall through to the next source
         if entry.default_depth is not None:

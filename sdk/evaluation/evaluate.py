@@ -122,6 +122,18 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
                     f"{letterbox}")
 
 
+def depth_map_percentile(method: Method, bundle: Path | None) -> float:
+    """The depth-map rule of ``--depth-source map``: the model's bundle's (``Spec.depth_map_percentile``); a
+    baseline reads the maps as the bundle ``bundle`` (default: the shipped one) would, so the two compare on the
+    same depths."""
+    from catfree3d.evaluation.model_method import ModelMethod
+    from catfree3d.runtime.bundle import default_bundle_path, read_spec
+
+    if isinstance(method, ModelMethod):
+        return method.pipeline.spec.depth_map_percentile
+    return read_spec(default_bundle_path() if bundle is None else bundle).depth_map_percentile
+
+
 def letterbox_override(image: ImageSpec, input_pixels: int | None, input_long_side: int | None) -> ImageSpec | None:
     """The bundle's letterbox with another input size (None when neither is given): ``input_pixels`` a pixel
     budget (its long-side cap scaled with it), or ``input_long_side`` alone a fixed long side (format 1's rule)."""
@@ -141,8 +153,10 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
+    percentile = depth_map_percentile(method, config.bundle) if config.depth_source == "map" else None
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
-                      "map" if config.depth_source == "map" else "gt", config.prompt_boxes, config.box_kind)
+                      "map" if config.depth_source == "map" else "gt", config.prompt_boxes, config.box_kind,
+                      percentile)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
@@ -159,6 +173,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "depth_source": config.depth_source,
         "prompt_boxes": config.prompt_boxes,
         "box_kind": config.box_kind,
+        "depth_map_percentile": percentile,
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,

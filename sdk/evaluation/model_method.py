@@ -51,7 +51,10 @@ class ModelMethod:
         if key_c not in ctx.cache:
             # Surface depths come from the image's depth map (--depth-source map): the model also sees the spread
             # of each box's depths there, as Detector3D.predict(depth_map=...) gives it.
-            spread = np.where(surface[:, None], ctx.map_depths(boxes)[1], np.nan) if surface.any() else None
+            spread = None
+            if surface.any():
+                spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_percentile)[1]
+                spread = np.where(surface[:, None], spread, np.nan)
             ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
                                                             projected=projected, map_spread=spread)
         return ctx.cache[key_c]

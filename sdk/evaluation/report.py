@@ -85,9 +85,10 @@ def ap_table(summary: dict) -> str:
     return md_table(headers, [[fmt("ap3d", v) for v in ap["per_threshold"]] + [fmt("ap3d", ap["mean"])]])
 
 
-def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: str = "auto") -> str:
-    """Sentences saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method, and
-    what it was told the boxes are (``box_kind``)."""
+def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: str = "auto",
+                 depth_map_percentile: float | None = None) -> str:
+    """Sentences saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method (with
+    "map", the depth-map rule's ``depth_map_percentile``), and what it was told the boxes are (``box_kind``)."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
              "computed": "the GT 3D box projected and clipped"}
@@ -99,7 +100,8 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
         if noise["sigma_scale"] > 0 or noise["sigma_trans"] > 0 else ""
     )
     depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
-             "map": f"surface depth from the depth maps ({100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
+             "map": f"surface depth from the depth maps (percentile {depth_map_percentile or 0:g} of the box's "
+                    f"central 50% x 50%; {100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
                     "GT centre depth where a box's centre region has no valid depth)"}[depth_source]
     kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
             "projected": "all told as projected"}[box_kind]
@@ -115,7 +117,8 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"({meta['n_ignored']} ignored by the data's rules). Method: {meta['method_line']}. "
         f"Seeds: {len(summary['seeds'])}.",
         "",
-        prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"]),
+        prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"],
+                     meta.get("depth_map_percentile")),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",

@@ -26,7 +26,8 @@ class Setting:
     depths, "map": surface depths from the data's depth maps) and 2D boxes from ``prompt_boxes`` ("gt": the GT
     rule, "projected": the projected 3D boxes; see ImageContext.prompts), told to the method as ``box_kind``
     ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" for all; see
-    ImageContext.projected)."""
+    ImageContext.projected). ``depth_map_percentile``: the depth-map rule of "map" depths (the bundle's
+    ``Spec.depth_map_percentile``; required with "map")."""
 
     name: str
     method: Method
@@ -36,6 +37,7 @@ class Setting:
     depth_source: str = "gt"
     prompt_boxes: str = "gt"
     box_kind: str = "auto"
+    depth_map_percentile: float | None = None
 
     @property
     def effective_seeds(self) -> tuple[int, ...]:
@@ -145,7 +147,7 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     projected = ctx.projected(setting.prompt_boxes, setting.box_kind)
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
-                                             setting.depth_source, setting.prompt_boxes)
+                                             setting.depth_source, setting.prompt_boxes, setting.depth_map_percentile)
         out = setting.method.predict(ctx, boxes, depths, surface, projected, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)
