@@ -33,7 +33,10 @@ class TrainConfig:
     each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
     exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
     with s ~ U(0, ``noisy_depth_max``)); a surface depth comes without its depth-map spread (the prompt's ``dq``
-    fields, as from a single LiDAR return) with probability ``map_context_drop``. ``photometric``: cache
+    fields, as from a single LiDAR return) with probability ``map_context_drop``. Surface depths are read from the
+    maps by the depth-map rule at ``depth_map_percentile`` (0-100, of the valid depths in the box's central 50% x
+    50%); the checkpoint's contract records it and the export writes it into the bundle's spec
+    (``prompt.depth_map_percentile``), so the runtime reads maps as training did. ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
@@ -79,6 +82,7 @@ class TrainConfig:
     depth_sources: tuple[float, ...] = (0.4, 0.35, 0.25)
     noisy_depth_max: float = 0.15
     map_context_drop: float = 0.3
+    depth_map_percentile: float = 25.0
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
@@ -100,6 +104,9 @@ class TrainConfig:
             raise InputError(f"training option proj_box_prob must be in [0, 1], got {self.proj_box_prob}")
         if not 0.0 <= self.map_context_drop <= 1.0:
             raise InputError(f"training option map_context_drop must be in [0, 1], got {self.map_context_drop}")
+        if not 0.0 < self.depth_map_percentile <= 100.0:
+            raise InputError(f"training option depth_map_percentile must be in (0, 100], got "
+                             f"{self.depth_map_percentile}")
         if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0):
             raise InputError(f"training options: wta_weight and dz_weight must be >= 0 and t_power > 0, got "
                              f"{self.wta_weight}, {self.dz_weight} and {self.t_power}")

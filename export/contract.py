@@ -4,7 +4,7 @@ At training time :func:`contract_record` stores, in every checkpoint (key ``"con
 image section the feature cache was built with (letterbox ``input_long_side``, ``stride``, ``pad_value``;
 normalisation ``normalize_mean``, ``normalize_std``), the named DDIM time-pair rule and the backbone's tap channels
 (the spec symbols ``C8``, ``C16``, ``C32``) and the depth-map rule its surface prompts were read with
-(``prompt.depth_map_percentile``). At export :func:`filled_spec` writes the checkpoint's record, not the
+(``prompt.depth_map_percentile``, from the training config). At export :func:`filled_spec` writes the checkpoint's record, not the
 template of the day, into the bundle's ``spec.json``, so editing ``models_spec/spec.json`` later never changes how
 an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports with the template's
 values, and the export report says so (``contract: "template"``).
@@ -36,13 +36,14 @@ def tap_symbols(data: dict) -> list[str]:
     return [t["shape"][1] for t in data["graphs"]["backbone"]["outputs"] if isinstance(t["shape"][1], str)]
 
 
-def contract_record() -> dict[str, Any]:
+def contract_record(depth_map_percentile: float) -> dict[str, Any]:
     """The checkpoint's ``"contract"``: spec format, image section, time-pair rule and tap channels by symbol,
-    as training uses them now (the template spec and :data:`catfree3d.export.backbone.TAP_CHANNELS`)."""
+    as training uses them now (the template spec and :data:`catfree3d.export.backbone.TAP_CHANNELS`), and the
+    depth-map rule the run reads its surface prompts with (``TrainConfig.depth_map_percentile``)."""
     data = template_dict()
     return {"format_version": SPEC_FORMAT_VERSION, "image": data["image"],
             "time_pairs": data["sampling"]["time_pairs"], "dims": dict(zip(tap_symbols(data), TAP_CHANNELS)),
-            "depth_map_percentile": data["prompt"]["depth_map_percentile"]}
+            "depth_map_percentile": float(depth_map_percentile)}
 
 
 def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,

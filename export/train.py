@@ -191,7 +191,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
         out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(out / "config.json", json.dumps(tcfg.to_dict(), indent=2) + "\n")
     # A resumed run keeps the contract it started with (one from before the depth-map field was trained on the median).
-    contract = checkpoint.get("contract") if checkpoint is not None else contract_record()
+    contract = checkpoint.get("contract") if checkpoint is not None else contract_record(tcfg.depth_map_percentile)
     contract = {"depth_map_percentile": LEGACY_DEPTH_MAP_PERCENTILE, **(contract or {})}
     percentile = float(contract["depth_map_percentile"])
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"

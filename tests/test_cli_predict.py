@@ -152,7 +152,7 @@ def p25_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     state = torch.load(build_tiny_bundle(tmp_path_factory)[1], map_location="cpu", weights_only=False)
     root = tmp_path_factory.mktemp("p25")
-    torch.save({**state, "contract": {**contract_record(), "depth_map_percentile": 25}}, root / "last.pt")
+    torch.save({**state, "contract": contract_record(depth_map_percentile=25)}, root / "last.pt")
     export_checkpoint(root / "last.pt", root / "bundle")
     return root / "bundle"
 

@@ -21,20 +21,20 @@ def model() -> CatFree3D:
 
 
 def test_the_record_holds_letterbox_normalisation_time_pairs_and_taps():
-    record = contract_record()
+    record = contract_record(50)
     template = load_spec()
     assert record["format_version"] == SPEC_FORMAT_VERSION
     assert record["image"]["input_long_side"] == template.image.input_long_side
     assert record["image"]["normalize_std"] == template.image.normalize_std
     assert record["time_pairs"] == template.sampling.time_pairs == "linspace_floor"
     assert record["dims"] == {"C8": TAP_CHANNELS[0], "C16": TAP_CHANNELS[1], "C32": TAP_CHANNELS[2]}
-    assert record["depth_map_percentile"] == template.depth_map_percentile == 25
+    assert contract_record(25)["depth_map_percentile"] == 25
 
 
 def test_the_bundle_keeps_the_depth_map_rule_its_checkpoint_was_trained_with(model):
     """A bundle's maps are read by the rule its surface prompts were trained on: the record's percentile; a
     checkpoint from before the field (and one without a record) was trained on the median."""
-    record = contract_record()
+    record = contract_record(50)
     assert filled_spec(model, {**record, "depth_map_percentile": 30})[0].depth_map_percentile == 30
     record.pop("depth_map_percentile")
     assert filled_spec(model, record)[0].depth_map_percentile == 50
@@ -42,7 +42,7 @@ def test_the_bundle_keeps_the_depth_map_rule_its_checkpoint_was_trained_with(mod
 
 
 def test_the_bundle_spec_takes_the_checkpoints_record_not_todays_template(model):
-    record = contract_record()
+    record = contract_record(50)
     record["image"] = {**record["image"], "input_long_side": 320, "normalize_mean": 120.0}
     spec, source = filled_spec(model, record)
     assert source == FROM_CHECKPOINT
@@ -62,7 +62,7 @@ def test_a_checkpoint_without_a_record_exports_with_the_template(model):
     (lambda r: r.update(format_version=99), r"^checkpoint: contract.format_version: .* recorded 99$"),
 ])
 def test_a_malformed_record_is_named(model, change, message):
-    record = contract_record()
+    record = contract_record(50)
     change(record)
     with pytest.raises(InputError, match=message):
         filled_spec(model, record)

@@ -129,6 +129,7 @@ def test_format1_bundle_spec_still_loads():
 def test_a_bundle_without_the_depth_map_rule_reads_maps_by_the_median():
     """Bundles from before ``prompt.depth_map_percentile`` were trained on the median of the box's central region."""
     data = _trained()
+    data["prompt"]["depth_map_percentile"] = 25
     assert parse_spec(data, trained=True).depth_map_percentile == 25
     del data["prompt"]["depth_map_percentile"]
     assert parse_spec(data, trained=True).depth_map_percentile == 50

@@ -64,7 +64,7 @@ def test_smoke_loss_falls_and_run_files_are_written(tiny_data: dict[str, Path], 
     assert saved["model"]["d_model"] == 32 and saved["model"]["scale"] == 2.0
     ckpt = torch.load(out / "last.pt", weights_only=False)
     assert ckpt["step"] == 60 and len(ckpt["alphas_cumprod"]) == ckpt["config"]["T"]
-    # the surface prompts were read by the template's depth-map rule, which the checkpoint's contract records
+    # the surface prompts were read by the default depth-map rule, which the checkpoint's contract records
     assert ckpt["contract"]["depth_map_percentile"] == 25
     assert list(tiny_data["cache"].glob("train-*-depths-p25.npy"))
 
