@@ -4,11 +4,12 @@
 # Usage (repository root, with the train, eval and test extras installed):
 #   bash benchmarks/regenerate_docs.sh REAL_MINI_JSON CHECKPOINT [PREVIOUS_BUNDLE]
 # REAL_MINI_JSON: real photos in Omni3D format; CHECKPOINT: the default bundle's training checkpoint (last.pt),
-# for the torch column of the benchmark; PREVIOUS_BUNDLE: the bundle it replaces, benchmarked against it in
-# alternating pairs (three each, runs/regen/pair_*.txt). Needs the test splits of the README's results section in data/outdoor,
-# data/synth and data/mixedtest. Accuracy runs go two at a time (one per core); the timed ones (benchmark,
-# memory, slider speed, input policy) run alone afterwards. The prose around the tables quotes their numbers:
-# update it from the regenerated files.
+# for the torch column of the benchmark, or - when it is not at hand (the torch side then times the manifest's
+# model_config with random head weights: the same computation, the same latency); PREVIOUS_BUNDLE: the bundle it
+# replaces, benchmarked against it in alternating pairs (three each, runs/regen/pair_*.txt). Needs the test
+# splits of the README's results section in data/outdoor, data/synth and data/mixedtest. Accuracy runs go two
+# at a time (one per core); the timed ones (benchmark, memory, slider speed, input policy) run alone afterwards.
+# The prose around the tables quotes their numbers: update it from the regenerated files.
 set -euo pipefail
 REAL=${1:?usage: regenerate_docs.sh REAL_MINI_JSON CHECKPOINT}
 CKPT=${2:?usage: regenerate_docs.sh REAL_MINI_JSON CHECKPOINT}
@@ -46,7 +47,9 @@ a=$!
 lane_b > runs/regen/lane_b.log 2>&1 || { echo "lane b failed: runs/regen/lane_b.log" >&2; exit 1; }
 wait "$a" || { echo "lane a failed: runs/regen/lane_a.log" >&2; exit 1; }
 
-catfree3d bench --compare-torch --ckpt "$CKPT" --json --out docs/bench
+ckpt_args=()
+[ "$CKPT" = - ] || ckpt_args=(--ckpt "$CKPT")
+catfree3d bench --compare-torch "${ckpt_args[@]}" --json --out docs/bench
 python benchmarks/deploy_numbers.py --threads 2 --repeats 30 > runs/regen/deploy_numbers.md
 python benchmarks/annotate_speed.py > runs/regen/annotate_speed.json
 python benchmarks/input_policy.py --data data/outdoor/test.json --limit 150 --threads 2 --repeats 10 \
