@@ -4,10 +4,10 @@ At training time :func:`contract_record` stores, in every checkpoint (key ``"con
 image section the feature cache was built with (letterbox ``input_long_side``, ``stride``, ``pad_value``;
 normalisation ``normalize_mean``, ``normalize_std``), the named DDIM time-pair rule and the backbone's tap channels
 (the spec symbols ``C8``, ``C16``, ``C32``) and the depth-map rule its surface prompts were read with
-(``prompt.depth_map_percentile``, from the training config). At export :func:`filled_spec` writes the checkpoint's record, not the
-template of the day, into the bundle's ``spec.json``, so editing ``models_spec/spec.json`` later never changes how
-an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports with the template's
-values, and the export report says so (``contract: "template"``).
+(``prompt.depth_map_percentile``, from the training config). At export :func:`filled_spec` writes the checkpoint's
+record, not the template of the day, into the bundle's ``spec.json``, so editing ``models_spec/spec.json`` later
+never changes how an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports
+with the template's values, and the export report says so (``contract: "template"``).
 """
 
 from __future__ import annotations
@@ -46,6 +46,12 @@ def contract_record(depth_map_percentile: float) -> dict[str, Any]:
             "depth_map_percentile": float(depth_map_percentile)}
 
 
+def contract_depth_map_percentile(contract: dict[str, Any] | None) -> float:
+    """The depth-map rule (percentile, 0-100) a checkpoint's ``contract`` records: the median for a record from
+    before the field, or for a checkpoint without a record."""
+    return float((contract or {}).get("depth_map_percentile", LEGACY_DEPTH_MAP_PERCENTILE))
+
+
 def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
                 ranges: dict[str, list[float]] | None = None) -> tuple[Spec, str]:
     """The bundle spec of ``model``: the template with the checkpoint's ``contract`` (or the template's own values
@@ -73,8 +79,7 @@ def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
         data["image"] = dict(contract["image"])
         data["sampling"]["time_pairs"] = contract["time_pairs"]
         data["dims"].update(contract["dims"])
-    # The depth-map rule training read its surface prompts with; a record from before the field: the median.
-    data["prompt"]["depth_map_percentile"] = (contract or {}).get("depth_map_percentile", LEGACY_DEPTH_MAP_PERCENTILE)
+    data["prompt"]["depth_map_percentile"] = contract_depth_map_percentile(contract)
     data["diffusion"].update(T=int(cfg.T), schedule=cfg.schedule, objective=cfg.objective,
                              regress_t=int(cfg.regress_t),
                              alphas_cumprod=[float(a) for a in np.asarray(model.alphas_cumprod, dtype=np.float64)])

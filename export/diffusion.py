@@ -72,7 +72,8 @@ def training_loss(
     return loss, {"chamfer": float(err.detach().mean()), "mu": float(mu.detach().mean())}
 
 
-def dz_l1(outputs: list[torch.Tensor], x0: torch.Tensor, surface: torch.Tensor, index: int, scale: float) -> torch.Tensor:
+def dz_l1(outputs: list[torch.Tensor], x0: torch.Tensor, surface: torch.Tensor, index: int,
+          scale: float) -> torch.Tensor:
     """The surface-to-centre offset's own error: mean over the surface-prompted objects, their copies and the
     head's stages of |dz_hat - dz| in reference sizes r (x0's ``index`` column divided by the signal ``scale``).
 

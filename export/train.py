@@ -32,14 +32,13 @@ from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners, make_batch, training_ranges
 from catfree3d.export.config import TrainConfig
-from catfree3d.export.contract import contract_record
+from catfree3d.export.contract import contract_depth_map_percentile, contract_record
 from catfree3d.export.curves import plot_curves
 from catfree3d.export.diffusion import dz_l1, q_sample, training_loss
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
 from catfree3d.export.warm_start import initial_weights
-from catfree3d.models_spec import LEGACY_DEPTH_MAP_PERCENTILE
 
 CHECKPOINT = "last.pt"
 
@@ -107,7 +106,7 @@ def _dist_info() -> tuple[int, int]:
 
 def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.optim.Optimizer,
                      sched: torch.optim.lr_scheduler.LRScheduler, step: int, metrics: dict, elapsed: float,
-                     ranges: dict[str, list[float]], contract: dict[str, Any]) -> None:
+                     ranges: dict[str, list[float]], contract: dict[str, Any] | None) -> None:
     state = {"model": net.state_dict(), "config": net.config.to_dict(), "train_config": tcfg.to_dict(),
              "training_ranges": ranges,
              "alphas_cumprod": net.alphas_cumprod.tolist(), "optimizer": opt.state_dict(),
@@ -190,10 +189,10 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(out / "config.json", json.dumps(tcfg.to_dict(), indent=2) + "\n")
-    # A resumed run keeps the contract it started with (one from before the depth-map field was trained on the median).
+    # A resumed run keeps the contract it started with: one without the depth-map field was trained on the
+    # median, and a checkpoint from before the record keeps none (it exports with the template's values).
     contract = checkpoint.get("contract") if checkpoint is not None else contract_record(tcfg.depth_map_percentile)
-    contract = {"depth_map_percentile": LEGACY_DEPTH_MAP_PERCENTILE, **(contract or {})}
-    percentile = float(contract["depth_map_percentile"])
+    percentile = contract_depth_map_percentile(contract)
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"
     cache_threads = tcfg.cache_threads or tcfg.threads
     table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, percentile,

@@ -22,7 +22,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command("train")
     def train_command(
-        data: Optional[Path] = typer.Option(None, "--data", help="Training annotations (Omni3D JSON); not needed with --resume."),
+        data: Optional[Path] = typer.Option(None, "--data", help="Training annotations (Omni3D JSON); not needed "
+                                                                 "with --resume."),
         out: Path = typer.Option(..., "--out", help="Run folder: config.json, log.jsonl, curves.png, last.pt."),
         val: Optional[Path] = typer.Option(None, "--val", help="Validation annotations (Omni3D JSON)."),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON file of training options (and 'model')."),
