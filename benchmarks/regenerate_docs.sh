@@ -9,6 +9,8 @@
 # replaces, benchmarked against it in alternating pairs (three each, runs/regen/pair_*.txt). Needs the test
 # splits of the README's results section in data/outdoor, data/synth and data/mixedtest. Accuracy runs go two
 # at a time (one per core); the timed ones (benchmark, memory, slider speed, input policy) run alone afterwards.
+# TIMED=0 skips the timed runs, for a change that leaves the graphs and the runtime's speed as they were (a
+# confidence refit with `catfree3d fit-confidence`).
 # The prose around the tables quotes their numbers: update it from the regenerated files.
 set -euo pipefail
 REAL=${1:?usage: regenerate_docs.sh REAL_MINI_JSON CHECKPOINT}
@@ -46,6 +48,10 @@ lane_a > runs/regen/lane_a.log 2>&1 &
 a=$!
 lane_b > runs/regen/lane_b.log 2>&1 || { echo "lane b failed: runs/regen/lane_b.log" >&2; exit 1; }
 wait "$a" || { echo "lane a failed: runs/regen/lane_a.log" >&2; exit 1; }
+if [ "${TIMED:-1}" = 0 ]; then
+  echo "done (timed runs skipped): runs/regen holds the printed numbers"
+  exit 0
+fi
 
 ckpt_args=()
 [ "$CKPT" = - ] || ckpt_args=(--ckpt "$CKPT")

@@ -8,14 +8,12 @@ records versions, the git commit and the (path-free) training record. The export
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import os
 import platform
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import onnx
@@ -23,13 +21,14 @@ import onnxruntime as ort
 import torch
 
 import catfree3d
-from catfree3d.atomic import replace_dir
+from catfree3d.atomic import replace_dir, staging_dir
+from catfree3d.export.confidence_fit import Progress, fit_into_bundle, fit_record
 from catfree3d.export.contract import filled_spec
 from catfree3d.export.graphs import EXAMPLE_SIZES, OPSET, WRAPPERS, example_inputs, export_graph, scene_inputs
 from catfree3d.export.model import CatFree3D
 from catfree3d.export.parity import check_graphs, check_pipeline
 from catfree3d.export.quantize import quantize_backbone
-from catfree3d.models_spec import Spec, parse_spec
+from catfree3d.models_spec import Spec
 from catfree3d.paths import display_path
 from catfree3d.runtime.bundle import (
     BUNDLE_FORMAT_VERSION,
@@ -37,13 +36,9 @@ from catfree3d.runtime.bundle import (
     META_CHECKPOINT,
     META_GRAPH,
     SPEC_NAME,
-    sha256_file,
+    write_manifest,
 )
 from catfree3d.runtime.errors import InputError
-
-#: A progress callback: one message per export phase.
-Progress = Callable[[str], None]
-
 
 def _say(progress: Progress | None, message: str) -> None:
     if progress is not None:
@@ -68,9 +63,7 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
         raise InputError(f"{out}: exists and is not a bundle folder; refusing to replace it")
     model = model.eval()
     spec, contract = filled_spec(model, checkpoint.get("contract"), checkpoint.get("training_ranges"))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; a bundle folder gets the usual permissions
+    staging = staging_dir(out)
     try:
         with torch.no_grad():
             report = _write_bundle(model, spec, contract, staging, checkpoint, calib_images,
@@ -117,37 +110,18 @@ def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, che
         "contract": contract,
         "variants": variants,
     }
-    _write_manifest(folder, manifest)
+    write_manifest(folder, manifest)
     if confidence_data is not None:
-        _say(progress, f"fitting the confidence on {confidence_data.name}")
-        spec = _fit_confidence(folder, spec, confidence_data, confidence_images)
-        _write_manifest(folder, manifest)
+        spec = fit_into_bundle(folder, spec, confidence_data, confidence_images, progress)
+        manifest["confidence_fit"] = fit_record(confidence_data, confidence_images)
+        write_manifest(folder, manifest)
 
     _say(progress, "checking onnxruntime against torch")
     checks = {"graphs": check_graphs(model, folder, spec), "pipeline": check_pipeline(model, folder)}
     manifest["export_check"] = checks
-    _write_manifest(folder, manifest)
+    write_manifest(folder, manifest)
     return {"bundle_files": manifest["files"], "checkpoint_sha256": checkpoint["sha256"], "export_check": checks,
             "variants": variants, "contract": contract}
-
-
-def _fit_confidence(folder: Path, spec: Spec, data: Path, images: int) -> Spec:
-    """The bundle's spec with the ``confidence`` fitted on ``data`` by the fp32 bundle in ``folder`` (spec.json
-    rewritten)."""
-    from catfree3d.export.confidence_fit import collect, fit
-    from catfree3d.runtime.pipeline import Pipeline
-
-    data_dict = dict(spec.data, confidence=fit(*collect(Pipeline(folder), data, images)))
-    fitted = parse_spec(data_dict, source="spec.json", trained=True)
-    (folder / SPEC_NAME).write_text(fitted.to_json(), encoding="utf-8")
-    return fitted
-
-
-def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
-    """Hash every file of the folder (but the manifest) into ``manifest["files"]`` and write the manifest."""
-    manifest["files"] = {p.name: {"sha256": sha256_file(p), "size": p.stat().st_size}
-                         for p in sorted(folder.iterdir()) if p.is_file() and p.name != MANIFEST_NAME}
-    (folder / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
 
 
 def _git_commit() -> dict[str, Any]:
@@ -180,8 +154,3 @@ def portable(value: Any) -> Any:
         return value
     return repr(value)
 
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask

@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 
 from catfree3d.models_spec.fields import SpecError
-from catfree3d.models_spec.parse import parse_spec
+from catfree3d.models_spec.parse import parse_confidence, parse_spec
 from catfree3d.models_spec.schema import (
     BOX_ENCODINGS,
     DTYPES,
@@ -47,7 +47,7 @@ __all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_PERCENTILE", "READABLE_FOR
            "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
            "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DiffusionSpec", "GraphSpec",
            "ImageSpec", "ParitySpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
-           "parse_spec", "template_dict"]
+           "parse_confidence", "parse_spec", "template_dict"]
 
 
 def template_dict() -> dict:

@@ -136,17 +136,31 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
                 depth_map_percentile=percentile)
 
 
+def parse_confidence(section: Any, source: str = "spec.json") -> ConfidenceSpec:
+    """Validate a ``confidence`` section (as :func:`catfree3d.export.confidence_fit.fit` returns it) on its own."""
+    r = FieldReader(source)
+    if not isinstance(section, dict):
+        r.fail("confidence", "expected an object")
+    return _confidence(r, section)
+
+
 def _confidence(r: FieldReader, cf: dict) -> ConfidenceSpec:
-    """The ``confidence`` section: positive weights (a larger mu or spread never raises the confidence)."""
+    """The ``confidence`` section: non-negative weights (a larger mu, spread or 2D box never raises the
+    confidence); ``box_height_weight`` and ``log_box_height_range`` are optional, and come together."""
     low, high = _interval(r, cf, "confidence.log_spread_range", positive=False)
     default = r.number(cf, "confidence.log_spread_default")
     if not low <= default <= high:
         r.fail("confidence.log_spread_default", f"{default} lies outside log_spread_range [{low}, {high}]")
+    height_weight, height_range = 0.0, None
+    if cf.get("box_height_weight") is not None or cf.get("log_box_height_range") is not None:
+        height_weight = r.number(cf, "confidence.box_height_weight", minimum=0.0)
+        height_range = _interval(r, cf, "confidence.log_box_height_range", positive=False)
     return ConfidenceSpec(mu_weight=r.number(cf, "confidence.mu_weight", positive=True),
                           spread_weight=r.number(cf, "confidence.spread_weight", minimum=0.0),
                           bias=r.number(cf, "confidence.bias"), log_spread_range=(low, high),
                           log_spread_default=default,
-                          fit_objects=r.integer(cf, "confidence.fit_objects", minimum=1))
+                          fit_objects=r.integer(cf, "confidence.fit_objects", minimum=1),
+                          box_height_weight=height_weight, log_box_height_range=height_range)
 
 
 def _interval(r: FieldReader, obj: dict, field: str, positive: bool = True) -> tuple[float, float]:

@@ -140,10 +140,12 @@ class TrainingRanges:
 @dataclass(frozen=True)
 class ConfidenceSpec:
     """The fitted confidence (catfree3d.runtime.confidence): ``confidence = exp(-(mu_weight mu + spread_weight s
-    + bias))`` with ``s = log(spread_m / box diagonal)`` clipped to ``log_spread_range``, and ``log_spread_default``
-    in place of s when an object has a single proposal. Fitted at export by least squares of log(E / 0.05) on
-    (mu, s, 1), E the corner Chamfer L1 error over the GT box diagonal (the quantity mu is trained to predict), on
-    ``fit_objects`` objects of a held-out split."""
+    + box_height_weight b + bias))`` with ``s = log(spread_m / box diagonal)`` clipped to ``log_spread_range``
+    (``log_spread_default`` in place of s when an object has a single proposal) and ``b`` the log of the 2D box's
+    height in backbone-input px, clipped to ``log_box_height_range`` (a confidence without the box term, as the
+    first fits wrote it, has weight 0 and no range). Fitted at export by least squares of log(E / 0.05) on
+    (mu, s, b, 1), E the corner Chamfer L1 error over the GT box diagonal (the quantity mu is trained to predict),
+    on ``fit_objects`` objects of a held-out split."""
 
     mu_weight: float
     spread_weight: float
@@ -151,6 +153,8 @@ class ConfidenceSpec:
     log_spread_range: tuple[float, float]
     log_spread_default: float
     fit_objects: int
+    box_height_weight: float = 0.0
+    log_box_height_range: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)

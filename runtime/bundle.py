@@ -71,6 +71,14 @@ def sha256_file(path: Path) -> str:
     return digest.hexdigest()
 
 
+def write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    """Hash every file of the bundle folder (but the manifest) into ``manifest["files"]`` (name -> sha256, size) and
+    write ``manifest.json``: what :meth:`Bundle.load` verifies."""
+    manifest["files"] = {p.name: {"sha256": sha256_file(p), "size": p.stat().st_size}
+                         for p in sorted(folder.iterdir()) if p.is_file() and p.name != MANIFEST_NAME}
+    (folder / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+
+
 @dataclass(frozen=True)
 class Bundle:
     """A verified bundle. ``graph_files`` maps graph name -> path (the chosen variant's backbone included);

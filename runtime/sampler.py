@@ -84,8 +84,9 @@ class ImageFeatures:
 class ObjectPrompts:
     """What the user gave per object, as the box decoding needs it: ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m
     of the original image, ``surface`` (N,) bool (the depth is of the visible surface, not the box centre), the
-    original image's ``K`` (3, 3) and ``image_size`` (W, H) px, and ``projected`` (N,) bool (the 2D box is a
-    projected 3D box, not a tight one: the chosen box is fitted to it, :mod:`catfree3d.runtime.box_fit`)."""
+    original image's ``K`` (3, 3) and ``image_size`` (W, H) px, ``projected`` (N,) bool (the 2D box is a
+    projected 3D box, not a tight one: the chosen box is fitted to it, :mod:`catfree3d.runtime.box_fit`) and
+    ``boxes_in`` (N, 4), the boxes xyxy in the backbone input's px (the confidence weighs their height)."""
 
     boxes: np.ndarray
     depths: np.ndarray
@@ -93,6 +94,7 @@ class ObjectPrompts:
     K: np.ndarray
     image_size: tuple[int, int]
     projected: np.ndarray
+    boxes_in: np.ndarray
 
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arguments of :func:`catfree3d.runtime.box_params.decode` after ``params``."""
@@ -210,7 +212,8 @@ class Sampler:
             boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
         with clock("prompt_encoder"):
             cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
-        return Conditions(cond, prompt_native, ObjectPrompts(boxes, depths, surface, K, size, projected))
+        return Conditions(cond, prompt_native, ObjectPrompts(boxes, depths, surface, K, size, projected,
+                                                                   boxes_in))
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
                seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock) -> Samples:
@@ -267,7 +270,7 @@ class Sampler:
             all_corners = box_corners(pc, pd, pR)
             center, dims, R, corners = pc[rows, best], pd[rows, best], pR[rows, best], all_corners[rows, best]
             spread_m, spread_deg = proposal_spread(corners, R, all_corners, pR)
-            confidence = confidences(self.spec.confidence, samples.mu, spread_m, dims)
+            confidence = confidences(self.spec.confidence, samples.mu, spread_m, dims, prompts.boxes_in)
             proposals = None
             if return_proposals:
                 proposals = {"params": samples.params, "mu": samples.mu, "confidence": confidence,
@@ -301,7 +304,7 @@ class Sampler:
             p = positive_int("samples", self.spec.sampling.samples if samples is None else samples)
             empty = Samples(np.zeros((0, p, self.box_size)), np.zeros((0, p)))
             none = np.zeros(0, dtype=bool)
-            return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, none),
+            return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, none, boxes),
                                return_proposals)
         features = self.encode_image(image_rgb, clock, image_spec)
         conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, projected, map_spread)

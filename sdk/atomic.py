@@ -108,6 +108,18 @@ def write_image_atomic(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
     write_bytes_atomic(path, encoded.tobytes())
 
 
+def staging_dir(out: str | os.PathLike[str]) -> Path:
+    """A new empty folder beside ``out`` (parents created) to build ``out`` in before :func:`replace_dir`, with the
+    usual folder permissions (0o777 less the umask), not the private ones of ``tempfile``."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    mask = os.umask(0o022)
+    os.umask(mask)
+    staging.chmod(0o777 & ~mask)
+    return staging
+
+
 def replace_dir(staging: str | os.PathLike[str], out: str | os.PathLike[str]) -> None:
     """Move the finished folder ``staging`` to ``out`` (same file system): an old ``out`` is renamed aside first
     and removed last, so ``out`` is always either the old folder or the new one, never a mix."""

@@ -68,10 +68,17 @@ _CONFIDENCE = {"mu_weight": 0.7, "spread_weight": 0.3, "bias": 2.3, "log_spread_
                "log_spread_default": -4.5, "fit_objects": 1000, "residual_std": 0.57}
 
 
+#: The optional box term of a fitted ``confidence`` section.
+_BOX_TERM = {"box_height_weight": 0.2, "log_box_height_range": [1.5, 6.0]}
+
+
 def test_fitted_confidence_section_is_read():
     spec = parse_spec(_set(_trained(), "confidence", dict(_CONFIDENCE)), trained=True)
     assert spec.confidence is not None and spec.confidence.log_spread_range == (-6.0, -2.0)
     assert (spec.confidence.mu_weight, spec.confidence.spread_weight, spec.confidence.fit_objects) == (0.7, 0.3, 1000)
+    assert spec.confidence.box_height_weight == 0.0 and spec.confidence.log_box_height_range is None
+    boxed = parse_spec(_set(_trained(), "confidence", dict(_CONFIDENCE, **_BOX_TERM)), trained=True).confidence
+    assert boxed is not None and boxed.box_height_weight == 0.2 and boxed.log_box_height_range == (1.5, 6.0)
 
 
 @pytest.mark.parametrize(
@@ -84,6 +91,9 @@ def test_fitted_confidence_section_is_read():
          r"confidence.log_spread_default: 0.0 lies outside log_spread_range \[-6.0, -2.0\]"),
         ("confidence", dict(_CONFIDENCE, log_spread_range=[-2.0, -6.0]),
          r"confidence.log_spread_range: expected low < high"),
+        ("confidence", dict(_CONFIDENCE, box_height_weight=0.2), r"confidence.log_box_height_range: missing"),
+        ("confidence", dict(_CONFIDENCE, **dict(_BOX_TERM, box_height_weight=-0.1)),
+         r"confidence.box_height_weight: must be >= 0"),
         ("box_params.encoding", "polar", r"box_params.encoding: expected one of absolute, relative"),
         ("box_params.names", list("abcdefghijk"), r"box_params.names: the relative encoding has 12 names, got 11"),
         ("box_params.log_dims_range", 0, r"box_params.log_dims_range: must be > 0"),

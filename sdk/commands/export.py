@@ -1,4 +1,5 @@
-"""`catfree3d export`: a training checkpoint -> a runtime bundle (three ONNX graphs, spec, manifest)."""
+"""`catfree3d export`: a training checkpoint -> a runtime bundle (three ONNX graphs, spec, manifest);
+`catfree3d fit-confidence`: a bundle's confidence fitted anew on held-out data."""
 
 from __future__ import annotations
 
@@ -48,3 +49,23 @@ def register(app: typer.Typer) -> None:
                                        confidence_data=confidence_data, confidence_images=confidence_images,
                                        progress=lambda message: bar.update(message))
         typer.echo(json.dumps(report, indent=2))
+
+    @app.command("fit-confidence")
+    def fit_confidence_command(
+        bundle: Path = typer.Argument(..., help="Bundle folder whose confidence to fit (its graphs are kept)."),
+        data: Path = typer.Option(..., "--data", help="Omni3D-format JSON with 3D ground truth, held out of "
+                                                      "training (e.g. a val split of your own domain)."),
+        out: Path = typer.Option(..., "--out", help="Bundle folder to write; may be BUNDLE itself (replaced only "
+                                                    "once the fit succeeded)."),
+        images: int = typer.Option(200, "--images", min=1, help="How many --data images to fit on."),
+    ) -> None:
+        """Fit the bundle's confidence (the weights of mu, the proposals' spread and the 2D box height) to the
+        error on --data's objects and write the bundle with it; prints the fitted section as JSON on stdout."""
+        if not data.is_file():
+            raise InputError(f"{data}: confidence data not found")
+
+        from catfree3d.export.confidence_fit import refit_bundle
+
+        with progress_bar("fit-confidence") as bar:
+            fitted = refit_bundle(bundle, out, data, images, progress=lambda message: bar.update(message))
+        typer.echo(json.dumps(fitted, indent=2))

@@ -1,0 +1,81 @@
+"""Which signals the fitted confidence should weigh: its rank correlation with IoU3D per test split, for fits with
+and without the 2D box's height, and how mu and IoU3D go with the box's height.
+
+The objects are collected as ``catfree3d fit-confidence`` collects them (:func:`catfree3d.export.confidence_fit.
+collect`: the bundle predicts up to ``--fit-images`` images of ``--fit`` with the GT 2D boxes, the GT centre depths
+and eval's seeds). Three confidences are compared: exp(-mu) (no fit), the fit on (mu, s) and the fit on
+(mu, s, b), s = log(spread / box diagonal) and b = log(2D box height in backbone-input px); each fit is scored on
+every ``--test`` split (up to ``--test-images`` images each), which must be held out of the fit. Printed (Markdown):
+Spearman(confidence, IoU3D) across the objects of each split, the fitted weights, and per box height in the
+backbone input (eval's bins, px) the test objects' count, mean IoU3D and mean mu.
+
+    python benchmarks/confidence_terms.py --fit data/mixed5/val.json --test data/mixedtest/test.json \\
+        --test data/outdoor/test.json --test data/synth/test.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from itertools import pairwise
+from pathlib import Path
+
+import numpy as np
+from catfree3d.evaluation.model_method import load_pipeline
+from catfree3d.evaluation.report import md_table
+from catfree3d.evaluation.scores import HEIGHT_BINS
+from catfree3d.export.confidence_fit import collect, fit
+from catfree3d.models_spec import parse_confidence
+from catfree3d.runtime.confidence import fused_confidence
+from scipy.stats import spearmanr
+
+#: The compared confidences: name, and whether the fit sees b (None: exp(-mu), no fit).
+FITS = (("exp(-mu)", None), ("fit on mu, s", False), ("fit on mu, s, b", True))
+
+
+def confidence_of(objects: dict[str, np.ndarray], section: dict | None) -> np.ndarray:
+    """Confidences (M,) of collected ``objects`` under a fitted ``section`` (None: exp(-mu))."""
+    if section is None:
+        return np.exp(-objects["mu"])
+    return fused_confidence(parse_confidence(section), objects["mu"][:, None], objects["s"], objects["b"])[:, 0]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fit", type=Path, required=True, help="held-out split the confidence is fitted on")
+    parser.add_argument("--fit-images", type=int, default=200)
+    parser.add_argument("--test", type=Path, action="append", required=True, help="test split (repeatable)")
+    parser.add_argument("--test-images", type=int, default=600)
+    parser.add_argument("--bundle", type=Path, default=None, help="bundle folder (default: the shipped one)")
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args()
+
+    pipeline, name = load_pipeline(args.bundle, args.threads)
+    train = collect(pipeline, args.fit, args.fit_images)
+    sections = {label: None if box is None else fit(train["mu"], train["s"], train["b"] if box else None,
+                                                     train["err"])
+                for label, box in FITS}
+    tests = {path: collect(pipeline, path, args.test_images) for path in args.test}
+
+    print(f"Bundle {name}; fitted on {len(train['mu'])} objects of {args.fit.name} ({args.fit_images} images).\n")
+    rows = [[f"{path.parent.name}/{path.name} ({len(objects['mu'])} objects)",
+             *(f"{spearmanr(confidence_of(objects, sections[label]), objects['iou'])[0]:.3f}" for label, _ in FITS)]
+            for path, objects in tests.items()]
+    print(md_table(["Spearman(confidence, IoU3D)", *(label for label, _ in FITS)], rows) + "\n")
+    weights = [[label, *(f"{section.get(k, 0.0):.3f}" for k in ("mu_weight", "spread_weight", "box_height_weight",
+                                                                 "bias", "residual_std"))]
+               for label, section in sections.items() if section is not None]
+    print(md_table(["fit", "mu", "s", "b", "bias", "residual std of log E"], weights) + "\n")
+
+    every = {k: np.concatenate([objects[k] for objects in tests.values()]) for k in ("mu", "b", "iou")}
+    height = np.exp(every["b"])
+    rows = []
+    for low, high in pairwise(HEIGHT_BINS):
+        inside = (height >= low) & (height < high)
+        label = f"{low:.0f}+ px" if np.isinf(high) else f"{low:.0f}-{high:.0f} px"
+        rows.append([label, int(inside.sum()), *((f"{100 * every['iou'][inside].mean():.1f}",
+                                                   f"{every['mu'][inside].mean():.2f}") if inside.any() else ("-", "-"))])
+    print(md_table(["box height (backbone input)", "objects", "IoU3D %", "mean mu"], rows))
+
+
+if __name__ == "__main__":
+    main()
