@@ -20,7 +20,7 @@ from catfree3d.export.bench.machine import cpu_info
 from catfree3d.export.bench.stages import GLUE_STAGES, StageClock, make_scene
 from catfree3d.export.bench.worker import MIN_REPEATS, interleave
 from catfree3d.errors import InputError
-from catfree3d.runtime.bundle import MANIFEST_NAME, Bundle, sha256_file
+from catfree3d.runtime.bundle import MANIFEST_NAME, Bundle, sha256_file, write_manifest
 from catfree3d.runtime.pipeline import OrtEngine
 from catfree3d.runtime.sampler import Sampler
 from conftest import build_tiny_bundle
@@ -37,10 +37,8 @@ def tiny(tmp_path_factory) -> tuple[Path, Path]:
     folder = Path(shutil.copytree(source, tmp_path_factory.mktemp("bench") / "bundle"))
     shutil.copyfile(folder / "backbone.onnx", folder / "backbone_int8.onnx")
     manifest = json.loads((folder / MANIFEST_NAME).read_text())
-    manifest["files"]["backbone_int8.onnx"] = {"sha256": sha256_file(folder / "backbone_int8.onnx"),
-                                               "size": (folder / "backbone_int8.onnx").stat().st_size}
     manifest["variants"] = {"int8": {"graphs": {"backbone": "backbone_int8.onnx"}}}
-    (folder / MANIFEST_NAME).write_text(json.dumps(manifest))
+    write_manifest(folder, manifest)
     return folder, ckpt
 
 

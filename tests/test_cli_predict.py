@@ -422,9 +422,7 @@ def test_readme_first_command_on_the_default_bundle(tmp_path: Path, cli, monkeyp
 
 def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, scene: Path, cli) -> None:
     """`catfree3d predict` and Detector3D take samples / steps from the bundle's spec; --samples / --steps win."""
-    import hashlib
-
-    from catfree3d.runtime.bundle import default_bundle_path
+    from catfree3d.runtime.bundle import default_bundle_path, write_manifest
 
     if not (default_bundle_path() / "manifest.json").is_file():
         pytest.skip("the default bundle is not installed")
@@ -432,11 +430,8 @@ def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, 
     shutil.copytree(default_bundle_path(), bundle)
     spec = json.loads((bundle / "spec.json").read_text())
     spec["sampling"].update(samples=3, steps=2)
-    spec_bytes = json.dumps(spec, indent=2).encode()
-    (bundle / "spec.json").write_bytes(spec_bytes)
-    manifest = json.loads((bundle / "manifest.json").read_text())
-    manifest["files"]["spec.json"].update(size=len(spec_bytes), sha256=hashlib.sha256(spec_bytes).hexdigest())
-    (bundle / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    (bundle / "spec.json").write_text(json.dumps(spec, indent=2))
+    write_manifest(bundle, json.loads((bundle / "manifest.json").read_text()))
     args = ("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--K", scene / "K.json", "--depth", 4.0)
 
     code, own, stderr = cli(*args, "--bundle", bundle)

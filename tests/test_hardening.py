@@ -7,7 +7,6 @@ API as strict as the CLI, EXIF orientation, and the small things (stale temporar
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -28,7 +27,7 @@ import catfree3d.inputs
 from catfree3d.cli import main
 from catfree3d.errors import BundleError, InputError
 from catfree3d.inputs import orient
-from catfree3d.runtime.bundle import Bundle, sha256_file
+from catfree3d.runtime.bundle import Bundle, sha256_file, write_manifest
 
 W, H = 320, 240
 K = [[400.0, 0.0, 160.0], [0.0, 400.0, 120.0], [0.0, 0.0, 1.0]]
@@ -255,9 +254,7 @@ def test_peak_memory_of_inputs_up_to_10_mb_stays_under_2_gb(tmp_path: Path) -> N
 def _rewrite(bundle: Path, name: str, data: bytes) -> None:
     """Replace a bundle file and record its new hash in the manifest (a consistent, re-hashed bundle)."""
     (bundle / name).write_bytes(data)
-    manifest = json.loads((bundle / "manifest.json").read_text())
-    manifest["files"][name] = {"sha256": sha256_file(bundle / name), "size": len(data)}
-    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    write_manifest(bundle, json.loads((bundle / "manifest.json").read_text()))
 
 
 def test_sessions_load_the_verified_bytes_not_the_path(tiny_bundle: Path, tmp_path: Path) -> None:
