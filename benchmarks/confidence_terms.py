@@ -7,10 +7,12 @@ and eval's seeds). Three confidences are compared: exp(-mu) (no fit), the fit on
 (mu, s, b), s = log(spread / box diagonal) and b = log(2D box height in backbone-input px); each fit is scored on
 every ``--test`` split (up to ``--test-images`` images each), which must be held out of the fit. Printed (Markdown):
 Spearman(confidence, IoU3D) across the objects of each split, the fitted weights, and per box height in the
-backbone input (eval's bins, px) the test objects' count, mean IoU3D and mean mu.
+backbone input (eval's bins, px) the test objects' count, mean IoU3D and mean mu. ``--plot PNG`` also draws, per
+test split, what thresholding the bundle's own confidence keeps: the mean IoU3D of the objects at or above a
+threshold and their share, against the threshold; a table gives both at a few thresholds.
 
     python benchmarks/confidence_terms.py --fit data/mixed5/val.json --test data/mixedtest/test.json \\
-        --test data/outdoor/test.json --test data/synth/test.json
+        --test data/outdoor/test.json --test data/synth/test.json --plot docs/figures/confidence_threshold.png
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from catfree3d.evaluation.model_method import load_pipeline
+from catfree3d.evaluation.plots import new_figure, save_figure
 from catfree3d.evaluation.report import md_table
 from catfree3d.evaluation.scores import HEIGHT_BINS
 from catfree3d.export.confidence_fit import collect, fit
@@ -28,6 +31,10 @@ from catfree3d.models_spec import parse_confidence
 from catfree3d.runtime.confidence import fused_confidence
 from scipy.stats import spearmanr
 
+#: The plot's curves start where this many objects are kept (a mean over fewer is noise).
+MIN_KEPT = 25
+#: Thresholds of the printed table of what the bundle's confidence keeps.
+THRESHOLDS = (0.01, 0.02, 0.03, 0.05)
 #: The compared confidences: name, and whether the fit sees b (None: exp(-mu), no fit).
 FITS = (("exp(-mu)", None), ("fit on mu, s", False), ("fit on mu, s, b", True))
 
@@ -39,6 +46,30 @@ def confidence_of(objects: dict[str, np.ndarray], section: dict | None) -> np.nd
     return fused_confidence(parse_confidence(section), objects["mu"][:, None], objects["s"], objects["b"])[:, 0]
 
 
+def plot_thresholds(tests: dict[Path, dict[str, np.ndarray]], section: dict | None, path: Path) -> None:
+    """Per split: mean IoU3D (%) of the objects whose confidence (``section``, the bundle's) is at least a
+    threshold, and the share of objects kept, against the threshold (log axis; from :data:`MIN_KEPT` objects
+    kept)."""
+    fig = new_figure(9.0, 3.6)
+    iou_ax, kept_ax = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for path_, objects in tests.items():
+        conf = confidence_of(objects, section)
+        order = np.argsort(-conf)
+        kept = np.arange(1, len(conf) + 1)
+        start = min(MIN_KEPT, len(conf)) - 1
+        label = path_.parent.name
+        iou_ax.plot(conf[order][start:], (100 * np.cumsum(objects["iou"][order]) / kept)[start:], label=label)
+        kept_ax.plot(conf[order][start:], (100 * kept / len(conf))[start:], label=label)
+    for ax, ylabel in ((iou_ax, "mean IoU3D of the kept objects (%)"), (kept_ax, "objects kept (%)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("confidence threshold (keep confidence >= it)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    fig.suptitle("What a confidence threshold keeps (GT 2D boxes and centre depths)", fontsize=10)
+    save_figure(fig, path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fit", type=Path, required=True, help="held-out split the confidence is fitted on")
@@ -47,6 +78,7 @@ def main() -> None:
     parser.add_argument("--test-images", type=int, default=600)
     parser.add_argument("--bundle", type=Path, default=None, help="bundle folder (default: the shipped one)")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--plot", type=Path, default=None, help="PNG of what thresholding the bundle's confidence keeps")
     args = parser.parse_args()
 
     pipeline, name = load_pipeline(args.bundle, args.threads)
@@ -75,6 +107,19 @@ def main() -> None:
         rows.append([label, int(inside.sum()), *((f"{100 * every['iou'][inside].mean():.1f}",
                                                    f"{every['mu'][inside].mean():.2f}") if inside.any() else ("-", "-"))])
     print(md_table(["box height (backbone input)", "objects", "IoU3D %", "mean mu"], rows))
+    own = pipeline.spec.data.get("confidence")
+    rows = []
+    for path, objects in tests.items():
+        conf = confidence_of(objects, own)
+        cells = []
+        for threshold in THRESHOLDS:
+            kept = conf >= threshold
+            cells.append(f"{100 * kept.mean():.0f}% / {100 * objects['iou'][kept].mean():.1f}" if kept.any() else "0%")
+        rows.append([f"{path.parent.name}/{path.name}", f"{100 * objects['iou'].mean():.1f}", *cells])
+    print("\nThe bundle's own confidence, thresholded: objects kept / their mean IoU3D %\n")
+    print(md_table(["split", "all objects, IoU3D %", *(f">= {t:g}" for t in THRESHOLDS)], rows))
+    if args.plot is not None:
+        plot_thresholds(tests, own, args.plot)
 
 
 if __name__ == "__main__":
