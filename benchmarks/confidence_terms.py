@@ -6,10 +6,11 @@ collect`: the bundle predicts up to ``--fit-images`` images of ``--fit`` with th
 and eval's seeds). Three confidences are compared: exp(-mu) (no fit), the fit on (mu, s) and the fit on
 (mu, s, b), s = log(spread / box diagonal) and b = log(2D box height in backbone-input px); each fit is scored on
 every ``--test`` split (up to ``--test-images`` images each), which must be held out of the fit. Printed (Markdown):
-Spearman(confidence, IoU3D) across the objects of each split, the fitted weights, and per box height in the
-backbone input (eval's bins, px) the test objects' count, mean IoU3D and mean mu. ``--plot PNG`` also draws, per
-test split, what thresholding the bundle's own confidence keeps: the mean IoU3D of the objects at or above a
-threshold and their share, against the threshold; a table gives both at a few thresholds.
+Spearman(confidence, IoU3D) across the objects of each split, then over its seen objects, its novel ones and
+within each category, averaged (what a ranking across categories does not show); the fitted weights; per box
+height in the backbone input (eval's bins, px) the test objects' count, mean IoU3D and mean mu; and what
+thresholding the bundle's own confidence keeps at a few thresholds. ``--plot PNG`` draws the last per test split:
+the mean IoU3D of the objects at or above a threshold and their share, against the threshold.
 
     python benchmarks/confidence_terms.py --fit data/mixed5/val.json --test data/mixedtest/test.json \\
         --test data/outdoor/test.json --test data/synth/test.json --plot docs/figures/confidence_threshold.png
@@ -31,6 +32,8 @@ from catfree3d.models_spec import parse_confidence
 from catfree3d.runtime.confidence import fused_confidence
 from scipy.stats import spearmanr
 
+#: The fewest objects a subset or category needs for its rank correlation to be printed.
+MIN_CATEGORY = 30
 #: The plot's curves start where this many objects are kept (a mean over fewer is noise).
 MIN_KEPT = 25
 #: Thresholds of the printed table of what the bundle's confidence keeps.
@@ -44,6 +47,22 @@ def confidence_of(objects: dict[str, np.ndarray], section: dict | None) -> np.nd
     if section is None:
         return np.exp(-objects["mu"])
     return fused_confidence(parse_confidence(section), objects["mu"][:, None], objects["s"], objects["b"])[:, 0]
+
+
+def _spearman(objects: dict[str, np.ndarray], section: dict | None, keep: np.ndarray) -> str:
+    """Spearman(confidence, IoU3D) of the ``keep`` (M,) bool objects, "-" under :data:`MIN_CATEGORY` of them."""
+    if keep.sum() < MIN_CATEGORY:
+        return "-"
+    return f"{spearmanr(confidence_of(objects, section)[keep], objects['iou'][keep])[0]:.3f}"
+
+
+def _within_categories(objects: dict[str, np.ndarray], section: dict | None) -> str:
+    """The mean over categories (of :data:`MIN_CATEGORY` or more objects) of Spearman(confidence, IoU3D) within
+    each, with how many categories."""
+    conf = confidence_of(objects, section)
+    rhos = [spearmanr(conf[keep], objects["iou"][keep])[0]
+            for keep in (objects["category"] == c for c in np.unique(objects["category"])) if keep.sum() >= MIN_CATEGORY]
+    return f"{np.mean(rhos):.3f} ({len(rhos)})" if rhos else "-"
 
 
 def plot_thresholds(tests: dict[Path, dict[str, np.ndarray]], section: dict | None, path: Path) -> None:
@@ -93,6 +112,15 @@ def main() -> None:
              *(f"{spearmanr(confidence_of(objects, sections[label]), objects['iou'])[0]:.3f}" for label, _ in FITS)]
             for path, objects in tests.items()]
     print(md_table(["Spearman(confidence, IoU3D)", *(label for label, _ in FITS)], rows) + "\n")
+    rows = []
+    for path, objects in tests.items():
+        for subset in ("seen", "novel"):
+            keep = objects["group"] == subset
+            rows.append([f"{path.parent.name}/{path.name}, {subset} ({int(keep.sum())} objects)",
+                         *(_spearman(objects, sections[label], keep) for label, _ in FITS)])
+        rows.append([f"{path.parent.name}/{path.name}, mean within a category (of {MIN_CATEGORY}+ objects)",
+                     *(_within_categories(objects, sections[label]) for label, _ in FITS)])
+    print(md_table(["Spearman(confidence, IoU3D), by subset", *(label for label, _ in FITS)], rows) + "\n")
     weights = [[label, *(f"{section.get(k, 0.0):.3f}" for k in ("mu_weight", "spread_weight", "box_height_weight",
                                                                  "bias", "residual_std"))]
                for label, section in sections.items() if section is not None]

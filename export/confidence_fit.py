@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from catfree3d.atomic import replace_dir, staging_dir
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.evaluation.context import ImageContext, sampler_seed
@@ -44,13 +43,14 @@ CLIP_PERCENTILES = (0.1, 99.9)
 
 def collect(pipeline: Pipeline, data: Path, images: int,
             progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
-    """``mu``, ``s``, ``b``, ``err`` (E) and ``iou`` (IoU3D, for reports), each (M,), of the evaluated objects of up
-    to ``images`` images of ``data`` (evenly spread); ``progress(done, total)`` after each image."""
+    """``mu``, ``s``, ``b``, ``err`` (E) and, for reports, ``iou`` (IoU3D), ``category`` and ``group`` (str), each
+    (M,), of the evaluated objects of up to ``images`` images of ``data`` (evenly spread); ``progress(done, total)``
+    after each image."""
     records = [r for r in load_omni3d(data, rules=IgnoreRules.test()).images if any(not o.ignore for o in r.objects)]
     if not records:
         raise InputError(f"{data}: has no evaluated objects to fit the confidence on")
     picks = np.unique(np.linspace(0, len(records) - 1, min(images, len(records))).round().astype(int))
-    rows: dict[str, list[np.ndarray]] = {"mu": [], "s": [], "b": [], "err": [], "iou": []}
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in ("mu", "s", "b", "err", "iou", "category", "group")}
     for done, i in enumerate(picks, 1):
         record = records[i]
         ctx = ImageContext.from_record(record)
@@ -62,6 +62,8 @@ def collect(pipeline: Pipeline, data: Path, images: int,
         rows["b"].append(log_box_height(transform.boxes_to_input(ctx.boxes)))
         rows["err"].append(chamfer_l1(out.corners, ctx.gt_corners) / diagonal)
         rows["iou"].append(iou_3d(out.corners, ctx.gt_corners))
+        rows["category"].append(np.array([obj.category for obj in ctx.objects], dtype=str))
+        rows["group"].append(np.array([obj.group or "" for obj in ctx.objects], dtype=str))
         if progress is not None:
             progress(done, len(picks))
     return {k: np.concatenate(v) for k, v in rows.items()}

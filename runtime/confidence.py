@@ -14,7 +14,7 @@ chosen box's diagonal (m). s and b are clipped to the fit's ranges (an input bey
 the confidence further), and an object with a single proposal (no spread to measure) takes the fit's median s.
 Every term is free of metres: scaling the depth scales the spread and the diagonal alike, so the confidence is
 unchanged. b corrects mu's lean towards large boxes: mu falls steadily with the box's size while the error does
-not (the largest boxes, the nearest objects, are about as poor as the smallest). The weights are non-negative, so the
+not (the tallest boxes are about as poor as the smallest). The weights are non-negative, so the
 min-mu proposal stays the most confident one of its object.
 """
 
