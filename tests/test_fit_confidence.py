@@ -88,3 +88,14 @@ def test_bad_input_is_one_line_and_exit_2(bundle_copy, held_out, tmp_path):
     assert (mine / "notes.txt").read_text() == "keep"
     result = _cli("fit-confidence", mine, "--data", held_out, "--out", mine)
     assert result.returncode == 2 and result.stderr.strip() == f"error: manifest.json: missing in {mine}"
+
+
+def test_the_refit_needs_no_torch(bundle_copy, held_out):
+    """As after a plain `pip install catfree3d` (no train extra): torch and onnx cannot be imported."""
+    code = ("import sys; sys.modules.update(dict.fromkeys(['torch', 'onnx'])); "
+            f"sys.argv = ['catfree3d', 'fit-confidence', {str(bundle_copy)!r}, '--data', {str(held_out)!r}, "
+            f"'--out', {str(bundle_copy)!r}]; from catfree3d.cli import main; main()")
+    done = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["fit_objects"] == Bundle.load(bundle_copy).spec.confidence.fit_objects
