@@ -85,7 +85,8 @@ def fit(mu: np.ndarray, s: np.ndarray, b: np.ndarray | None, err: np.ndarray) ->
     s, b = np.clip(s, *s_range), np.clip(b, *b_range)
     y = np.log(err / 0.05)
     X = np.stack([mu, s, b, np.ones_like(mu)], axis=1)
-    optional = [1, 2] if b_range[1] > b_range[0] else [1]  # a constant b (none given) is no term
+    box_term = b_range[1] > b_range[0]  # a constant b (none given) is no term
+    optional = [1, 2] if box_term else [1]
     coef = np.zeros(4)
     while True:  # least squares; the most negative optional weight dropped until none is
         columns = [0, *optional, 3]
@@ -100,7 +101,7 @@ def fit(mu: np.ndarray, s: np.ndarray, b: np.ndarray | None, err: np.ndarray) ->
     section = {"mu_weight": float(coef[0]), "spread_weight": float(coef[1]), "bias": float(coef[3]),
                "log_spread_range": list(s_range), "log_spread_default": float(np.median(s)), "fit_objects": len(y),
                "residual_std": float(np.std(y - X @ coef))}
-    if b_range[1] > b_range[0]:
+    if box_term:
         section.update(box_height_weight=float(coef[2]), log_box_height_range=list(b_range))
     return section
 
