@@ -50,6 +50,9 @@ class TrainConfig:
     uniform t, above 1 weights the low-noise end, where a model must use x_t (multi-step DDIM then refines).
     ``dz_weight`` > 0 adds that weight times the surface-to-centre offset's own L1 error in reference sizes
     (catfree3d.export.diffusion.dz_l1), which the eta weighting of the box term does not discount.
+    ``style_mix_prob``: with this probability per step the channel statistics of the cached feature maps at the
+    tap indices ``style_mix_levels`` (0, 1, 2 = stride 8, 16, 32) are mixed across the step's images with
+    weights ~ Beta(``style_mix_alpha``, ``style_mix_alpha``) (MixStyle, catfree3d.export.feature_style).
     """
 
     data: str = ""
@@ -93,6 +96,9 @@ class TrainConfig:
     wta_weight: float = 0.0
     t_power: float = 1.0
     dz_weight: float = 0.0
+    style_mix_prob: float = 0.0
+    style_mix_alpha: float = 0.1
+    style_mix_levels: tuple[int, ...] = (0, 1)
     model: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -107,6 +113,11 @@ class TrainConfig:
         if not 0.0 < self.depth_map_percentile <= 100.0:
             raise InputError(f"training option depth_map_percentile must be in (0, 100], got "
                              f"{self.depth_map_percentile}")
+        if not (0.0 <= self.style_mix_prob <= 1.0 and self.style_mix_alpha > 0
+                and set(self.style_mix_levels) <= {0, 1, 2}):
+            raise InputError(f"training options: style_mix_prob must be in [0, 1], style_mix_alpha > 0 and "
+                             f"style_mix_levels among 0, 1, 2, got {self.style_mix_prob}, {self.style_mix_alpha} "
+                             f"and {list(self.style_mix_levels)}")
         if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0):
             raise InputError(f"training options: wta_weight and dz_weight must be >= 0 and t_power > 0, got "
                              f"{self.wta_weight}, {self.dz_weight} and {self.t_power}")
@@ -116,6 +127,7 @@ class TrainConfig:
         out = asdict(self)
         out["lr_drops"] = list(self.lr_drops)
         out["depth_sources"] = list(self.depth_sources)
+        out["style_mix_levels"] = list(self.style_mix_levels)
         return out
 
     @classmethod
@@ -129,4 +141,6 @@ class TrainConfig:
         for key in ("lr_drops", "depth_sources"):
             if key in values:
                 values[key] = tuple(float(v) for v in values[key])
+        if "style_mix_levels" in values:
+            values["style_mix_levels"] = tuple(int(v) for v in values["style_mix_levels"])
         return cls(**values)

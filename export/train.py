@@ -1,7 +1,8 @@
 """Training of the CatFree3D head on cached backbone features (single process or DDP under torchrun).
 
 Reproducibility: the model is initialised from ``seed``; step ``k`` on rank ``r`` draws its images, flips, box
-and depth noise, timesteps and diffusion noise from ``numpy.random.default_rng([seed, k, r])`` only. The data
+and depth noise, timesteps and diffusion noise from ``numpy.random.default_rng([seed, k, r])`` only (the feature
+style mixing from ``default_rng([seed, k, r, 1])``, so turning it on leaves every other draw as it was). The data
 order is therefore a function of (seed, step), and a run resumed from a checkpoint (model, optimiser, scheduler,
 step) continues exactly as the uninterrupted run would.
 
@@ -35,6 +36,7 @@ from catfree3d.export.config import TrainConfig
 from catfree3d.export.contract import contract_depth_map_percentile, contract_record
 from catfree3d.export.curves import plot_curves
 from catfree3d.export.diffusion import dz_l1, q_sample, training_loss
+from catfree3d.export.feature_style import mix_styles
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
@@ -253,6 +255,10 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
                 break
             rng = np.random.default_rng([tcfg.seed, step, rank])
             batch = make_batch(table, cache, *sampler.draw(rng), mcfg, rng, tcfg)
+            style_rng = np.random.default_rng([tcfg.seed, step, rank, 1])
+            if tcfg.style_mix_prob > 0 and style_rng.random() < tcfg.style_mix_prob:
+                batch = replace(batch, feats=mix_styles(batch.feats, tcfg.style_mix_levels, tcfg.style_mix_alpha,
+                                                        style_rng))
             x_t, t = noisy_inputs(batch, mcfg, tcfg, alphas, rng)
             outputs, mu = model(batch, x_t, t)
             loss, parts = training_loss(outputs, mu, batch.corners, lambda x0: batch_corners(batch, x0, mcfg),

@@ -308,3 +308,41 @@ def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Pat
     both = both[np.isfinite(both)]
     assert ranges["depth_m"][0] <= np.percentile(both, 0.1) + 1e-9
     assert ranges["depth_m"][1] >= np.percentile(both, 99.9) - 1e-9
+
+
+def test_style_mixing_moves_channel_statistics_and_keeps_the_normalised_maps(tiny_data: dict[str, Path],
+                                                                              tmp_path: Path) -> None:
+    """MixStyle: the mixed levels' per-image channel means and stds lie between the image's own and its partner's,
+    the normalised maps (the content) are unchanged, other levels are untouched; a run with it on trains and leaves
+    every other draw of the step as it was."""
+    from catfree3d.export.feature_style import mix_styles
+
+    gen = torch.Generator().manual_seed(0)
+    feats = tuple(torch.rand(4, 3, s, s, generator=gen) * (1 + torch.arange(4.0)).view(4, 1, 1, 1) for s in (8, 4, 2))
+    mixed = mix_styles(feats, (0, 1), 0.1, np.random.default_rng(3))
+    assert mixed[2] is feats[2]
+    for level in (0, 1):
+        x, y = feats[level], mixed[level]
+        mx, my = x.mean(dim=(2, 3)), y.mean(dim=(2, 3))
+        lo, hi = mx.min(dim=0).values, mx.max(dim=0).values
+        assert torch.all(my >= lo - 1e-5) and torch.all(my <= hi + 1e-5)
+        assert not torch.allclose(mx, my)
+
+        def normalised(t: torch.Tensor) -> torch.Tensor:
+            return (t - t.mean(dim=(2, 3), keepdim=True)) / t.std(dim=(2, 3), keepdim=True)
+
+        torch.testing.assert_close(normalised(y), normalised(x), atol=1e-4, rtol=1e-4)
+    assert mix_styles(feats, (), 0.1, np.random.default_rng(0)) is feats
+    single = tuple(f[:1] for f in feats)
+    assert all(a is b for a, b in zip(mix_styles(single, (0, 1), 0.1, np.random.default_rng(0)), single))
+    with pytest.raises(InputError, match="style_mix"):
+        TrainConfig(style_mix_levels=(3,))
+    with pytest.raises(InputError, match="style_mix"):
+        TrainConfig(style_mix_prob=1.5)
+    plain, styled = tmp_path / "plain", tmp_path / "styled"
+    train(_config(tiny_data, plain, steps=3, val_every=3))
+    train(_config(tiny_data, styled, steps=3, val_every=3, style_mix_prob=1.0, style_mix_levels=(0, 1, 2)))
+    rows = [[r for r in _log(run) if "loss" in r] for run in (plain, styled)]
+    assert [r["objects"] for r in rows[0]] == [r["objects"] for r in rows[1]]  # the same images and objects
+    assert rows[0][0]["loss"] != rows[1][0]["loss"] and all(np.isfinite(r["loss"]) for r in rows[1])
+    assert json.loads((styled / "config.json").read_text())["style_mix_levels"] == [0, 1, 2]
