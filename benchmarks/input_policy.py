@@ -7,7 +7,8 @@ Options (the same trained bundle, only the backbone input changes):
 
 For each option: ``catfree3d eval`` on ``--data`` (GT boxes, GT centre depth, 1 seed) gives IoU3D / NHD per bin of
 the 2D box height in the original image; the backbone's median latency (onnxruntime, ``--threads``) is measured on
-a blank image of each aspect ratio present in the data. Writes ``report.md``, ``input_policy.json`` and
+a blank image of each aspect ratio present in the data. Both use one view (``--no-mirror``): the study is of the
+letterbox, and the mirrored view doubles every option's backbone work alike. Writes ``report.md``, ``input_policy.json`` and
 ``input_policy.png`` to ``--out``.
 
     python benchmarks/input_policy.py --data data/outdoor/test.json --out docs/input_policy --limit 300
@@ -58,13 +59,13 @@ def main() -> None:
 
     records = load_omni3d(args.data, check_images=False).images[: args.limit]
     sizes = Counter((r.width, r.height) for r in records)
-    pipeline, _ = load_pipeline(args.bundle, args.threads)
+    pipeline, _ = load_pipeline(args.bundle, args.threads, mirror=False)
     results = {}
     for name, override in OPTIONS.items():
         image_spec = letterbox_override(pipeline.spec.image, override.get("input_pixels"),
                                         override.get("input_long_side"))
         summary = run_eval(EvalConfig(data=args.data, out=args.out / name, bundle=args.bundle, seeds=1,
-                                      limit=args.limit, threads=args.threads, **override))
+                                      limit=args.limit, threads=args.threads, mirror=False, **override))
         latency = {f"{w}x{h}": backbone_ms(pipeline, image_spec, (w, h), args.repeats) for (w, h) in sizes}
         mean_ms = sum(latency[f"{w}x{h}"] * n for (w, h), n in sizes.items()) / sum(sizes.values())
         results[name] = {"by_height": summary["by_height"], "average": summary["average"],

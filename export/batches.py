@@ -29,6 +29,7 @@ from catfree3d.export.model import ModelConfig
 from catfree3d.export.torch_geometry import decode_corners
 from catfree3d.runtime import box_params
 from catfree3d.runtime.geometry import box_corners
+from catfree3d.runtime.mirror import mirror_K, mirror_boxes, mirror_poses
 from catfree3d.runtime.preprocess import LetterboxTransform
 from catfree3d.runtime.prompts import make_prompt
 
@@ -36,18 +37,11 @@ from catfree3d.runtime.prompts import make_prompt
 def flip_labels(
     boxes: np.ndarray, center: np.ndarray, R: np.ndarray, K: np.ndarray, width: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Labels of the horizontally mirrored image (pixel u -> W-1-u): boxes (N,4), center (N,3), R (N,3,3), K (3,3).
-
-    The camera x axis is mirrored (centre x -> -x, cx -> W-1-cx) and, to keep R a proper rotation, one object
-    axis too: R -> diag(-1,1,1) R diag(1,1,-1) (Omni3D); the box's corner set is then exactly the mirror image.
+    """Labels of the horizontally mirrored image (pixel u -> W-1-u): boxes (N,4), center (N,3), R (N,3,3), K (3,3),
+    by the runtime's mirror maps (:mod:`catfree3d.runtime.mirror`); the box's corner set is exactly the mirror image.
     """
-    fb = np.stack([width - 1 - boxes[:, 2], boxes[:, 1], width - 1 - boxes[:, 0], boxes[:, 3]], axis=-1)
-    fc = center * np.array([-1.0, 1.0, 1.0])
-    fR = np.diag([-1.0, 1.0, 1.0]) @ R @ np.diag([1.0, 1.0, -1.0])
-    fK = K.copy()
-    fK[0, 2] = width - 1 - K[0, 2]
-    fK[0, 1] = -K[0, 1]
-    return fb, fc, fR, fK
+    fc, fR = mirror_poses(center, R)
+    return mirror_boxes(boxes, width), fc, fR, mirror_K(K, width)
 
 
 @dataclass

@@ -57,6 +57,14 @@ class FieldReader:
             self.fail(field, f"must be >= {minimum}, got {value}")
         return float(value)
 
+    def boolean(self, obj: dict, field: str, default: bool) -> bool:
+        value = self.get(obj, field, required=False)
+        if value is None:
+            return default
+        if not isinstance(value, bool):
+            self.fail(field, f"expected true or false, got {value!r}")
+        return value
+
     def string(self, obj: dict, field: str) -> str:
         value = self.get(obj, field)
         if not isinstance(value, str) or not value:

@@ -97,6 +97,7 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         selection=r.choice(sm, "sampling.selection", ("min_mu",)),
         time_pairs=(TIME_PAIR_RULES[0] if version == 1 else
                     r.choice(sm, "sampling.time_pairs", TIME_PAIR_RULES)),
+        mirror=r.boolean(sm, "sampling.mirror", default=False),
     )
 
     dims_raw = r.section(data, "dims")

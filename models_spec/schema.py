@@ -174,14 +174,16 @@ class DiffusionSpec:
 
 @dataclass(frozen=True)
 class SamplingSpec:
-    """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM), the selection rule and
-    the time-pair rule (one of :data:`TIME_PAIR_RULES`)."""
+    """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM), the selection rule, the
+    time-pair rule (one of :data:`TIME_PAIR_RULES`) and ``mirror``: whether the sampler also predicts in the
+    mirrored image and selects among both views' proposals (optional in the file; absent = false)."""
 
     samples: int
     steps: int
     eta: float
     selection: str
     time_pairs: str
+    mirror: bool = False
 
 
 @dataclass(frozen=True)

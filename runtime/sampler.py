@@ -15,6 +15,13 @@ times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + n
 (min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected 2D box moved onto
 it, :mod:`catfree3d.runtime.box_fit`).
 
+The mirrored view (``mirror``; default: the spec's ``sampling.mirror``): the image is also mirrored
+(:mod:`catfree3d.runtime.mirror`) and run through the backbone, the objects are prompted and sampled there as well
+(each object's noise drawn beside its original view's), and the mirrored proposals, mapped back to the camera,
+join the original ones: the selection, the spread and the confidence see all 2P of them. Each structure of a
+prediction carries its mirrored twin (``mirrored``, None without the view), so callers use the same four calls.
+The stages of the mirrored view count into the same stage names.
+
 Sizes come from the spec: B = ``len(spec.box_params.names)`` box parameters, the graphs' tensor names and order
 from ``spec.graphs``. Results depend only on the inputs and the seed.
 """
@@ -34,6 +41,7 @@ from catfree3d.runtime.box_fit import fit_to_projected_boxes
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
+from catfree3d.runtime.mirror import mirror_K, mirror_boxes, mirror_input, mirror_poses
 from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
 from catfree3d.runtime.prompts import make_prompt
 from catfree3d.runtime.confidence import confidences
@@ -74,10 +82,12 @@ class Engine(Protocol):
 
 @dataclass(frozen=True)
 class ImageFeatures:
-    """Backbone outputs of one image, in the spec's output order (engine's array type), and its letterbox."""
+    """Backbone outputs of one image, in the spec's output order (engine's array type), and its letterbox;
+    ``mirrored`` the same of the mirrored image (None without the mirrored view)."""
 
     feats: tuple[Any, ...]
     transform: LetterboxTransform
+    mirrored: ImageFeatures | None = None
 
 
 @dataclass(frozen=True)
@@ -86,7 +96,8 @@ class ObjectPrompts:
     of the original image, ``surface`` (N,) bool (the depth is of the visible surface, not the box centre), the
     original image's ``K`` (3, 3) and ``image_size`` (W, H) px, ``projected`` (N,) bool (the 2D box is a
     projected 3D box, not a tight one: the chosen box is fitted to it, :mod:`catfree3d.runtime.box_fit`) and
-    ``boxes_in`` (N, 4), the boxes xyxy in the backbone input's px (the confidence weighs their height)."""
+    ``boxes_in`` (N, 4), the boxes xyxy in the backbone input's px (the confidence weighs their height);
+    ``mirrored`` the same objects in the mirrored image (None without the mirrored view)."""
 
     boxes: np.ndarray
     depths: np.ndarray
@@ -95,6 +106,7 @@ class ObjectPrompts:
     image_size: tuple[int, int]
     projected: np.ndarray
     boxes_in: np.ndarray
+    mirrored: ObjectPrompts | None = None
 
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arguments of :func:`catfree3d.runtime.box_params.decode` after ``params``."""
@@ -104,11 +116,13 @@ class ObjectPrompts:
 @dataclass(frozen=True)
 class Conditions:
     """Per-object conditioning in the engine's type: ``cond`` (N, D) from the prompt encoder and ``prompt`` (N, F),
-    with the objects' ``prompts`` (for decoding; None where only sampling is wanted)."""
+    with the objects' ``prompts`` (for decoding; None where only sampling is wanted) and ``mirrored``, the
+    conditions of the mirrored view (None without it)."""
 
     cond: Any
     prompt: Any
     prompts: ObjectPrompts | None = None
+    mirrored: Conditions | None = None
 
     @property
     def count(self) -> int:
@@ -118,20 +132,23 @@ class Conditions:
 
 @dataclass(frozen=True)
 class Samples:
-    """Sampled proposals: box parameters ``params`` (N, P, B) float64 and uncertainties ``mu`` (N, P) float64."""
+    """Sampled proposals: box parameters ``params`` (N, P, B) float64 and uncertainties ``mu`` (N, P) float64;
+    ``mirrored`` those of the mirrored view, in its frame (None without it)."""
 
     params: np.ndarray
     mu: np.ndarray
+    mirrored: Samples | None = None
 
 
 @dataclass(frozen=True)
 class Prediction:
     """Camera-frame boxes, one per object: center (N, 3) m, dims (N, 3) [w, h, l] m, R (N, 3, 3), corners
     (N, 8, 3) m, confidence (N,) (:func:`catfree3d.runtime.confidence.confidences`: exp(-mu) fused with the
-    spread where the spec has a fitted ``confidence``), mu (N,), params (N, B), and how far the object's
-    proposals scatter around it (:func:`catfree3d.runtime.spread.proposal_spread`): ``spread_m`` (N,) m and
-    ``spread_deg`` (N,) degrees. ``proposals`` (when asked for) holds params (N, P, B), mu (N, P), confidence
-    (N, P), center (N, P, 3), dims (N, P, 3), R (N, P, 3, 3) and corners (N, P, 8, 3) of every proposal.
+    spread where the spec has a fitted ``confidence``), mu (N,), params (N, B) (in the original image's frame),
+    and how far the object's proposals scatter around it (:func:`catfree3d.runtime.spread.proposal_spread`):
+    ``spread_m`` (N,) m and ``spread_deg`` (N,) degrees. ``proposals`` (when asked for) holds params (N, P, B), mu
+    (N, P), confidence (N, P), center (N, P, 3), dims (N, P, 3), R (N, P, 3, 3) and corners (N, P, 8, 3) of every
+    proposal (P = 2 x samples with the mirrored view, the original view's first).
     ``out_of_range`` (N,) lists, per object, why the input or result lies outside what the bundle was trained on
     (empty: inside; see :func:`range_flags`)."""
 
@@ -164,14 +181,17 @@ class Sampler:
     """Predictions of one model (``engine``) under its ``spec``.
 
     ``alphas_cumprod`` (T,) overrides the spec's schedule table (training validates with the template spec,
-    whose table is None, and the model's own table).
+    whose table is None, and the model's own table). ``mirror``: also predict in the mirrored image (None: the
+    spec's ``sampling.mirror``); it doubles the backbone's work.
     """
 
-    def __init__(self, engine: Engine, spec: Spec, alphas_cumprod: np.ndarray | None = None) -> None:
+    def __init__(self, engine: Engine, spec: Spec, alphas_cumprod: np.ndarray | None = None,
+                 mirror: bool | None = None) -> None:
         self.engine = engine
         self.spec = spec
         table = spec.diffusion.alphas_cumprod if alphas_cumprod is None else alphas_cumprod
         self._alphas = None if table is None else np.asarray(table, dtype=np.float64)
+        self.mirror = spec.sampling.mirror if mirror is None else bool(mirror)
 
     @property
     def box_size(self) -> int:
@@ -181,12 +201,19 @@ class Sampler:
     def encode_image(self, image_rgb: np.ndarray, clock: Clock = no_clock,
                      image_spec: ImageSpec | None = None) -> ImageFeatures:
         """Letterbox, normalise (``image_spec``, default the spec's) and run the backbone on an (H, W, 3) uint8
-        RGB image."""
+        RGB image, and on its mirror image too with the mirrored view (its input mirrored from the image's,
+        :func:`catfree3d.runtime.mirror.mirror_input`)."""
         with clock("preprocess"):
             tensor, transform = preprocess(image_rgb, image_spec or self.spec.image)
         with clock("backbone"):
             feats = tuple(self.engine.encode_image(tensor))
-        return ImageFeatures(feats, transform)
+        mirrored = None
+        if self.mirror:
+            with clock("preprocess"):
+                flipped = mirror_input(tensor, transform.resized_size)
+            with clock("backbone"):
+                mirrored = ImageFeatures(tuple(self.engine.encode_image(flipped)), transform)
+        return ImageFeatures(feats, transform, mirrored)
 
     def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                        surface: np.ndarray | None = None, clock: Clock = no_clock,
@@ -198,7 +225,8 @@ class Sampler:
         projected 3D boxes (None: all are tight); the network does not see it, the decoding fits to them.
         ``map_spread`` (N, 4): the spread of each box's depth-map depths around its surface depth
         (:func:`catfree3d.runtime.prompts.depth_spread`; NaN rows, or None, where the depth map is not known); a
-        bundle whose prompt has no ``dq`` fields ignores it.
+        bundle whose prompt has no ``dq`` fields ignores it. The mirrored view gets the same spreads: they are
+        taken over the whole box, which mirroring keeps.
         """
         boxes, depths, K = check_objects(boxes, depths, K)
         surface = _flags("surface", surface, len(boxes))
@@ -207,21 +235,28 @@ class Sampler:
             raise InputError("this bundle (spec format 1) takes centre depths only; surface depths need a "
                              "format-2 bundle")
         size = features.transform.original_size
+        mirrored = None
+        if features.mirrored is not None:
+            mirrored = self.encode_prompts(features.mirrored, mirror_boxes(boxes, size[0]), depths,
+                                           mirror_K(K, size[0]), surface, clock, projected, map_spread)
         with clock("prompt_vectors"):
             prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface, map_spread)
             boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
         with clock("prompt_encoder"):
             cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
-        return Conditions(cond, prompt_native, ObjectPrompts(boxes, depths, surface, K, size, projected,
-                                                                   boxes_in))
+        prompts = ObjectPrompts(boxes, depths, surface, K, size, projected, boxes_in,
+                                None if mirrored is None else mirrored.prompts)
+        return Conditions(cond, prompt_native, prompts, mirrored)
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
                seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock) -> Samples:
-        """DDIM sampling of ``samples`` proposals per object (spec defaults where None).
+        """DDIM sampling of ``samples`` proposals per object (spec defaults where None), in each view.
 
-        Noise: ``rng.standard_normal((N, P, B))`` for x_T, then one (N, P, B) array per step when eta > 0, with
-        ``rng = numpy.random.default_rng(seed)`` (or the Generator given). A "regress" model makes one pass on
-        x_t = 0 at t = regress_t and draws no noise.
+        Noise: ``rng.standard_normal((N, V P, B))`` for x_T, then one (N, V P, B) array per step when eta > 0, with
+        ``rng = numpy.random.default_rng(seed)`` (or the Generator given) and V views (2 with the mirrored view:
+        each object's first P rows are its original view's, the next P its mirrored view's), so an object's
+        proposals do not depend on the other objects. A "regress" model makes one pass on x_t = 0 at t =
+        regress_t and draws no noise.
         """
         sp, df = self.spec.sampling, self.spec.diffusion
         samples = positive_int("samples", sp.samples if samples is None else samples)
@@ -231,26 +266,34 @@ class Sampler:
         eta = sp.eta if eta is None else float(eta)
         if not math.isfinite(eta) or eta < 0:
             raise InputError(f"eta must be a finite number >= 0, got {eta}")
+        views = [conditions] if conditions.mirrored is None else [conditions, conditions.mirrored]
         n = conditions.count
-
         if df.objective == "regress":
+            drawn = []
+            for view in views:
+                with clock("ddim"):
+                    x = np.zeros((n, samples, self.box_size), dtype=np.float32)
+                with clock("denoise_1"):
+                    drawn.append(self._denoise(x, df.regress_t, view))
+        else:
+            if self._alphas is None:
+                raise ValueError("DDIM sampling needs the trained alphas_cumprod table (spec or argument)")
             with clock("ddim"):
-                x = np.zeros((n, samples, self.box_size), dtype=np.float32)
-            with clock("denoise_1"):
-                x0, mu = self._denoise(x, df.regress_t, conditions)
-            return Samples(np.asarray(x0, dtype=np.float64), np.asarray(mu, dtype=np.float64))
-
-        if self._alphas is None:
-            raise ValueError("DDIM sampling needs the trained alphas_cumprod table (spec or argument)")
-        with clock("ddim"):
-            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-            x, step_noise = draw_noise(rng, n, samples, steps, eta, self.box_size)
-        for i, (t_now, t_next) in enumerate(time_pairs(df.T, steps, sp.time_pairs)):
-            with clock(f"denoise_{i + 1}"):
-                x0, mu = self._denoise(x, t_now, conditions)
-            with clock("ddim"):
-                x = ddim_step(x, x0, t_now, t_next, self._alphas, eta, None if step_noise is None else step_noise[i])
-        return Samples(np.asarray(x, dtype=np.float64), np.asarray(mu, dtype=np.float64))
+                rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+                x_all, noise_all = draw_noise(rng, n, samples * len(views), steps, eta, self.box_size)
+            drawn = []
+            for k, view in enumerate(views):
+                part = slice(k * samples, (k + 1) * samples)
+                x = x_all[:, part]
+                for i, (t_now, t_next) in enumerate(time_pairs(df.T, steps, sp.time_pairs)):
+                    with clock(f"denoise_{i + 1}"):
+                        x0, mu = self._denoise(x, t_now, view)
+                    with clock("ddim"):
+                        x = ddim_step(x, x0, t_now, t_next, self._alphas, eta,
+                                      None if noise_all is None else noise_all[i][:, part])
+                drawn.append((x, mu))
+        out = [Samples(np.asarray(x, dtype=np.float64), np.asarray(mu, dtype=np.float64)) for x, mu in drawn]
+        return Samples(out[0].params, out[0].mu, out[1] if len(out) > 1 else None)
 
     def _denoise(self, x: np.ndarray, t: int, conditions: Conditions) -> tuple[np.ndarray, np.ndarray]:
         t_in = np.full((conditions.count,), float(t), dtype=np.float32)
@@ -261,19 +304,28 @@ class Sampler:
                clock: Clock = no_clock) -> Prediction:
         """Pick each object's min-mu proposal and decode it to a camera-frame box (original image frame) under the
         objects' ``prompts`` (``Conditions.prompts``), with the proposals' spread around it; flag results outside
-        the bundle's training ranges."""
-        with clock("selection"):
-            best, rows = min_mu_index(samples.mu), np.arange(samples.mu.shape[0])
-            params, mu = samples.params[rows, best], samples.mu[rows, best]
+        the bundle's training ranges. With the mirrored view the mirrored proposals, decoded in the mirrored
+        image and mapped back to the camera, follow the original ones."""
         with clock("decode"):  # every proposal once (the spread needs them all); the chosen box is one of them
             pc, pd, pR = box_params.decode(self.spec.box_params, samples.params, *prompts.frame())
+            params, mu_all = samples.params, samples.mu
+            if samples.mirrored is not None and prompts.mirrored is not None:
+                mc, md, mR = box_params.decode(self.spec.box_params, samples.mirrored.params,
+                                               *prompts.mirrored.frame())
+                mc, mR = mirror_poses(mc, mR)
+                pc, pd, pR = (np.concatenate(pair, axis=1) for pair in ((pc, mc), (pd, md), (pR, mR)))
+                params = np.concatenate([params, self._params_of(prompts, mc, md, mR)], axis=1)
+                mu_all = np.concatenate([mu_all, samples.mirrored.mu], axis=1)
+        with clock("selection"):
+            best, rows = min_mu_index(mu_all), np.arange(mu_all.shape[0])
+        with clock("decode"):
             all_corners = box_corners(pc, pd, pR)
             center, dims, R, corners = pc[rows, best], pd[rows, best], pR[rows, best], all_corners[rows, best]
             spread_m, spread_deg = proposal_spread(corners, R, all_corners, pR)
-            confidence = confidences(self.spec.confidence, samples.mu, spread_m, dims, prompts.boxes_in)
+            confidence = confidences(self.spec.confidence, mu_all, spread_m, dims, prompts.boxes_in)
             proposals = None
             if return_proposals:
-                proposals = {"params": samples.params, "mu": samples.mu, "confidence": confidence,
+                proposals = {"params": params, "mu": mu_all, "confidence": confidence,
                              "center": pc, "dims": pd, "R": pR, "corners": all_corners}
             if prompts.projected.any():  # the chosen box moved onto its projected 2D box (proposals stay as drawn)
                 fit = prompts.projected
@@ -282,8 +334,18 @@ class Sampler:
                                                                 prompts.K, prompts.image_size)
                 corners = box_corners(center, dims, R)
             flags = range_flags(self.spec, prompts, dims)
-        return Prediction(center, dims, R, corners, confidence[rows, best], mu, params, spread_m, spread_deg,
-                          proposals, flags)
+        return Prediction(center, dims, R, corners, confidence[rows, best], mu_all[rows, best], params[rows, best],
+                          spread_m, spread_deg, proposals, flags)
+
+    def _params_of(self, prompts: ObjectPrompts, center: np.ndarray, dims: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Box parameters (N, P, B) in the original image's frame of camera-frame boxes center (N, P, 3) m, dims
+        (N, P, 3) m, R (N, P, 3, 3) of the objects of ``prompts``."""
+        n, p = center.shape[:2]
+        boxes, depths, surface, K, size = prompts.frame()
+        flat = box_params.encode(self.spec.box_params, center.reshape(-1, 3), dims.reshape(-1, 3),
+                                 R.reshape(-1, 3, 3), np.repeat(boxes, p, axis=0), np.repeat(depths, p),
+                                 np.repeat(surface, p), K, size)
+        return flat.reshape(n, p, -1)
 
     def predict(self, image_rgb: np.ndarray, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,

@@ -88,6 +88,8 @@ class Detector3D:
     serve several threads at once, and each call gives the same result as the same call made alone.
     ``expected_sha256``: pin the bundle: the sha256 of its ``manifest.json`` (``Detector3D().bundle.sha256``), which
     covers every file of the bundle; any other bundle raises BundleError.
+    ``mirror``: also predict in the mirrored image and keep, per object, the proposal with the smallest predicted
+    error among both views' (None: the bundle's ``sampling.mirror``); it runs the backbone twice.
     Raises BundleError for a missing or tampered bundle, InputError for an unknown provider or a bad thread count,
     TypeError for a ``bundle`` that is neither a path nor a Bundle.
 
@@ -103,6 +105,7 @@ class Detector3D:
         threads: int | None = None,
         expected_sha256: str | None = None,
         variant: str | None = None,
+        mirror: bool | None = None,
     ) -> None:
         from catfree3d.runtime.bundle import Bundle, default_bundle_path
         from catfree3d.runtime.errors import BundleError
@@ -118,13 +121,20 @@ class Detector3D:
             if variant is not None and bundle.variant != variant:
                 raise InputError(f"variant={variant!r}: the Bundle given was loaded as variant {bundle.variant!r}")
         self.bundle = bundle
-        self._pipeline = Pipeline(bundle, providers=providers, threads=threads)
+        if mirror is not None and not isinstance(mirror, bool):
+            raise TypeError(f"mirror: expected True, False or None, got {type(mirror).__name__}")
+        self._pipeline = Pipeline(bundle, providers=providers, threads=threads, mirror=mirror)
         self._image: tuple[Any, np.ndarray] | None = None  # set_image: (features, (W, H))
 
     @property
     def providers(self) -> list[str]:
         """The onnxruntime execution providers the sessions actually run on, in order (CPU last)."""
         return list(self._pipeline.providers)
+
+    @property
+    def mirror(self) -> bool:
+        """Whether predictions also use the mirrored image (the ``mirror`` argument, else the bundle's default)."""
+        return self._pipeline.mirror
 
     @property
     def variant(self) -> str | None:

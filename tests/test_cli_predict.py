@@ -211,9 +211,17 @@ def test_all_proposals(scene: Path, tiny_bundle: Path, cli) -> None:
         "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
         "--bundle", tiny_bundle, "--samples", 4, "--all-proposals",
     )
-    boxes = json.loads(stdout)["boxes"]
-    assert code == 0 and all(len(b["proposals"]) == 4 for b in boxes)
-    assert all(max(p["confidence"] for p in b["proposals"]) == b["confidence"] for b in boxes)
+    doc = json.loads(stdout)
+    views = 2 if doc["mirror"] else 1  # the mirrored view's proposals follow the original ones
+    assert code == 0 and all(len(b["proposals"]) == 4 * views for b in doc["boxes"])
+    assert all(max(p["confidence"] for p in b["proposals"]) == b["confidence"] for b in doc["boxes"])
+    code, stdout, _ = cli(
+        "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,
+        "--bundle", tiny_bundle, "--samples", 4, "--all-proposals", "--no-mirror" if doc["mirror"] else "--mirror",
+    )
+    other = json.loads(stdout)
+    assert code == 0 and other["mirror"] != doc["mirror"]
+    assert all(len(b["proposals"]) == 4 * (3 - views) for b in other["boxes"])
 
 
 def test_many_images_load_the_model_once(scene: Path, tiny_bundle: Path, cli, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -421,7 +429,8 @@ def test_readme_first_command_on_the_default_bundle(tmp_path: Path, cli, monkeyp
 
 
 def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, scene: Path, cli) -> None:
-    """`catfree3d predict` and Detector3D take samples / steps from the bundle's spec; --samples / --steps win."""
+    """`catfree3d predict` and Detector3D take samples / steps / the mirrored view from the bundle's spec;
+    --samples / --steps / --mirror win."""
     from catfree3d.runtime.bundle import default_bundle_path, write_manifest
 
     if not (default_bundle_path() / "manifest.json").is_file():
@@ -429,7 +438,7 @@ def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, 
     bundle = tmp_path / "bundle"
     shutil.copytree(default_bundle_path(), bundle)
     spec = json.loads((bundle / "spec.json").read_text())
-    spec["sampling"].update(samples=3, steps=2)
+    spec["sampling"].update(samples=3, steps=2, mirror=False)
     (bundle / "spec.json").write_text(json.dumps(spec, indent=2))
     write_manifest(bundle, json.loads((bundle / "manifest.json").read_text()))
     args = ("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--K", scene / "K.json", "--depth", 4.0)
@@ -437,10 +446,12 @@ def test_a_bundles_own_sampling_defaults_hold_unless_overridden(tmp_path: Path, 
     code, own, stderr = cli(*args, "--bundle", bundle)
     assert (code, stderr) == (0, "")
     doc = json.loads(own)
-    assert (doc["samples"], doc["steps"]) == (3, 2)
+    assert (doc["samples"], doc["steps"], doc["mirror"]) == (3, 2, False)
     with_proposals = json.loads(cli(*args, "--bundle", bundle, "--all-proposals")[1])
     assert all(len(b["proposals"]) == 3 for b in with_proposals["boxes"])
-    code, explicit, _ = cli(*args, "--samples", 3, "--steps", 2)
+    mirrored = json.loads(cli(*args, "--bundle", bundle, "--all-proposals", "--mirror")[1])
+    assert mirrored["mirror"] and all(len(b["proposals"]) == 6 for b in mirrored["boxes"])
+    code, explicit, _ = cli(*args, "--samples", 3, "--steps", 2, "--no-mirror")
     assert code == 0 and json.loads(explicit) == doc
     code, overridden, _ = cli(*args, "--bundle", bundle, "--samples", 5, "--steps", 1)
     assert code == 0 and (json.loads(overridden)["samples"], json.loads(overridden)["steps"]) == (5, 1)

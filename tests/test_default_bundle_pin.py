@@ -14,10 +14,10 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 0e10e598 (sdk/models/default, its confidence refitted with
-#: the box term) with numpy 2.4.6, onnxruntime 1.32.0 and opencv 5.1.0 (other releases of these may move the last
-#: printed digits: re-pin then).
-PREDICTION_SHA256 = "820309a8267b93996478dd7b706961296729829aea3418d8487e322b6595233f"
+#: sha256 of the JSON below, from the bundle of checkpoint 0e10e598 (sdk/models/default: the mirrored view on, its
+#: confidence refitted with it) with numpy 2.4.6, onnxruntime 1.32.0 and opencv 5.1.0 (other releases of these may
+#: move the last printed digits: re-pin then).
+PREDICTION_SHA256 = "a1fd74c36980bd792f128fb3715a805c3b9c6d26e80135b0033a3baa2bac191f"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:

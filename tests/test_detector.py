@@ -104,19 +104,21 @@ def test_path_array_scalar_depth_and_default_K(detector: Detector3D, image: np.n
 
 def test_proposals(detector: Detector3D, image: np.ndarray) -> None:
     boxes = detector.predict(image, BOXES, DEPTHS, K, samples=6, return_proposals=True)
+    views = 2 if detector.mirror else 1  # the mirrored view's proposals follow the original ones
     for box in boxes:
-        assert box.proposals is not None and len(box.proposals) == 6
+        assert box.proposals is not None and len(box.proposals) == 6 * views
         best = max(box.proposals, key=lambda p: p.confidence)  # the box is its most confident proposal
         assert best.confidence == pytest.approx(box.confidence)
         np.testing.assert_allclose(best.bbox3D_cam, box.bbox3D_cam, atol=1e-9)
         np.testing.assert_allclose(best.center_cam, box.center_cam, atol=1e-9)
         np.testing.assert_allclose(best.dimensions, box.dimensions, atol=1e-9)
         np.testing.assert_allclose(best.R_cam, box.R_cam, atol=1e-9)
-        assert len(box.to_dict()["proposals"]) == 6
+        assert len(box.to_dict()["proposals"]) == 6 * views
 
 
 def test_spread_measures_the_proposals_scatter(detector: Detector3D, image: np.ndarray) -> None:
-    """spread_m is the RMS corner distance of the proposals from the chosen box; one proposal has none."""
+    """spread_m is the RMS corner distance of the proposals from the chosen box; one proposal (one sample without
+    the mirrored view) has none."""
     from catfree3d.runtime.spread import corner_distance
 
     boxes = detector.predict(image, BOXES, DEPTHS, K, samples=6, steps=3, return_proposals=True)
@@ -126,7 +128,7 @@ def test_spread_measures_the_proposals_scatter(detector: Detector3D, image: np.n
         assert box.spread_m > 0 and box.spread_deg >= 0
         assert box.to_dict()["spread_m"] == json_ready(box.spread_m)
     np.testing.assert_array_equal(boxes.spread_m, [b.spread_m for b in boxes])
-    single = detector.predict(image, BOXES, DEPTHS, K, samples=1)
+    single = Detector3D(detector.bundle, mirror=False).predict(image, BOXES, DEPTHS, K, samples=1)
     assert np.all(single.spread_m == 0) and np.all(single.spread_deg < 1e-4)  # arccos rounding near 1
 
 

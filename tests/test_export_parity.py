@@ -113,7 +113,8 @@ def test_runtime_matches_torch_sampler_on_the_same_noise(exported, size, n, samp
                                                      eta=eta, return_proposals=True)
     assert np.max(np.abs(got.corners - ref.corners)) <= spec.parity.corners_m
     assert np.max(np.abs(got.confidence - ref.confidence)) <= spec.parity.confidence_abs
-    assert got.proposals["corners"].shape == (n, samples, 8, 3)
+    views = 2 if spec.sampling.mirror else 1  # the mirrored view's proposals follow the original ones
+    assert got.proposals["corners"].shape == (n, views * samples, 8, 3)
     assert np.max(np.abs(got.proposals["corners"] - ref.proposals["corners"])) <= spec.parity.corners_m
     assert np.max(np.abs(got.proposals["confidence"] - ref.proposals["confidence"])) <= spec.parity.confidence_abs
 

@@ -58,6 +58,7 @@ class BenchOptions:
     scaling: bool = True
     scaling_repeats: int = 10
     int8: bool = True
+    mirror: bool | None = None  #: the mirrored view (None: the bundle's ``sampling.mirror``)
 
 
 def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path | None:
@@ -121,14 +122,15 @@ def _child(args: list[str], env: dict[str, str], on_line: Callable[[str], None] 
     return "".join(lines)
 
 
-def cold_start(bundle: Path, image_size: int, objects: int, threads: int, runs: int = COLD_STARTS) -> dict[str, Any]:
-    """Median over ``runs`` fresh processes of import / load / first prediction seconds, the whole process's
-    wall time (interpreter start-up included) and its peak RSS."""
+def cold_start(bundle: Path, image_size: int, objects: int, threads: int, mirror: bool,
+               runs: int = COLD_STARTS) -> dict[str, Any]:
+    """Median over ``runs`` fresh processes of import / load / first prediction seconds (with the mirrored view
+    or not), the whole process's wall time (interpreter start-up included) and its peak RSS."""
     results = []
     for _ in range(runs):
         start = time.perf_counter()
-        out = _child(["catfree3d.export.bench.coldstart", str(bundle), str(image_size), str(objects), str(threads)],
-                     thread_env(threads))
+        out = _child(["catfree3d.export.bench.coldstart", str(bundle), str(image_size), str(objects), str(threads),
+                      str(int(mirror))], thread_env(threads))
         record = json.loads(out.strip().splitlines()[-1])
         record["process_wall_s"] = time.perf_counter() - start
         results.append(record)
@@ -155,6 +157,8 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
         raise InputError(f"--steps: at most T={bundle.spec.diffusion.T}, got {max(options.steps)}")
     ckpt = resolve_checkpoint(bundle, options.ckpt) if options.compare_torch else None
     variants = sorted(bundle.manifest.get("variants") or {}) if options.int8 else []
+    mirror = bundle.spec.sampling.mirror if options.mirror is None else options.mirror
+    views = 2 if mirror else 1  # backbone passes per prediction
     headline = [HEADLINE["objects"], HEADLINE["steps"]]
     if headline[0] not in options.objects or headline[1] not in options.steps:
         headline = [options.objects[0], options.steps[0]]
@@ -169,7 +173,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
                       "repeats": options.repeats, "warmup": options.warmup, "variants": variants,
                       "time_budget_s": None if options.time_budget_s is None
                       else options.time_budget_s / len(options.threads),
-                      "compare_torch": options.compare_torch, "headline": headline,
+                      "compare_torch": options.compare_torch, "headline": headline, "mirror": mirror,
                       "scaling": options.scaling and i == options.threads.index(max(options.threads)),
                       "scaling_repeats": options.scaling_repeats}
             cfg, res = Path(tmp) / f"config_{threads}.json", Path(tmp) / f"result_{threads}.json"
@@ -183,7 +187,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
             _child(["catfree3d.export.bench.worker", str(cfg), str(res)], thread_env(threads), on_line)
             workers.append(json.loads(res.read_text(encoding="utf-8")))
     progress("cold start", 0, COLD_STARTS)
-    cold = cold_start(Path(options.bundle).resolve(), options.image_size, headline[0], max(options.threads))
+    cold = cold_start(Path(options.bundle).resolve(), options.image_size, headline[0], max(options.threads), mirror)
 
     size = backbone_input(bundle, options.image_size)
     from catfree3d.export.bench.compute import graph_macs
@@ -193,7 +197,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
     for worker in workers:
         backbone_ms = statistics.median(run["engines"]["onnxruntime"]["stages"]["backbone"]["median_ms"]
                                         for run in worker["runs"])
-        achieved = 2 * macs["total"] / (backbone_ms / 1e3) / 1e9
+        achieved = 2 * views * macs["total"] / (backbone_ms / 1e3) / 1e9
         peak = max(worker["matmul_peak_gflops"]["numpy"], worker["matmul_peak_gflops"]["onnxruntime"])
         compute.append({"threads": worker["threads"], "backbone_ms": backbone_ms, "achieved_gflops": achieved,
                         "matmul_peak_gflops": worker["matmul_peak_gflops"], "fraction_of_peak": achieved / peak})
@@ -206,7 +210,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
             side = point["input_long_side"]
             count = graph_macs(bundle.graph_files["backbone"], (1, 3, side, side))["total"]
             backbone_ms = point["stages"]["backbone"]["median_ms"]
-            achieved = 2 * count / (backbone_ms / 1e3) / 1e9
+            achieved = 2 * views * count / (backbone_ms / 1e3) / 1e9
             by_size.append({"input": [side, side], "macs": count, "backbone_ms": backbone_ms,
                             "achieved_gflops": achieved, "fraction_of_peak": achieved / peak})
 
@@ -214,7 +218,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
     settings.update(bundle=display_path(options.bundle), ckpt=None if ckpt is None else display_path(ckpt),
                     torch_weights=None if not options.compare_torch else TORCH_WEIGHTS["checkpoint" if ckpt else
                                                                                        "random"],
-                    providers=providers, headline={"objects": headline[0], "steps": headline[1]})
+                    providers=providers, headline={"objects": headline[0], "steps": headline[1]}, mirror=mirror)
     scaling = next(({"threads": w["threads"], **w["scaling"]} for w in workers if w["scaling"]), None)
     report = {
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

@@ -39,6 +39,9 @@ def eval_command(
     seeds: int = typer.Option(10, "--seeds", help="Number of random seeds (0..N-1); results are averaged."),
     samples: Optional[int] = typer.Option(None, "--samples", help="Proposals per object (default: the bundle spec)."),
     steps: Optional[int] = typer.Option(None, "--steps", help="DDIM steps (default: the bundle spec)."),
+    mirror: bool | None = typer.Option(
+        None, "--mirror/--no-mirror", help="Also predict in the mirrored image and keep the more certain view's box "
+        "(default: the bundle spec's sampling.mirror)."),
     box_noise: str = typer.Option("0,0", "--box-noise", help="2D-box noise SIGMA_SCALE,SIGMA_TRANS (paper eq.)."),
     depth_source: str = typer.Option(
         "gt", "--depth-source",
@@ -88,6 +91,7 @@ def eval_command(
         if suite not in SUITES:
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
+               "--mirror / --no-mirror": mirror is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
                "--prompt-boxes": prompt_boxes != "gt", "--box-kind": box_kind != "auto",
                "--variant": variant is not None,
@@ -107,7 +111,7 @@ def eval_command(
     else:
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
-            box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
+            mirror=mirror, box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
             prompt_boxes=prompt_boxes, box_kind=box_kind, limit=limit, image_root=image_root, threads=threads,
             input_pixels=input_pixels, input_long_side=input_long_side, predictions=predictions,
         )

@@ -58,6 +58,7 @@ def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: in
         "K_assumed": job.K_source == "assumed",
         "samples": samples,
         "steps": steps,
+        "mirror": detector.mirror,
         "seed": seed,
         "checkpoint_sha256": detector.bundle.checkpoint_sha256,
         "variant": detector.variant,
@@ -106,6 +107,10 @@ def predict(
         None, "--samples", help="Proposals sampled per object (1..256; default: the bundle's spec)."
     ),
     steps: Optional[int] = typer.Option(None, "--steps", help="DDIM steps (1..50; default: the bundle's spec)."),
+    mirror: bool | None = typer.Option(
+        None, "--mirror/--no-mirror", help="Also predict in the mirrored image and keep the more certain view's box "
+        "per object (default: the bundle's spec); --no-mirror runs the backbone once, for the lowest latency."
+    ),
     seed: int = typer.Option(0, "--seed", help="Noise seed: same seed, same output."),
     bundle: Optional[Path] = typer.Option(None, "--bundle", help="Model bundle folder (default: the shipped one)."),
     providers: Optional[str] = typer.Option(
@@ -146,7 +151,7 @@ def predict(
     given_K = check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
-    model = dict(providers=provider_list, threads=threads, variant=variant)
+    model = dict(providers=provider_list, threads=threads, variant=variant, mirror=mirror)
     if len(image) == 1 and is_video(Path(image[0])):
         if depth_map is not None:
             raise InputError("--depth-map: not supported for a video (give each box a depth, or --depth)")
@@ -183,7 +188,7 @@ def _predict_all(
     todo: list[Plan], outputs: Outputs, bundle: Path | None, model: dict[str, Any], run: dict[str, Any],
     depth: float | None, exif_orientation: str, jsonl: bool,
 ) -> None:
-    """Load the model once (``model``: Detector3D's providers, threads, variant) and write every planned image's
+    """Load the model once (``model``: Detector3D's providers, threads, variant, mirror) and write every planned image's
     outputs; a failure keeps the finished ones."""
     from catfree3d.atomic import write_image_atomic
     from catfree3d.detector import Detector3D

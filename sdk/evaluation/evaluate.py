@@ -45,6 +45,7 @@ class EvalConfig:
     seeds: int = 10
     samples: int | None = None
     steps: int | None = None
+    mirror: bool | None = None  #: the mirrored view (None: the bundle's ``sampling.mirror``)
     box_noise: BoxNoise = BoxNoise()
     depth_source: str = "gt"
     depth_noise: float = 0.1
@@ -82,6 +83,7 @@ class EvalConfig:
                    "--depth-source": self.depth_source != "gt", "--prompt-boxes": self.prompt_boxes != "gt",
                    "--box-kind": self.box_kind != "auto", "--variant": self.variant is not None,
                    "--bundle": self.bundle is not None, "--input-pixels": self.input_pixels is not None,
+                   "--mirror / --no-mirror": self.mirror is not None,
                    "--input-long-side": self.input_long_side is not None}
             if any(own.values()):
                 raise InputError("--predictions scores a results file made with the GT prompts; drop "
@@ -112,13 +114,14 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
         return BlindCubeMethod(), "blind camera-aligned cube (2D box back-projected at the depth, as deep as wide)"
     from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 
-    pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant)
+    pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant, config.mirror)
     image_spec = letterbox_override(pipeline.spec.image, config.input_pixels, config.input_long_side)
     method = ModelMethod(pipeline, samples=config.samples, steps=config.steps, image_spec=image_spec)
     letterbox = "" if image_spec is None else (
         f", backbone input {'about ' + str(image_spec.input_pixels) + ' px' if image_spec.input_pixels else ''}"
         f"{' long side at most ' if image_spec.input_pixels else ' long side '}{image_spec.input_long_side}")
-    return method, (f"model bundle `{bundle_name}`, {method.samples} proposals, {method.steps} DDIM step(s)"
+    views = ", the original and the mirrored view" if pipeline.mirror else ""
+    return method, (f"model bundle `{bundle_name}`, {method.samples} proposals{views}, {method.steps} DDIM step(s)"
                     f"{letterbox}")
 
 

@@ -19,12 +19,13 @@ from catfree3d.runtime.bundle import Bundle, default_bundle_path
 from catfree3d.runtime.pipeline import Pipeline
 
 
-def load_pipeline(bundle: Path | None, threads: int | None, variant: str | None = None) -> tuple[Pipeline, str]:
-    """The pipeline of ``bundle`` (default: the shipped bundle; ``variant`` e.g. "int8" picks a manifest variant)
-    and the bundle's name for reports."""
+def load_pipeline(bundle: Path | None, threads: int | None, variant: str | None = None,
+                  mirror: bool | None = None) -> tuple[Pipeline, str]:
+    """The pipeline of ``bundle`` (default: the shipped bundle; ``variant`` e.g. "int8" picks a manifest variant;
+    ``mirror`` the mirrored view, None: the bundle's) and the bundle's name for reports."""
     path = default_bundle_path() if bundle is None else Path(bundle)
     name = path.name if variant is None else f"{path.name} ({variant})"
-    return Pipeline(Bundle.load(path, variant=variant), threads=threads), name
+    return Pipeline(Bundle.load(path, variant=variant), threads=threads, mirror=mirror), name
 
 
 class ModelMethod:
