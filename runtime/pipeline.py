@@ -33,9 +33,17 @@ __all__ = ["Conditions", "ImageFeatures", "ObjectPrompts", "OrtEngine", "Pipelin
            "positive_int"]
 
 
+#: The prompt encoder runs on at most this many boxes per call. Its working memory grows with the boxes of a call,
+#: and onnxruntime's arena keeps a second planned block from the second call of a shape on (about 0.65 GB more for
+#: 1,000 boxes), so without chunks the second view, or a second image, of a thousand-box prediction would need
+#: twice the memory of the first. Objects are independent, so chunks give the same conditions.
+PROMPT_CHUNK = 256
+
+
 class OrtEngine:
     """The :class:`~catfree3d.runtime.sampler.Engine` of a bundle: its graphs as onnxruntime sessions on the
-    shared thread pool (``Bundle.open_sessions``); feeds and fetches named by the spec, in the spec's order."""
+    shared thread pool (``Bundle.open_sessions``); feeds and fetches named by the spec, in the spec's order. The
+    prompt encoder sees at most :data:`PROMPT_CHUNK` boxes per call."""
 
     def __init__(self, bundle: Bundle, providers: Sequence[str] | str | None = None,
                  threads: int | None = None) -> None:
@@ -54,8 +62,9 @@ class OrtEngine:
 
     def encode_prompts(self, features: tuple[np.ndarray, ...], boxes: np.ndarray,
                        prompt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        (cond,) = self._run("prompt_encoder", *features, boxes, prompt)
-        return cond, prompt
+        chunks = [self._run("prompt_encoder", *features, boxes[i:i + PROMPT_CHUNK], prompt[i:i + PROMPT_CHUNK])[0]
+                  for i in range(0, max(len(boxes), 1), PROMPT_CHUNK)]
+        return np.concatenate(chunks) if len(chunks) > 1 else chunks[0], prompt
 
     def denoise(self, x_t: np.ndarray, t: np.ndarray, cond: np.ndarray,
                 prompt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -405,3 +405,23 @@ def test_letterbox_interpolation_follows_the_spec_resize_rule() -> None:
         padded, tf = letterbox(img, replace(image_spec, resize=rule))
         w, h = tf.resized_size
         np.testing.assert_array_equal(padded[:h, :w], cv2.resize(img, (w, h), interpolation=interp))
+
+
+def test_the_prompt_encoder_runs_in_chunks_that_give_the_same_conditions(pipe, monkeypatch):
+    """OrtEngine feeds the prompt encoder at most PROMPT_CHUNK boxes per call (its working memory is bounded for a
+    thousand boxes); the conditions, and so the boxes, are those of one call."""
+    import catfree3d.runtime.pipeline as pipeline_module
+
+    image, boxes, depths, K = _scene(5)
+    features = pipe.encode_image(image)
+    whole = pipe.encode_prompts(features, boxes, depths, K)
+    calls = []
+    run = pipe.engine._run
+    monkeypatch.setattr(pipeline_module, "PROMPT_CHUNK", 2)
+    monkeypatch.setattr(pipe.engine, "_run", lambda graph, *a: calls.append((graph, len(a[-1]))) or run(graph, *a))
+    chunked = pipe.encode_prompts(features, boxes, depths, K)
+    views = 2 if pipe.mirror else 1
+    assert [n for graph, n in calls if graph == "prompt_encoder"] == [2, 2, 1] * views
+    np.testing.assert_allclose(chunked.cond, whole.cond, rtol=1e-5, atol=1e-6)
+    if whole.mirrored is not None:
+        np.testing.assert_allclose(chunked.mirrored.cond, whole.mirrored.cond, rtol=1e-5, atol=1e-6)
