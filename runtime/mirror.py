@@ -45,4 +45,3 @@ def mirror_K(K: np.ndarray, width: float) -> np.ndarray:
 def mirror_poses(center: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame box centres (..., 3) m and rotations (..., 3, 3) in the mirrored camera."""
     return np.asarray(center, dtype=np.float64) * np.array([-1.0, 1.0, 1.0]), _FLIP_CAMERA @ R @ _FLIP_OBJECT
-
