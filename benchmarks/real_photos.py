@@ -4,10 +4,11 @@ Evaluates an Omni3D-format file of real photos (e.g. real-mini: KITTI and SUN RG
 centre depths and the real K, split by the first folder of each image's ``file_path`` (``kitti``, ``sunrgbd``),
 with ``catfree3d eval``'s own code; prints a Markdown table (IoU3D %, NHD) and writes JSON to ``--out``.
 
-``--projected SOURCE`` (repeatable) adds a row of the model told that SOURCE's 2D boxes are projected 3D boxes
-(``catfree3d eval --box-kind projected``): KITTI's ``bbox2D_tight`` in Omni3D are the projections of its 3D boxes.
-A second table gives each object's dimensions against its GT ones, told tight and, for those sources, projected:
-where the fit to a projected box has to mend the network's box.
+Every source also gets a row of the model told that its GT 2D boxes are exact (``catfree3d eval --box-kind
+exact``: an annotator's box, not a detector's). ``--projected SOURCE`` (repeatable) adds a row of the model told
+that SOURCE's 2D boxes are projected 3D boxes (``--box-kind projected``): KITTI's ``bbox2D_tight`` in Omni3D are the
+projections of its 3D boxes. A second table gives each object's dimensions against its GT ones, told tight, exact
+and, for those sources, projected: where a fit to the 2D box has to mend the network's box.
 
     python benchmarks/real_photos.py --data path/to/real-mini/real_mini.json --out out/real_photos --projected kitti
 """
@@ -59,8 +60,8 @@ def evaluate_sources(sources: dict[str, Path], image_root: Path, out: Path, bund
     if unknown:
         raise InputError(f"--projected: no source {min(unknown)!r} (sources: {', '.join(sources)})")
     for source, path in sources.items():
-        runs = [(m, m, "auto") for m in METHODS] + ([("model", "model_projected", "projected")]
-                                                    if source in projected else [])
+        runs = [(m, m, "auto") for m in METHODS] + [("model", "model_exact", "exact")] + (
+            [("model", "model_projected", "projected")] if source in projected else [])
         for method, name, box_kind in runs:
             summary = run_eval(EvalConfig(data=path, out=out / source / name, method=method, bundle=bundle,
                                           seeds=seeds, image_root=image_root, depth_source=depth_source,
@@ -105,7 +106,7 @@ def dims_table(sources: dict[str, Path], image_root: Path, bundle: Path | None,
     """Rows of each evaluated object of every source but ``"all"`` (Omni3D test ignore rules, GT 2D-box rule, GT
     centre depth, seed 0): source, category, depth (m), then the height and the footprint, longer x shorter side
     (m; a box turned a quarter about its vertical axis is the same box with w and l swapped), of the GT box, of the
-    model's box told tight, and (sources in ``projected``) told projected."""
+    model's box told tight, told exact and (sources in ``projected``) told projected."""
     from catfree3d.detector import Detector3D
     from catfree3d.evaluation.evaluate import load_eval_data
     from catfree3d.gt_prompts import gt_box_2d
@@ -121,18 +122,19 @@ def dims_table(sources: dict[str, Path], image_root: Path, bundle: Path | None,
                 continue
             boxes = [gt_box_2d(o, image.K, (image.width, image.height))[0] for o in objects]
             depths = [o.depth for o in objects]
-            kinds = ("tight", "projected") if source in projected else ("tight",)
+            kinds = ("tight", "exact", "projected") if source in projected else ("tight", "exact")
             detector.set_image(image.file_path)  # the backbone once per image, for both kinds
             preds = [detector.predict_boxes(boxes, depths, image.K, box_kind=k) for k in kinds]
             for i, obj in enumerate(objects):
                 sizes = [obj.dimensions] + [p[i].dimensions for p in preds]
                 rows.append([source, obj.category, f"{obj.depth:.1f}"]
-                            + [_height_footprint(d) for d in sizes] + [""] * (2 - len(preds)))
+                            + [_height_footprint(d) for d in sizes] + [""] * (3 - len(preds)))
     return rows
 
 
 #: Header of the table of :func:`dims_table`' rows.
-DIMS_HEADERS = ["photos", "category", "depth (m)", "GT h / footprint (m)", "model, tight", "model, projected"]
+DIMS_HEADERS = ["photos", "category", "depth (m)", "GT h / footprint (m)", "model, tight", "model, exact",
+                "model, projected"]
 #: Header of the table of :func:`evaluate_sources`' rows.
 HEADERS = ["photos", "method", "objects", "IoU3D (%)", "NHD"]
 

@@ -4,7 +4,8 @@ Splits (each optional): ``--outdoor`` (``catfree3d synth --scene outdoor --split
 test split), ``--mixed`` (``--scene mixed --split test``, for the confidence ranking) and ``--real`` (real photos,
 split by source dataset as in ``benchmarks/real_photos.py``). Methods: the bundle, the direct-regression bundle
 (``--regress-bundle``), the Unprojection baseline and the blind camera-aligned cube. Settings: GT centre depth,
-surface depth from the split's depth maps (``--depth-source map``), the paper's 2D-box noise 0.05, 0.05, and on
+surface depth from the split's depth maps (``--depth-source map``), the GT 2D boxes told exact (``--box-kind
+exact``), the paper's 2D-box noise 0.05, 0.05, and on
 streets the projected 3D boxes as 2D prompts (``--prompt-boxes projected``, what data labelled in 3D alone gives).
 Writes ``results.json`` and ``RESULTS.md`` (Markdown tables) to ``--out``; every evaluation's own report stays in
 its sub-folder.
@@ -31,6 +32,7 @@ from catfree3d.evaluation.report import fmt, md_table
 #: direct-regression bundle.
 SETTINGS = {
     "outdoor": [("model", "model", {}),
+                ("model, GT 2D boxes told exact (an annotator's box)", "model_exact", {"box_kind": "exact"}),
                 ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
                 ("regression, same data and budget", "regression", {"bundle": "regress"}),
                 ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
@@ -43,6 +45,7 @@ SETTINGS = {
                 ("blind cube, projected 3D boxes as 2D prompts", "blind_proj",
                  {"method": "cube", "prompt_boxes": "projected"})],
     "indoor": [("model", "model", {}),
+               ("model, GT 2D boxes told exact (an annotator's box)", "model_exact", {"box_kind": "exact"}),
                ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
                ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
                ("regression, same data and budget", "regression", {"bundle": "regress"}),
@@ -126,7 +129,9 @@ def main() -> None:
                                                       projected=("kitti",))
         lines += ["## Real photos (10 seeds)", "",
                   "KITTI's 2D boxes in Omni3D are its 3D boxes' projections, so the `kitti, model, projected` row "
-                  "tells the model so (`--box-kind projected`).", "", md_table(HEADERS, real_rows), "",
+                  "tells the model so (`--box-kind projected`). The `model, exact` rows tell it that the GT 2D "
+                  "boxes are exact (`--box-kind exact`), as an annotator's box is and a detector's is not.", "",
+                  md_table(HEADERS, real_rows), "",
                   "Each object's height and footprint (longer x shorter side), seed 0:", "",
                   md_table(DIMS_HEADERS, dims_table(sources, args.real.parent, args.bundle, ("kitti",))), ""]
     write_text_atomic(args.out / "results.json", json.dumps(results, indent=2) + "\n")

@@ -1,10 +1,17 @@
-"""Fit a 3D box to a *projected* 2D box: the 2D box that datasets labelled in 3D give (numpy only).
+"""Fit a 3D box to the 2D box the user gave, where that box is a constraint (numpy only).
 
-A 2D box is either *tight* (the object's silhouette, as a 2D detector or a mask gives it) or *projected* (the
+A 2D box is *tight* (the object's visible silhouette, as a 2D detector gives it: never exact), *projected* (the
 extent of the eight projected corners of the object's 3D box, clipped to the image: the only 2D box of nuScenes in
-Omni3D, and what KITTI's 2D boxes in Omni3D match to within a few pixels). A projected box is an exact constraint:
-the true box's corners project onto it. The network does not know which kind it was given, so for a projected box
-the runtime moves the chosen box to meet it.
+Omni3D, and what KITTI's 2D boxes in Omni3D match to within a few pixels) or *exact* (tight and exact: an
+annotator's box, a segmentation mask's extent, a dataset's GT box). The network does not know which kind it was
+given, so the runtime moves the chosen box to meet the constraint:
+
+- a projected box is an equality: the true box's corners project onto it, so every side is fitted both ways;
+- an exact box is a lower bound: the silhouette lies inside the projection of the object's 3D box, so the
+  projection must cover it, and a side is fitted only where the projection falls short of it (pushed outwards,
+  never pulled in). On real photos the network's boxes are often too low for their 2D box (their projection falls
+  short of the silhouette, mostly at the top and bottom); an exact box mends that. A detector's box is left alone: one
+  too large by chance would make the 3D box grow.
 
 The fit keeps the box's rotation, its footprint's aspect ratio w / l and its depth z, and solves for four numbers
 per object: a scale of the footprint (w and l), ``exp(a)``, a scale of the height h, ``exp(b)``, and a shift of the
@@ -24,9 +31,10 @@ from __future__ import annotations
 import numpy as np
 from catfree3d.runtime.geometry import box_corners
 
-#: What a 2D box is: tight around the object's visible silhouette (a 2D detector, a mask), or the projection of its
-#: 3D box clipped to the image (the 2D boxes of data labelled in 3D: nuScenes and KITTI in Omni3D).
-BOX_KINDS = ("tight", "projected")
+#: What a 2D box is: tight around the object's visible silhouette (a 2D detector's box, not fitted), the projection
+#: of its 3D box clipped to the image (the 2D boxes of data labelled in 3D: nuScenes and KITTI in Omni3D), or tight
+#: and exact (an annotator's box, a mask's extent, GT: the projection is made to cover it).
+BOX_KINDS = ("tight", "projected", "exact")
 #: A box side within this many pixels of the image border is cut by it, and not fitted.
 BORDER_PX = 1.0
 #: Weight of the pull towards the network's box, per unit of log-scale and of shift (in box sizes).
@@ -47,11 +55,13 @@ def sides_inside(boxes: np.ndarray, image_size: tuple[float, float] | np.ndarray
     return np.concatenate([boxes[..., :2] > -0.5 + BORDER_PX, boxes[..., 2:] < hi], axis=-1)
 
 
-def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, boxes: np.ndarray, K: np.ndarray,
-                           image_size: tuple[float, float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def fit_to_2d_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, boxes: np.ndarray, K: np.ndarray,
+                    image_size: tuple[float, float] | np.ndarray,
+                    exact: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The centres (N, 3) m and dimensions (N, 3) [w, h, l] m of the boxes (camera frame, R (N, 3, 3) unchanged)
-    moved so that their projected corners meet the projected 2D boxes (N, 4) xyxy px of the image of
-    ``image_size`` (W, H) px with intrinsics K (3, 3). The centre keeps its depth z."""
+    moved so that their projected corners meet the 2D boxes (N, 4) xyxy px of the image of ``image_size`` (W, H)
+    px with intrinsics K (3, 3): projected boxes, or where ``exact`` (N,) bool (None: none) exact tight boxes,
+    which the projection must cover (only the sides it falls short of count). The centre keeps its depth z."""
     center = np.asarray(center, dtype=np.float64)
     dims = np.asarray(dims, dtype=np.float64)
     R = np.asarray(R, dtype=np.float64)
@@ -61,6 +71,7 @@ def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, 
     if n == 0:
         return center.copy(), dims.copy()
     free = sides_inside(boxes, image_size)  # (N, 4): the sides the fit uses
+    exact = np.zeros(n, dtype=bool) if exact is None else np.asarray(exact, dtype=bool)
     size = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     # one box width / height back-projected at the centre's depth, m: the unit of the shifts
     unit = center[:, 2:3] * np.stack([(boxes[:, 2] - boxes[:, 0]) / K[0, 0], (boxes[:, 3] - boxes[:, 1]) / K[1, 1]],
@@ -78,7 +89,9 @@ def fit_to_projected_boxes(center: np.ndarray, dims: np.ndarray, R: np.ndarray, 
         uv = corners @ K.T
         uv = uv[..., :2] / np.where(ok[:, None], z, 1.0)[..., None]
         extent = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)  # (N, 4) xyxy
-        gaps = np.where(free, (extent - boxes) / size[:, None], 0.0)
+        gaps = (extent - boxes) / size[:, None]  # > 0: the projection starts (x1, y1) or ends (x2, y2) late
+        short = np.concatenate([np.maximum(gaps[:, :2], 0.0), np.minimum(gaps[:, 2:], 0.0)], axis=1)
+        gaps = np.where(free, np.where(exact[:, None], short, gaps), 0.0)
         return np.concatenate([gaps, PRIOR * x], axis=1), ok
 
     x = np.zeros((n, 4))

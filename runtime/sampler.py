@@ -12,8 +12,8 @@ Every stage runs inside ``clock(name)`` (a context-manager factory; the default 
 times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + normalise), ``backbone``,
 ``prompt_vectors`` (prompt vectors + boxes mapped into the letterboxed frame), ``prompt_encoder``, ``ddim``
 (noise and the DDIM arithmetic of every step), ``denoise_1`` ... ``denoise_S`` (one per step), ``selection``
-(min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected 2D box moved onto
-it, :mod:`catfree3d.runtime.box_fit`).
+(min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected or exact 2D box
+moved onto it, :mod:`catfree3d.runtime.box_fit`).
 
 The mirrored view (``mirror``; default: the spec's ``sampling.mirror``): the image is also mirrored
 (:mod:`catfree3d.runtime.mirror`) and run through the backbone, the objects are prompted and sampled there as well
@@ -31,13 +31,13 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, ContextManager, Protocol
+from typing import Any, Callable, ContextManager, Protocol, Sequence
 
 import numpy as np
 
 from catfree3d.models_spec import ImageSpec, Spec
 from catfree3d.runtime import box_params
-from catfree3d.runtime.box_fit import fit_to_projected_boxes
+from catfree3d.runtime.box_fit import BOX_KINDS, fit_to_2d_boxes
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
@@ -94,8 +94,8 @@ class ImageFeatures:
 class ObjectPrompts:
     """What the user gave per object, as the box decoding needs it: ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m
     of the original image, ``surface`` (N,) bool (the depth is of the visible surface, not the box centre), the
-    original image's ``K`` (3, 3) and ``image_size`` (W, H) px, ``projected`` (N,) bool (the 2D box is a
-    projected 3D box, not a tight one: the chosen box is fitted to it, :mod:`catfree3d.runtime.box_fit`) and
+    original image's ``K`` (3, 3) and ``image_size`` (W, H) px, ``box_kinds`` (N,) str (what each 2D box is,
+    :data:`catfree3d.runtime.box_fit.BOX_KINDS`: the chosen box is fitted to a projected or exact one) and
     ``boxes_in`` (N, 4), the boxes xyxy in the backbone input's px (the confidence weighs their height);
     ``mirrored`` the same objects in the mirrored image (None without the mirrored view)."""
 
@@ -104,7 +104,7 @@ class ObjectPrompts:
     surface: np.ndarray
     K: np.ndarray
     image_size: tuple[int, int]
-    projected: np.ndarray
+    box_kinds: np.ndarray
     boxes_in: np.ndarray
     mirrored: ObjectPrompts | None = None
 
@@ -217,12 +217,14 @@ class Sampler:
 
     def encode_prompts(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                        surface: np.ndarray | None = None, clock: Clock = no_clock,
-                       projected: np.ndarray | None = None, map_spread: np.ndarray | None = None) -> Conditions:
+                       box_kinds: Sequence[str] | np.ndarray | None = None,
+                       map_spread: np.ndarray | None = None) -> Conditions:
         """Conditions for boxes (N, 4) xyxy original-image px, depths (N,) m and the original image's K (3, 3).
 
         ``surface`` (N,) bool: which depths are of the visible surface (None: all are centre depths). A bundle of
-        spec format 1 has no surface prompt and refuses surface depths. ``projected`` (N,) bool: which boxes are
-        projected 3D boxes (None: all are tight); the network does not see it, the decoding fits to them.
+        spec format 1 has no surface prompt and refuses surface depths. ``box_kinds`` (N,) str: what each box is
+        (:data:`catfree3d.runtime.box_fit.BOX_KINDS`; None: all are tight); the network does not see it, the
+        decoding fits the chosen box to projected and exact boxes.
         ``map_spread`` (N, 4): the spread of each box's depth-map depths around its surface depth
         (:func:`catfree3d.runtime.prompts.depth_spread`; NaN rows, or None, where the depth map is not known); a
         bundle whose prompt has no ``dq`` fields ignores it. The mirrored view gets the same spreads: they are
@@ -230,7 +232,7 @@ class Sampler:
         """
         boxes, depths, K = check_objects(boxes, depths, K)
         surface = _flags("surface", surface, len(boxes))
-        projected = _flags("projected", projected, len(boxes))
+        box_kinds = _box_kinds(box_kinds, len(boxes))
         if surface.any() and "surface" not in self.spec.prompt_fields:
             raise InputError("this bundle (spec format 1) takes centre depths only; surface depths need a "
                              "format-2 bundle")
@@ -238,13 +240,13 @@ class Sampler:
         mirrored = None
         if features.mirrored is not None:
             mirrored = self.encode_prompts(features.mirrored, mirror_boxes(boxes, size[0]), depths,
-                                           mirror_K(K, size[0]), surface, clock, projected, map_spread)
+                                           mirror_K(K, size[0]), surface, clock, box_kinds, map_spread)
         with clock("prompt_vectors"):
             prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface, map_spread)
             boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
         with clock("prompt_encoder"):
             cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
-        prompts = ObjectPrompts(boxes, depths, surface, K, size, projected, boxes_in,
+        prompts = ObjectPrompts(boxes, depths, surface, K, size, box_kinds, boxes_in,
                                 None if mirrored is None else mirrored.prompts)
         return Conditions(cond, prompt_native, prompts, mirrored)
 
@@ -327,11 +329,12 @@ class Sampler:
             if return_proposals:
                 proposals = {"params": params, "mu": mu_all, "confidence": confidence,
                              "center": pc, "dims": pd, "R": pR, "corners": all_corners}
-            if prompts.projected.any():  # the chosen box moved onto its projected 2D box (proposals stay as drawn)
-                fit = prompts.projected
+            fit = prompts.box_kinds != "tight"
+            if fit.any():  # the chosen box moved onto its projected or exact 2D box (proposals stay as drawn)
                 center, dims = center.copy(), dims.copy()
-                center[fit], dims[fit] = fit_to_projected_boxes(center[fit], dims[fit], R[fit], prompts.boxes[fit],
-                                                                prompts.K, prompts.image_size)
+                center[fit], dims[fit] = fit_to_2d_boxes(center[fit], dims[fit], R[fit], prompts.boxes[fit],
+                                                         prompts.K, prompts.image_size,
+                                                         prompts.box_kinds[fit] == "exact")
                 corners = box_corners(center, dims, R)
             flags = range_flags(self.spec, prompts, dims)
         return Prediction(center, dims, R, corners, confidence[rows, best], mu_all[rows, best], params[rows, best],
@@ -351,12 +354,13 @@ class Sampler:
                 samples: int | None = None, steps: int | None = None, seed: int | np.random.Generator = 0,
                 eta: float | None = None, return_proposals: bool = False, clock: Clock = no_clock,
                 image_spec: ImageSpec | None = None, surface: np.ndarray | None = None,
-                projected: np.ndarray | None = None, map_spread: np.ndarray | None = None) -> Prediction:
+                box_kinds: Sequence[str] | np.ndarray | None = None,
+                map_spread: np.ndarray | None = None) -> Prediction:
         """3D boxes (camera frame, m) of the objects in boxes (N, 4) xyxy px of the image (H, W, 3) uint8 RGB.
 
         ``depths`` (N,) m are the objects' depths: of the box centre, or of the visible surface where ``surface``
-        (N,) bool says so; ``K`` (3, 3) the image's intrinsics; ``projected`` (N,) bool marks boxes that are
-        projected 3D boxes and ``map_spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
+        (N,) bool says so; ``K`` (3, 3) the image's intrinsics; ``box_kinds`` (N,) str says what each 2D box
+        is and ``map_spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
         ``steps``, ``eta`` default to the spec's sampling section; ``image_spec`` to the spec's letterbox.
         """
         image_rgb = check_image(image_rgb)
@@ -366,10 +370,10 @@ class Sampler:
             p = positive_int("samples", self.spec.sampling.samples if samples is None else samples)
             empty = Samples(np.zeros((0, p, self.box_size)), np.zeros((0, p)))
             none = np.zeros(0, dtype=bool)
-            return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, none, boxes),
+            return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, _box_kinds(None, 0), boxes),
                                return_proposals)
         features = self.encode_image(image_rgb, clock, image_spec)
-        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, projected, map_spread)
+        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, box_kinds, map_spread)
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
         return self.decode(drawn, conditions.prompts, return_proposals, clock)
 
@@ -422,6 +426,18 @@ def _flags(name: str, flags: np.ndarray | None, n: int) -> np.ndarray:
     if flags.shape != (n,):
         raise InputError(f"{name} flags must have shape ({n},), got {flags.shape}")
     return flags
+
+
+def _box_kinds(kinds: Sequence[str] | np.ndarray | None, n: int) -> np.ndarray:
+    """What each of n boxes is, (n,) str of :data:`catfree3d.runtime.box_fit.BOX_KINDS` (all "tight" for None);
+    InputError for another shape or kind."""
+    kinds = np.full(n, "tight") if kinds is None else np.asarray(kinds, dtype=str)
+    if kinds.shape != (n,):
+        raise InputError(f"box kinds must have shape ({n},), got {kinds.shape}")
+    unknown = sorted(set(kinds.tolist()) - set(BOX_KINDS))
+    if unknown:
+        raise InputError(f"box kind: expected one of {', '.join(BOX_KINDS)}, got {unknown[0]!r}")
+    return kinds
 
 
 def positive_int(name: str, value: int) -> int:

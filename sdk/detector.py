@@ -175,10 +175,12 @@ class Detector3D:
         centre's camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it;
         the default for depths read from ``depth_map``): the model then places the centre behind it; one string
         for all boxes or one per box.
-        box_kind: "tight" (the default: a 2D detector's box, tight around the visible object) or "projected" (the
-        projection of the object's 3D box clipped to the image, as datasets labelled in 3D give, e.g. nuScenes and
-        KITTI in Omni3D): the chosen box is then moved so that its corners project onto the box
-        (:mod:`catfree3d.runtime.box_fit`); one string for all boxes or one per box.
+        box_kind: "tight" (the default: a 2D detector's box, tight around the visible object, left as a hint),
+        "projected" (the projection of the object's 3D box clipped to the image, as datasets labelled in 3D give,
+        e.g. nuScenes and KITTI in Omni3D: the chosen box is moved so that its corners project onto the box) or
+        "exact" (tight and exact: an annotator's box, a segmentation mask's extent, GT: the chosen box is grown
+        where its projection falls short of the box), :mod:`catfree3d.runtime.box_fit`; one string for all boxes
+        or one per box.
         K: (3, 3) pinhole matrix; None assumes :func:`catfree3d.inputs.default_intrinsics` (60 deg horizontal
         field of view, principal point at the centre). labels / scores: N values passed through to
         ``Box3D.label`` / ``Box3D.score`` (a 2D detector's scores; NaN: none). samples: proposals per object;
@@ -273,14 +275,13 @@ class Detector3D:
         if len(xyxy) == 0:
             return Boxes3D([], K, (width, height))
         surface = np.array([k == "surface" for k in kinds], dtype=bool)
-        projected = np.array([k == "projected" for k in box_kinds], dtype=bool)
         if rgb is not None:
             pred = self._pipeline.predict(rgb, xyxy, z, K, samples=samples, steps=steps, seed=seed,
-                                          return_proposals=return_proposals, surface=surface, projected=projected,
+                                          return_proposals=return_proposals, surface=surface, box_kinds=box_kinds,
                                           map_spread=spread)
         else:
             conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K, surface,  # type: ignore[index]
-                                                       projected=projected, map_spread=spread)
+                                                       box_kinds=box_kinds, map_spread=spread)
             drawn = self._pipeline.sample(conditions, samples=samples, steps=steps, seed=seed)
             pred = self._pipeline.decode(drawn, conditions.prompts, return_proposals)
         size = np.array([width, height], dtype=np.float64)

@@ -141,7 +141,7 @@ def test_omni3d_round_trip_through_eval_predictions(tmp_path: Path, tiny_bundle:
         ctx = ImageContext.from_record(record)
         boxes = detector.predict(ctx.image_rgb, ctx.boxes, ctx.depths, record.K, samples=sampling.samples,
                                  steps=sampling.steps, seed=sampler_seed(0, record.id),
-                                 box_kind=["projected" if p else "tight" for p in ctx.projected()],
+                                 box_kind=list(ctx.box_kinds()),
                                  labels=[o.category for o in ctx.objects])
         records += boxes.to_omni3d(record.id, category_ids={"chair": 0, "lamp": 1})
     (tmp_path / "results.json").write_text(json.dumps(records[::-1]))  # order must not matter

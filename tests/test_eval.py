@@ -159,15 +159,19 @@ def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_
 
 def test_the_model_is_told_which_prompt_boxes_are_projections(tiny_set: Path, tmp_path: Path) -> None:
     """--box-kind auto tells the model that a projection (the GT rule's fallback, or --prompt-boxes projected) is a
-    projected box and a tight box is tight; tight / projected force one kind; the report names it."""
+    projected box and a tight box is tight (a detector's, not exact); tight / projected / exact force one kind; the
+    report names it."""
     ctx = ImageContext.from_record(load_omni3d(tiny_set).images[0])
     assert ctx.box_source == ["proj_clipped", "tight"]
-    np.testing.assert_array_equal(ctx.projected("gt", "auto"), [True, False])
-    np.testing.assert_array_equal(ctx.projected("projected", "auto"), [True, True])
-    np.testing.assert_array_equal(ctx.projected("projected", "tight"), [False, False])
-    np.testing.assert_array_equal(ctx.projected("gt", "projected"), [True, True])
+    np.testing.assert_array_equal(ctx.box_kinds("gt", "auto"), ["projected", "tight"])
+    np.testing.assert_array_equal(ctx.box_kinds("projected", "auto"), ["projected", "projected"])
+    np.testing.assert_array_equal(ctx.box_kinds("projected", "tight"), ["tight", "tight"])
+    np.testing.assert_array_equal(ctx.box_kinds("gt", "projected"), ["projected", "projected"])
+    np.testing.assert_array_equal(ctx.box_kinds("gt", "exact"), ["exact", "exact"])
     run_eval(EvalConfig(data=tiny_set, out=tmp_path / "o", method="cube", seeds=1, box_kind="projected"))
     assert "Box kind: projected" in (tmp_path / "o" / "report.md").read_text()
+    run_eval(EvalConfig(data=tiny_set, out=tmp_path / "e", method="cube", seeds=1, box_kind="exact"))
+    assert "Box kind: exact (all told as exact tight boxes)" in (tmp_path / "e" / "report.md").read_text()
     with pytest.raises(InputError, match="--box-kind"):
         EvalConfig(data=tiny_set, out=tmp_path / "p", box_kind="amodal")
 

@@ -89,8 +89,8 @@ def test_a_mirrored_proposal_decodes_to_its_box_in_the_original_frame(tiny_bundl
     dims, R = np.array([[1.0, 1.5, 2.0], [0.6, 1.8, 0.7]]), _rotations(n, 4)
     boxes_in = boxes * 0.5
     fb, fK = mirror_boxes(boxes, W), mirror_K(K, W)
-    mirrored_prompts = ObjectPrompts(fb, depths, surface, fK, (W, H), np.zeros(n, bool), boxes_in)
-    prompts = ObjectPrompts(boxes, depths, surface, K, (W, H), np.zeros(n, bool), boxes_in, mirrored_prompts)
+    mirrored_prompts = ObjectPrompts(fb, depths, surface, fK, (W, H), np.full(n, "tight"), boxes_in)
+    prompts = ObjectPrompts(boxes, depths, surface, K, (W, H), np.full(n, "tight"), boxes_in, mirrored_prompts)
     mc, mR = mirror_poses(center, R)
     known = box_params.encode(bp, mc, dims, mR, fb, depths, surface, fK, np.array([W, H]))
     mirrored = Samples(np.repeat(known[:, None], p, axis=1), np.full((n, p), 0.5))

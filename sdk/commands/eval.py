@@ -51,7 +51,8 @@ def eval_command(
         "projected and clipped, the only 2D box of data labelled in 3D alone, e.g. nuScenes)."),
     box_kind: str = typer.Option(
         "auto", "--box-kind", help="What the model is told the prompt boxes are: auto (projections as projected, "
-        "tight boxes as tight) | tight | projected (e.g. KITTI in Omni3D, whose tight boxes are the projections)."),
+        "tight boxes as tight) | tight | projected (e.g. KITTI in Omni3D, whose tight boxes are the projections) | "
+        "exact (the GT tight boxes as exact: an annotator's or a mask's box)."),
     depth_noise: float = typer.Option(0.1, "--depth-noise", help="Relative depth noise s for --depth-source noisy."),
     out: Path = typer.Option(Path("out/eval"), "--out", help="Output folder."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N images."),

@@ -94,8 +94,9 @@ def predict(
     box_kind: str = typer.Option(
         "auto", "--box-kind", help="What the 2D boxes are: tight (around the visible object, as a 2D detector "
         "gives) | projected (a 3D box's projection clipped to the image, as nuScenes / KITTI labels in Omni3D "
-        "are: each 3D box is then fitted to it) | auto (projected for an Omni3D annotation without bbox2D_tight, "
-        "else tight)."
+        "are: each 3D box is then fitted to it) | exact (tight and exact, as an annotator's box or a mask's extent "
+        "gives: each 3D box is grown where its projection falls short of it) | auto (projected for an Omni3D "
+        "annotation without bbox2D_tight, else tight)."
     ),
     intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy in pixels."),
     K_file: Optional[Path] = typer.Option(None, "--K", help='K.json: a 3x3 list, {"K": ...} or {fx, fy, cx, cy}.'),

@@ -113,16 +113,18 @@ class ImageContext:
             self.cache[key] = surface_depths(self.cache["depth_map"], boxes, percentile)
         return self.cache[key]
 
-    def projected(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:
-        """Which prompt boxes (N,) bool the method is told are projected 3D boxes: ``box_kind`` "tight" none,
-        "projected" all, "auto" those that are: every box with ``prompt_boxes`` "projected", else the GT rule's
-        boxes that come from the projection (no ``bbox2D_tight``)."""
+    def box_kinds(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:
+        """What the method is told each prompt box is, (N,) str of :data:`catfree3d.runtime.box_fit.BOX_KINDS`:
+        ``box_kind`` for all, or with "auto" "projected" for the boxes that are (every box with ``prompt_boxes``
+        "projected", else the GT rule's boxes that come from the projection: no ``bbox2D_tight``) and "tight" for
+        the others (told as a detector's box, not as exact: what a deployment has)."""
         n = len(self.objects)
         if box_kind != "auto":
-            return np.full(n, box_kind == "projected")
+            return np.full(n, box_kind)
         if prompt_boxes == "projected":
-            return np.ones(n, dtype=bool)
-        return np.array([source != "tight" for source in self.box_source], dtype=bool).reshape(n)
+            return np.full(n, "projected")
+        return np.array(["tight" if source == "tight" else "projected" for source in self.box_source],
+                        dtype=str).reshape(n)
 
 
 def read_image_rgb(record: ImageRecord) -> np.ndarray:

@@ -28,7 +28,7 @@ DEPTH_SOURCES = ("gt", "noisy", "map")
 #: 2D prompt boxes: the GT rule (catfree3d.gt_prompts), or the projected 3D boxes clipped to the image.
 PROMPT_BOXES = ("gt", "projected")
 #: What the method is told the prompt boxes are (catfree3d.runtime.box_fit.BOX_KINDS), or "auto"
-#: (ImageContext.projected).
+#: (ImageContext.box_kinds).
 EVAL_BOX_KINDS = ("auto", *BOX_KINDS)
 
 

@@ -87,9 +87,9 @@ class PredictionsMethod:
                 (np.array([x, y, x + w, y + h]), _corners(rec, where), score))
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                projected: np.ndarray, seed: int) -> MethodOutput:
+                box_kinds: np.ndarray, seed: int) -> MethodOutput:
         """The records matched to the image's GT prompt boxes ``boxes`` (N, 4) (``depths``, ``surface``,
-        ``projected`` and ``seed`` unused)."""
+        ``box_kinds`` and ``seed`` unused)."""
         records = self._by_image.get(ctx.record.id, [])
         n = len(boxes)
         if n and not records:

@@ -35,10 +35,10 @@ class Method(Protocol):
     stochastic: bool
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                projected: np.ndarray, seed: int) -> MethodOutput:
+                box_kinds: np.ndarray, seed: int) -> MethodOutput:
         """Boxes for the prompts ``boxes`` (N, 4) xyxy px and ``depths`` (N,) m of the image ``ctx``; ``surface``
         (N,) bool marks depths measured on the visible surface (a depth map) rather than at the box centre,
-        ``projected`` (N,) bool boxes that are projected 3D boxes rather than tight ones (``--box-kind``)."""
+        ``box_kinds`` (N,) str what the boxes are (:data:`catfree3d.runtime.box_fit.BOX_KINDS`, ``--box-kind``)."""
         ...
 
 
@@ -49,7 +49,7 @@ class GroundTruthMethod:
     stochastic = False
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                projected: np.ndarray, seed: int) -> MethodOutput:
+                box_kinds: np.ndarray, seed: int) -> MethodOutput:
         """The GT corners of ``ctx``'s evaluated objects, confidence 1."""
         return MethodOutput(ctx.gt_corners.copy(), np.ones(len(ctx.gt_corners)))
 
@@ -68,7 +68,7 @@ class UnprojectionMethod:
     stochastic = False
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                projected: np.ndarray, seed: int) -> MethodOutput:
+                box_kinds: np.ndarray, seed: int) -> MethodOutput:
         """Back-projected, camera-aligned boxes for the prompts; confidence 1."""
         z = ctx.gt_corners[..., 2]
         return _camera_aligned(ctx, boxes, depths, z.max(axis=-1) - z.min(axis=-1))
@@ -85,7 +85,7 @@ class BlindCubeMethod:
     stochastic = False
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                projected: np.ndarray, seed: int) -> MethodOutput:
+                box_kinds: np.ndarray, seed: int) -> MethodOutput:
         """Camera-aligned boxes as deep as they are wide; confidence 1."""
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         depths = np.asarray(depths, dtype=np.float64).reshape(-1)

@@ -43,12 +43,12 @@ class ModelMethod:
         self.stochastic = pipeline.spec.diffusion.objective != "regress"
 
     def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                    projected: np.ndarray):
+                    box_kinds: np.ndarray):
         key_f = ("features", id(self.pipeline))
         if key_f not in ctx.cache:
             ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
         key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes(),
-                 projected.tobytes())
+                 box_kinds.tobytes())
         if key_c not in ctx.cache:
             # Surface depths come from the image's depth map (--depth-source map): the model also sees the spread
             # of each box's depths there, as Detector3D.predict(depth_map=...) gives it.
@@ -57,16 +57,17 @@ class ModelMethod:
                 spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_percentile)[1]
                 spread = np.where(surface[:, None], spread, np.nan)
             ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
-                                                            projected=projected, map_spread=spread)
+                                                            box_kinds=box_kinds, map_spread=spread)
         return ctx.cache[key_c]
 
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                projected: np.ndarray, seed: int) -> MethodOutput:
-        """The min-mu proposal per object (fitted to its box where ``projected``) and its confidence."""
+                box_kinds: np.ndarray, seed: int) -> MethodOutput:
+        """The min-mu proposal per object (fitted to its box where ``box_kinds`` is "projected" or "exact") and
+        its confidence."""
         boxes = np.ascontiguousarray(boxes, dtype=np.float64)
         depths = np.ascontiguousarray(depths, dtype=np.float64)
         conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool),
-                                      np.ascontiguousarray(projected, dtype=bool))
+                                      np.asarray(box_kinds, dtype=str))
         drawn = self.pipeline.sample(conditions, samples=self.samples, steps=self.steps, seed=seed)
         pred = self.pipeline.decode(drawn, conditions.prompts)
         return MethodOutput(pred.corners, pred.confidence)

@@ -104,7 +104,7 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
                     f"central 50% x 50%; {100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
                     "GT centre depth where a box's centre region has no valid depth)"}[depth_source]
     kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
-            "projected": "all told as projected"}[box_kind]
+            "projected": "all told as projected", "exact": "all told as exact tight boxes"}[box_kind]
     return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}. Box kind: {box_kind} ({kind})."
 
 

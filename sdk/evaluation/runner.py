@@ -25,8 +25,8 @@ class Setting:
     and a relative depth noise ``depth_noise`` (0: GT depth), with depths from ``depth_source`` ("gt": GT centre
     depths, "map": surface depths from the data's depth maps) and 2D boxes from ``prompt_boxes`` ("gt": the GT
     rule, "projected": the projected 3D boxes; see ImageContext.prompts), told to the method as ``box_kind``
-    ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" for all; see
-    ImageContext.projected). ``depth_map_percentile``: the depth-map rule of "map" depths (the bundle's
+    ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" / "exact" for all; see
+    ImageContext.box_kinds). ``depth_map_percentile``: the depth-map rule of "map" depths (the bundle's
     ``Spec.depth_map_percentile``; required with "map")."""
 
     name: str
@@ -144,11 +144,11 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     image_id = ctx.record.id
     corners, confidence, surfaces = [], [], []
     start = time.perf_counter()
-    projected = ctx.projected(setting.prompt_boxes, setting.box_kind)
+    box_kinds = ctx.box_kinds(setting.prompt_boxes, setting.box_kind)
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
                                              setting.depth_source, setting.prompt_boxes, setting.depth_map_percentile)
-        out = setting.method.predict(ctx, boxes, depths, surface, projected, sampler_seed(seed, image_id))
+        out = setting.method.predict(ctx, boxes, depths, surface, box_kinds, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)
         surfaces.append(surface)
