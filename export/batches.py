@@ -49,7 +49,8 @@ class ObjectTable:
     """The usable objects of a dataset as arrays (objects not ``ignore``d), grouped by image.
 
     Per object: ``image`` index, GT 2D box (N,4) px (:func:`catfree3d.gt_prompts.gt_box_2d`), ``boxes_proj``
-    (N,4) px its projected 3D box clipped to the image, center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
+    (N,4) px its projected 3D box clipped to the image, ``tight`` (N,) bool whether the GT box is the annotation's
+    ``bbox2D_tight`` (else the projection), center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
     ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
     box (NaN where none), ``spread`` / ``spread_proj`` (N, 4) the spread of those boxes' depths (the prompt's
     ``dq`` fields; NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3), size (I,2) (W, H) px.
@@ -58,6 +59,7 @@ class ObjectTable:
     image: np.ndarray
     boxes: np.ndarray
     boxes_proj: np.ndarray
+    tight: np.ndarray
     center: np.ndarray
     dims: np.ndarray
     R: np.ndarray
@@ -77,8 +79,8 @@ class ObjectTable:
         ``depth_map_percentile``) and spreads read from its depth maps, or from ``surface_cache``
         (.npy of (2, N, 5): depth and spread in the GT and in the projected boxes) when that file exists (it is
         written after the first read: decoding thousands of maps takes a minute)."""
-        rows: dict[str, list] = {k: [] for k in ("image", "boxes", "boxes_proj", "center", "dims", "R", "depth",
-                                                 "group")}
+        rows: dict[str, list] = {k: [] for k in ("image", "boxes", "tight", "boxes_proj", "center", "dims", "R",
+                                                 "depth", "group")}
         objects = []
         for i, rec in enumerate(dataset.images):
             start = len(rows["image"])
@@ -87,7 +89,9 @@ class ObjectTable:
                     continue
                 rows["image"].append(i)
                 size = (rec.width, rec.height)
-                rows["boxes"].append(gt_box_2d(obj, rec.K, size)[0])
+                box, source = gt_box_2d(obj, rec.K, size)
+                rows["boxes"].append(box)
+                rows["tight"].append(source == "tight")
                 rows["boxes_proj"].append(projected_box_2d(obj, rec.K, size))
                 rows["center"].append(obj.center_cam)
                 rows["dims"].append(obj.dimensions)
@@ -97,7 +101,7 @@ class ObjectTable:
             objects.append(np.arange(start, len(rows["image"])))
         if not rows["image"]:
             raise InputError(f"{dataset.path}: no usable objects (all ignored or none annotated)")
-        arr = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items() if k not in ("image", "group")}
+        arr = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items() if k not in ("image", "group", "tight")}
         if surface_cache is not None and surface_cache.exists():
             surfaces = np.load(surface_cache)
         else:
@@ -111,6 +115,7 @@ class ObjectTable:
                 surface_cache.parent.mkdir(parents=True, exist_ok=True)
                 np.save(surface_cache, surfaces)
         return cls(image=np.asarray(rows["image"], dtype=np.int64), group=rows["group"], objects=objects,
+                   tight=np.asarray(rows["tight"], dtype=bool),
                    K=np.stack([r.K for r in dataset.images]), surface=surfaces[0, :, 0],
                    surface_proj=surfaces[1, :, 0], spread=surfaces[0, :, 1:], spread_proj=surfaces[1, :, 1:],
                    size=np.array([[r.width, r.height] for r in dataset.images], dtype=np.float64), **arr)
@@ -122,7 +127,8 @@ class Batch:
 
     ``boxes_in`` (N,4) prompt boxes in backbone-input px, ``boxes`` (N,4) the same in original px, ``prompt``
     (N,F), ``depth`` (N,) prompt depth m, ``surface`` (N,) 1.0 for surface depths, K (N,3,3), size (N,2) (W, H),
-    ``x0`` (N,P) GT box parameters, ``corners`` (N,8,3) GT corners m.
+    ``x0`` (N,P) GT box parameters, ``corners`` (N,8,3) GT corners m, ``exact`` (N,) 1.0 where the prompt box is
+    the clean GT tight box (no box noise, not the projected box, the annotation has ``bbox2D_tight``).
     """
 
     feats: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
@@ -137,6 +143,7 @@ class Batch:
     x0: torch.Tensor
     corners: torch.Tensor
     group: list[str | None]
+    exact: torch.Tensor
 
 
 def training_ranges(table: ObjectTable) -> dict[str, list[float]]:
@@ -199,7 +206,8 @@ def make_batch(
     ``flips``; with ``rng`` and ``tcfg`` the prompts get the configured box noise and depth sources (training),
     without them GT boxes and GT centre depths (validation)."""
     sp = spec()
-    rows, idx, boxes_in, boxes_o, depth, surf, spreads, Ks, sizes, x0s, corners, groups = ([] for _ in range(12))
+    rows, idx, boxes_in, boxes_o, depth, surf, spreads, Ks, sizes, x0s, corners, groups, exact = (
+        [] for _ in range(13))
     noise = None
     if rng is not None and tcfg is not None and tcfg.box_noise_max > 0 and rng.random() < tcfg.box_noise_prob:
         noise = BoxNoise(*(rng.uniform(0.0, tcfg.box_noise_max, size=2)))
@@ -231,6 +239,7 @@ def make_batch(
         x0s.append(box_params.encode(sp.box_params, center, table.dims[pick], R, box, z, s, K, np.array([W, H])))
         corners.append(box_corners(center, table.dims[pick], R))
         groups.extend(table.group[j] for j in pick)
+        exact.append(~proj & table.tight[pick] & (noise is None))
     feats = cache.load(bucket, rows)
     boxes_np, depth_np, surf_np = np.concatenate(boxes_o), np.concatenate(depth), np.concatenate(surf)
     K_np, size_np = np.concatenate(Ks), np.concatenate(sizes)
@@ -241,7 +250,8 @@ def make_batch(
 
     return Batch(feats=feats, image_index=t(np.concatenate(idx), torch.long), boxes_in=t(np.concatenate(boxes_in)),
                  boxes=t(boxes_np), prompt=t(prompt), depth=t(depth_np), surface=t(surf_np), K=t(K_np),
-                 size=t(size_np), x0=t(np.concatenate(x0s)), corners=t(np.concatenate(corners)), group=groups)
+                 size=t(size_np), x0=t(np.concatenate(x0s)), corners=t(np.concatenate(corners)), group=groups,
+                 exact=t(np.concatenate(exact)))
 
 
 class Sampler:

@@ -50,6 +50,8 @@ class TrainConfig:
     uniform t, above 1 weights the low-noise end, where a model must use x_t (multi-step DDIM then refines).
     ``dz_weight`` > 0 adds that weight times the surface-to-centre offset's own L1 error in reference sizes
     (catfree3d.export.diffusion.dz_l1), which the eta weighting of the box term does not discount.
+    ``contain_weight`` > 0 adds that weight times how far each predicted box's projection falls short of its clean
+    tight 2D box (catfree3d.export.diffusion.containment): the silhouette lies inside the projection of the true box.
     ``style_mix_prob``: with this probability per step the channel statistics of the cached feature maps at the
     tap indices ``style_mix_levels`` (0, 1, 2 = stride 8, 16, 32) are mixed across the step's images with
     weights ~ Beta(``style_mix_alpha``, ``style_mix_alpha``) (MixStyle, catfree3d.export.feature_style).
@@ -96,6 +98,7 @@ class TrainConfig:
     wta_weight: float = 0.0
     t_power: float = 1.0
     dz_weight: float = 0.0
+    contain_weight: float = 0.0
     style_mix_prob: float = 0.0
     style_mix_alpha: float = 0.1
     style_mix_levels: tuple[int, ...] = (0, 1)
@@ -118,9 +121,10 @@ class TrainConfig:
             raise InputError(f"training options: style_mix_prob must be in [0, 1], style_mix_alpha > 0 and "
                              f"style_mix_levels among 0, 1, 2, got {self.style_mix_prob}, {self.style_mix_alpha} "
                              f"and {list(self.style_mix_levels)}")
-        if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0):
-            raise InputError(f"training options: wta_weight and dz_weight must be >= 0 and t_power > 0, got "
-                             f"{self.wta_weight}, {self.dz_weight} and {self.t_power}")
+        if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0 and self.contain_weight >= 0):
+            raise InputError(f"training options: wta_weight, dz_weight and contain_weight must be >= 0 and t_power "
+                             f"> 0, got {self.wta_weight}, {self.dz_weight}, {self.contain_weight} and "
+                             f"{self.t_power}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable dict of every field."""

@@ -72,6 +72,26 @@ def training_loss(
     return loss, {"chamfer": float(err.detach().mean()), "mu": float(mu.detach().mean())}
 
 
+def containment(corners: torch.Tensor, boxes: torch.Tensor, K: torch.Tensor, size: torch.Tensor,
+                exact: torch.Tensor) -> torch.Tensor:
+    """How far the projections of predicted boxes fall short of their exact tight 2D boxes: the mean over the
+    objects where ``exact`` (N,) is 1.0, their copies and the box sides more than a pixel inside the image, of the
+    shortfall (a side of the projection inside the 2D box) as a fraction of the 2D box's longer side.
+
+    corners (N, P, 8, 3) m camera frame; boxes (N, 4) xyxy px; K (N, 3, 3); size (N, 2) (W, H) px. The silhouette,
+    and so its tight box, lies inside the projection of the object's true 3D box; the GT box meets the bound,
+    which the chamfer term alone does not enforce on a box that is wrong in another way. 0 without exact objects.
+    """
+    uvw = torch.einsum("npkj,nij->npki", corners, K)
+    uv = uvw[..., :2] / uvw[..., 2:].clamp(min=1e-3)
+    lo, hi = uv.min(dim=2).values, uv.max(dim=2).values  # (N, P, 2)
+    longer = (boxes[:, 2:] - boxes[:, :2]).max(dim=1).values.clamp(min=1.0)[:, None, None]
+    short = torch.cat([(lo - boxes[:, None, :2]).clamp(min=0), (boxes[:, None, 2:] - hi).clamp(min=0)], dim=2)
+    inside = torch.cat([boxes[:, :2] > 0.5, boxes[:, 2:] < size - 1.5], dim=1).to(corners.dtype)  # (N, 4)
+    per_object = (short / longer * inside[:, None]).sum(dim=2).mean(dim=1)
+    return (per_object * exact).sum() / exact.sum().clamp(min=1.0)
+
+
 def dz_l1(outputs: list[torch.Tensor], x0: torch.Tensor, surface: torch.Tensor, index: int,
           scale: float) -> torch.Tensor:
     """The surface-to-centre offset's own error: mean over the surface-prompted objects, their copies and the

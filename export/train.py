@@ -35,7 +35,7 @@ from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners,
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.contract import contract_depth_map_percentile, contract_record
 from catfree3d.export.curves import plot_curves
-from catfree3d.export.diffusion import dz_l1, q_sample, training_loss
+from catfree3d.export.diffusion import containment, dz_l1, q_sample, training_loss
 from catfree3d.export.feature_style import mix_styles
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
@@ -266,6 +266,10 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
             if tcfg.dz_weight > 0:
                 dz = dz_l1(outputs, batch.x0, batch.surface, mcfg.param_names.index("dz"), mcfg.scale)
                 loss, parts = loss + tcfg.dz_weight * dz, {**parts, "dz": float(dz.detach())}
+            if tcfg.contain_weight > 0:
+                short = torch.stack([containment(batch_corners(batch, x0, mcfg), batch.boxes, batch.K, batch.size,
+                                                 batch.exact) for x0 in outputs]).mean()
+                loss, parts = loss + tcfg.contain_weight * short, {**parts, "short": float(short.detach())}
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:

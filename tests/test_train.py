@@ -270,6 +270,52 @@ def test_dz_term_counts_only_surface_prompts_in_reference_sizes(tiny_data: dict[
     assert len(rows) == 6 and all(np.isfinite(r["dz"]) and r["dz"] > 0 for r in rows)
 
 
+def test_containment_term_counts_only_shortfalls_of_exact_boxes(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    """containment is zero for the GT box and for a larger one, grows as the box shrinks inside its tight 2D box,
+    ignores sides at the image border and objects not marked exact; a batch marks exactly the clean tight prompts;
+    a run with contain_weight logs the term and still trains."""
+    from catfree3d.export.batches import ObjectTable, make_batch
+    from catfree3d.export.diffusion import containment
+    from catfree3d.export.features import build_cache
+    from catfree3d.export.model import ModelConfig
+    from catfree3d.runtime.geometry import box_corners, box_to_2d
+
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    size = np.array([640.0, 480.0])
+    center, dims, R = np.array([[0.3, 0.2, 6.0]]), np.array([[1.0, 1.5, 2.0]]), np.eye(3)[None]
+    box = box_to_2d(box_corners(center, dims, R), K, size)[1]
+
+    def short(scale: float, exact: float = 1.0, box_px: np.ndarray = box) -> float:
+        corners = torch.tensor(box_corners(center, scale * dims, R))[:, None]  # (1, 1, 8, 3)
+        return float(containment(corners, torch.tensor(box_px), torch.tensor(K)[None], torch.tensor(size)[None],
+                                 torch.tensor([exact], dtype=torch.float64)))
+
+    assert short(1.0) == pytest.approx(0.0, abs=1e-9) and short(1.3) == 0.0
+    assert 0.0 < short(0.9) < short(0.7)
+    assert short(0.7, exact=0.0) == 0.0
+    at_border = box.copy()
+    at_border[:, 0] = 0.0  # a side at the border says nothing: only the other three count
+    assert short(0.9, box_px=at_border) < short(0.9)
+    dataset = load_omni3d(tiny_data["train"])
+    table = ObjectTable.from_dataset(dataset, 50.0)
+    cache = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch")
+    images = [i for i, objs in enumerate(table.objects) if len(objs)][:2]
+    picks = [table.objects[i] for i in images]
+    mcfg = ModelConfig(**TINY_MODEL)
+    for prob, noise_prob in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
+        tcfg = TrainConfig(box_noise_prob=noise_prob, proj_box_prob=prob, depth_sources=(1.0, 0.0, 0.0))
+        batch = make_batch(table, cache, images, [False] * len(images), picks, mcfg, np.random.default_rng(0), tcfg)
+        expected = np.concatenate([table.tight[p] for p in picks]) & (prob == 0.0) & (noise_prob == 0.0)
+        np.testing.assert_array_equal(batch.exact.numpy(), expected.astype(np.float32))
+    assert table.tight.any()
+    with pytest.raises(InputError, match="contain_weight"):
+        TrainConfig(contain_weight=-1.0)
+    run = tmp_path / "contain"
+    train(_config(tiny_data, run, steps=6, val_every=6, contain_weight=1.0, box_noise_prob=0.0))
+    rows = [r for r in _log(run) if "loss" in r]
+    assert len(rows) == 6 and all(np.isfinite(r["short"]) and r["short"] >= 0 for r in rows)
+
+
 def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Path]) -> None:
     """proj_box_prob 1 swaps every prompt box for the projected 3D box clipped to the image (what a nuScenes-style
     annotation gives); 0 keeps the tight boxes; the box parameters are encoded against the box actually given."""
