@@ -8,12 +8,12 @@ Sampling (DDIM, proposals, min-mu selection) is not here: it is the one numpy sa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from catfree3d.export.torch_geometry import chamfer_l1
+from catfree3d.runtime.box_fit import sides_inside
 
 
 def make_alphas_cumprod(T: int, schedule: str) -> np.ndarray:
@@ -35,18 +35,17 @@ def q_sample(x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, alphas_cump
 
 
 def training_loss(
-    outputs: list[torch.Tensor],
+    corners: list[torch.Tensor],
     mu: torch.Tensor,
     gt_corners: torch.Tensor,
-    corners_of: Callable[[torch.Tensor], torch.Tensor],
     lambda_reg: float,
     normalize_weights: bool = True,
     wta_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss, averaged over the head's stages: mean_i eta_i chamfer_i / diag + lambda_reg mean_i mu_i.
 
-    outputs: each stage's x0 (N,P,B); mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m;
-    ``corners_of(x0)`` the differentiable corners (N,P,8,3) m of parameters x0 under the objects' prompts.
+    corners: each stage's differentiable box corners (N,P,8,3) m (its x0 decoded under the objects' prompts);
+    mu (N,P) (eta = exp(-mu), shared by the stages); gt_corners (N,8,3) m.
     The Chamfer L1 of the 8 corners (paper supplementary) is divided by the GT box's space diagonal, so objects
     of every size weigh alike. With ``normalize_weights`` the box term uses the weights eta_i / mean(eta)
     (detached) and mu learns from eta_i * chamfer_i with the chamfer detached: mu has the paper's gradient (optimum
@@ -58,7 +57,7 @@ def training_loss(
     """
     diag = (gt_corners[:, 6] - gt_corners[:, 0]).norm(dim=-1)  # v0 -> v6 is a space diagonal
     eta = torch.exp(-mu)
-    errs = [chamfer_l1(corners_of(x0), gt_corners[:, None]) / diag[:, None] for x0 in outputs]
+    errs = [chamfer_l1(c, gt_corners[:, None]) / diag[:, None] for c in corners]
     err = errs[-1]
     if normalize_weights:
         w = (eta / eta.mean()).detach()
@@ -75,7 +74,8 @@ def training_loss(
 def containment(corners: torch.Tensor, boxes: torch.Tensor, K: torch.Tensor, size: torch.Tensor,
                 exact: torch.Tensor) -> torch.Tensor:
     """How far the projections of predicted boxes fall short of their exact tight 2D boxes: the mean over the
-    objects where ``exact`` (N,) is 1.0, their copies and the box sides more than a pixel inside the image, of the
+    objects where ``exact`` (N,) is 1.0, their copies and the box sides inside the image (the runtime fit's rule,
+    :func:`catfree3d.runtime.box_fit.sides_inside`), of the
     shortfall (a side of the projection inside the 2D box) as a fraction of the 2D box's longer side.
 
     corners (N, P, 8, 3) m camera frame; boxes (N, 4) xyxy px; K (N, 3, 3); size (N, 2) (W, H) px. The silhouette,
@@ -87,7 +87,7 @@ def containment(corners: torch.Tensor, boxes: torch.Tensor, K: torch.Tensor, siz
     lo, hi = uv.min(dim=2).values, uv.max(dim=2).values  # (N, P, 2)
     longer = (boxes[:, 2:] - boxes[:, :2]).max(dim=1).values.clamp(min=1.0)[:, None, None]
     short = torch.cat([(lo - boxes[:, None, :2]).clamp(min=0), (boxes[:, None, 2:] - hi).clamp(min=0)], dim=2)
-    inside = torch.cat([boxes[:, :2] > 0.5, boxes[:, 2:] < size - 1.5], dim=1).to(corners.dtype)  # (N, 4)
+    inside = torch.from_numpy(sides_inside(boxes.detach().cpu().numpy(), size.detach().cpu().numpy())).to(corners)
     per_object = (short / longer * inside[:, None]).sum(dim=2).mean(dim=1)
     return (per_object * exact).sum() / exact.sum().clamp(min=1.0)
 

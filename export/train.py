@@ -261,14 +261,15 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
                                                         style_rng))
             x_t, t = noisy_inputs(batch, mcfg, tcfg, alphas, rng)
             outputs, mu = model(batch, x_t, t)
-            loss, parts = training_loss(outputs, mu, batch.corners, lambda x0: batch_corners(batch, x0, mcfg),
-                                        tcfg.lambda_reg, tcfg.eta_weighting == "normalized", tcfg.wta_weight)
+            corners = [batch_corners(batch, x0, mcfg) for x0 in outputs]  # each stage's, once
+            loss, parts = training_loss(corners, mu, batch.corners, tcfg.lambda_reg,
+                                        tcfg.eta_weighting == "normalized", tcfg.wta_weight)
             if tcfg.dz_weight > 0:
                 dz = dz_l1(outputs, batch.x0, batch.surface, mcfg.param_names.index("dz"), mcfg.scale)
                 loss, parts = loss + tcfg.dz_weight * dz, {**parts, "dz": float(dz.detach())}
             if tcfg.contain_weight > 0:
-                short = torch.stack([containment(batch_corners(batch, x0, mcfg), batch.boxes, batch.K, batch.size,
-                                                 batch.exact) for x0 in outputs]).mean()
+                short = torch.stack([containment(c, batch.boxes, batch.K, batch.size, batch.exact)
+                                     for c in corners]).mean()
                 loss, parts = loss + tcfg.contain_weight * short, {**parts, "short": float(short.detach())}
             opt.zero_grad(set_to_none=True)
             loss.backward()

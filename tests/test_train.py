@@ -238,8 +238,7 @@ def test_wta_term_and_t_power() -> None:
     copies = torch.stack([gt[0] + 0.0, gt[0] + 0.5])[None]  # (1, 2, 8, 3): one copy exact, one off
 
     def loss(wta: float) -> float:
-        return float(training_loss([torch.zeros(1, 2, 12)], torch.zeros(1, 2), gt, lambda x0: copies, 0.05,
-                                   wta_weight=wta)[0])
+        return float(training_loss([copies], torch.zeros(1, 2), gt, 0.05, wta_weight=wta)[0])
 
     assert loss(1.0) == pytest.approx(loss(0.0))  # the best copy is exact: the min term adds nothing
     copies = copies + 0.1
