@@ -188,6 +188,9 @@ def box_to_2d(
         t = (near - za) / (zb - za)
     crosses = (za - near) * (zb - near) < 0
     cut = a + np.where(crosses, t, 0.0)[..., None] * (b - a)
+    # a cut point lies on the near plane by construction; say so exactly, since for a far-off box (coordinates of
+    # 1e19 m) the interpolation rounds its z to 0
+    cut[..., 2] = np.where(crosses, near, cut[..., 2])
     pts = np.concatenate([corners, cut], axis=-2)  # (..., 20, 3)
     valid = np.concatenate([corners[..., 2] >= near, crosses], axis=-1)
     safe = np.where(valid[..., None], pts, np.array([0.0, 0.0, 1.0]))

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 import catfree3d.detector
@@ -166,6 +166,10 @@ SUPPRESS = [HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthChe
 
 @settings(max_examples=300, deadline=None, suppress_health_check=SUPPRESS, database=None)
 @given(boxes=boxes_doc, K=K_doc, dmap=depth_map, depth=cli_depth)
+# found by a CI run: a box 1e19 px wide at fx = 1 puts corners 1e19 m out, where clipping at the near plane rounded
+# a cut point's z to 0 (geometry.box_to_2d)
+@example(boxes=[[-1.2057803518541429e+19, -29102465617.0, 0.0, 0.0]], K=[[1.0, 0.0, 0.0], [0, 1.0, 0.0], [0, 0, 1]],
+         dmap=None, depth="1.0")
 def test_fuzz_predict(scene, cached_detector, monkeypatch, capsys, boxes, K, dmap, depth) -> None:
     check_run(scene, cached_detector, monkeypatch, capsys, boxes, K, dmap, depth)
 
