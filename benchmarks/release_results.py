@@ -5,7 +5,8 @@ test split), ``--mixed`` (``--scene mixed --split test``, for the confidence ran
 split by source dataset as in ``benchmarks/real_photos.py``). Methods: the bundle, the direct-regression bundle
 (``--regress-bundle``), the Unprojection baseline and the blind camera-aligned cube. Settings: GT centre depth,
 surface depth from the split's depth maps (``--depth-source map``), the GT 2D boxes told exact (``--box-kind
-exact``), the paper's 2D-box noise 0.05, 0.05, and on
+exact``), the paper's 2D-box noise 0.05, 0.05, each of the first and the last also without the refinement of tight
+boxes (``--no-refine``), and on
 streets the projected 3D boxes as 2D prompts (``--prompt-boxes projected``, what data labelled in 3D alone gives).
 Writes ``results.json`` and ``RESULTS.md`` (Markdown tables) to ``--out``; every evaluation's own report stays in
 its sub-folder.
@@ -32,8 +33,12 @@ from catfree3d.evaluation.report import fmt, md_table
 #: direct-regression bundle.
 SETTINGS = {
     "outdoor": [("model", "model", {}),
+                ("model, no refinement of the 2D boxes", "model_norefine", {"refine": False}),
                 ("model, GT 2D boxes told exact (an annotator's box)", "model_exact", {"box_kind": "exact"}),
                 ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
+                ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
+                ("model, box noise 0.05, 0.05, no refinement", "model_boxnoise_norefine",
+                 {"box_noise": BoxNoise(0.05, 0.05), "refine": False}),
                 ("regression, same data and budget", "regression", {"bundle": "regress"}),
                 ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
                 ("blind cube", "blind", {"method": "cube"}),
@@ -45,9 +50,12 @@ SETTINGS = {
                 ("blind cube, projected 3D boxes as 2D prompts", "blind_proj",
                  {"method": "cube", "prompt_boxes": "projected"})],
     "indoor": [("model", "model", {}),
+               ("model, no refinement of the 2D boxes", "model_norefine", {"refine": False}),
                ("model, GT 2D boxes told exact (an annotator's box)", "model_exact", {"box_kind": "exact"}),
                ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
                ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
+               ("model, box noise 0.05, 0.05, no refinement", "model_boxnoise_norefine",
+                {"box_noise": BoxNoise(0.05, 0.05), "refine": False}),
                ("regression, same data and budget", "regression", {"bundle": "regress"}),
                ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
                ("blind cube", "blind", {"method": "cube"})],
@@ -108,7 +116,9 @@ def main() -> None:
     lines = ["# Release results", "",
              "Prompts: GT 2D boxes and GT centre depths with the real K unless a row says otherwise; IoU3D in %, "
              "NHD as a fraction of the GT diagonal, category averages (the paper's), mean over seeds; "
-             "Spearman: rank correlation of confidence and IoU3D across objects.", "",
+             "Spearman: rank correlation of confidence and IoU3D across objects. The model refines tight 2D boxes "
+             "(a detector's) before a second pass, as the bundle does by default; the `no refinement` rows run "
+             "`--no-refine`.", "",
              f"Command: `python benchmarks/release_results.py` with `--seeds {args.seeds}`"
              + (f" `--limit {args.limit}`" if args.limit else "") + " (module docstring).", ""]
     for split in ("outdoor", "indoor", "mixed"):

@@ -7,7 +7,11 @@ the error E = corner Chamfer L1 / GT box diagonal, the quantity mu is trained to
 least-squares fit of log(E / 0.05) on (mu, s, b, 1) gives the weights: the confidence exp(-fit) then means an
 expected E of about 0.05 / confidence on data like the fit's, and ranks objects by all three signals.
 
-The export fits it into the bundle it writes (``catfree3d export --confidence-data``); :func:`refit_bundle`
+The same predictions give the box refinement its ratio (spec ``sampling.refine``, :mod:`catfree3d.runtime.box_refine`):
+``tight_over_projected``, the median over the objects of the prompt box's width and height over those of the
+chosen box's projection clipped to the image. The predictions run without the refinement, as its first pass does.
+
+The export fits both into the bundle it writes (``catfree3d export --confidence-data``); :func:`refit_bundle`
 (``catfree3d fit-confidence``) fits a finished bundle's anew, e.g. on a val split of the user's own domain. Neither
 needs torch.
 """
@@ -30,6 +34,7 @@ from catfree3d.paths import display_path
 from catfree3d.runtime.bundle import SPEC_NAME, Bundle, write_manifest
 from catfree3d.runtime.confidence import log_box_height, log_relative_spread
 from catfree3d.runtime.errors import InputError
+from catfree3d.runtime.geometry import box_to_2d
 from catfree3d.runtime.pipeline import Pipeline
 from catfree3d.runtime.preprocess import LetterboxTransform
 
@@ -44,13 +49,14 @@ CLIP_PERCENTILES = (0.1, 99.9)
 def collect(pipeline: Pipeline, data: Path, images: int,
             progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
     """``mu``, ``s``, ``b``, ``err`` (E) and, for reports, ``iou`` (IoU3D), ``category`` and ``group`` (str), each
-    (M,), of the evaluated objects of up to ``images`` images of ``data`` (evenly spread); ``progress(done, total)``
-    after each image."""
+    (M,), and ``ratio`` (M, 2) (the prompt box's width and height over its chosen box's projection's, NaN where
+    that has none), of the evaluated objects of up to ``images`` images of ``data`` (evenly spread);
+    ``progress(done, total)`` after each image."""
     records = [r for r in load_omni3d(data, rules=IgnoreRules.test()).images if any(not o.ignore for o in r.objects)]
     if not records:
         raise InputError(f"{data}: has no evaluated objects to fit the confidence on")
     picks = np.unique(np.linspace(0, len(records) - 1, min(images, len(records))).round().astype(int))
-    rows: dict[str, list[np.ndarray]] = {k: [] for k in ("mu", "s", "b", "err", "iou", "category", "group")}
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in ("mu", "s", "b", "err", "iou", "category", "group", "ratio")}
     for done, i in enumerate(picks, 1):
         record = records[i]
         ctx = ImageContext.from_record(record)
@@ -62,6 +68,9 @@ def collect(pipeline: Pipeline, data: Path, images: int,
         rows["b"].append(log_box_height(transform.boxes_to_input(ctx.boxes)))
         rows["err"].append(chamfer_l1(out.corners, ctx.gt_corners) / diagonal)
         rows["iou"].append(iou_3d(out.corners, ctx.gt_corners))
+        trunc = box_to_2d(out.corners, record.K, np.array([record.width, record.height], dtype=np.float64))[1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rows["ratio"].append((ctx.boxes[:, 2:] - ctx.boxes[:, :2]) / (trunc[:, 2:] - trunc[:, :2]))
         rows["category"].append(np.array([obj.category for obj in ctx.objects], dtype=str))
         rows["group"].append(np.array([obj.group or "" for obj in ctx.objects], dtype=str))
         if progress is not None:
@@ -106,9 +115,19 @@ def fit(mu: np.ndarray, s: np.ndarray, b: np.ndarray | None, err: np.ndarray) ->
     return section
 
 
+def fit_ratio(ratio: np.ndarray) -> list[float]:
+    """The refinement's ``tight_over_projected`` [w, h]: the median of the objects' finite positive ratios (M, 2),
+    rounded to 3 decimals; InputError with fewer than MIN_OBJECTS of them."""
+    ratio = np.asarray(ratio, dtype=np.float64).reshape(-1, 2)
+    keep = np.all(np.isfinite(ratio) & (ratio > 0), axis=1)
+    if keep.sum() < MIN_OBJECTS:
+        raise InputError(f"refinement fit: {int(keep.sum())} usable objects, at least {MIN_OBJECTS} needed")
+    return [round(float(v), 3) for v in np.median(ratio[keep], axis=0)]
+
+
 def refit_bundle(bundle: str | Path, out: str | Path, data: str | Path, images: int = 200,
                  progress: Progress | None = None) -> dict[str, Any]:
-    """Fit the ``confidence`` of the (verified) bundle folder ``bundle`` anew on ``data`` (an Omni3D split with 3D
+    """Fit the ``confidence`` (and the refinement's ratio) of the (verified) bundle folder ``bundle`` anew on ``data`` (an Omni3D split with 3D
     ground truth, held out of training; up to ``images`` of its images) and write the result to ``out`` (which may
     be ``bundle`` itself: it is replaced only once the fit succeeded). The graphs are unchanged; the manifest
     records the fit and hashes the new spec. Returns the fitted section."""
@@ -129,15 +148,20 @@ def refit_bundle(bundle: str | Path, out: str | Path, data: str | Path, images: 
 
 
 def fit_into_bundle(folder: Path, spec: Spec, data: Path, images: int, progress: Progress | None = None) -> Spec:
-    """The bundle's spec with the ``confidence`` fitted on ``data`` by the fp32 bundle in ``folder`` (its spec.json
-    rewritten, the template's ``confidence_doc`` with it; the manifest is the caller's)."""
+    """The bundle's spec with the ``confidence`` and ``sampling.refine`` (the template's, with the fitted ratio)
+    fitted on ``data`` by the fp32 bundle in ``folder`` (its spec.json rewritten, the template's docs with them; the
+    manifest is the caller's)."""
     def images_done(done: int, total: int) -> None:
         if progress is not None:
             progress(f"fitting the confidence on {data.name}: {done}/{total} images")
 
-    objects = collect(Pipeline(folder), data, images, images_done)
-    data_dict = dict(spec.data, confidence=fit(objects["mu"], objects["s"], objects["b"], objects["err"]),
-                     confidence_doc=template_dict()["confidence_doc"])
+    objects = collect(Pipeline(folder, refine=False), data, images, images_done)
+    confidence = fit(objects["mu"], objects["s"], objects["b"], objects["err"])
+    template = template_dict()
+    sampling = dict(spec.data["sampling"], refine=dict(template["sampling"]["refine"],
+                                                        tight_over_projected=fit_ratio(objects["ratio"])),
+                    refine_doc=template["sampling"]["refine_doc"])
+    data_dict = dict(spec.data, confidence=confidence, confidence_doc=template["confidence_doc"], sampling=sampling)
     fitted = parse_spec(data_dict, source=SPEC_NAME, trained=True)
     (folder / SPEC_NAME).write_text(fitted.to_json(), encoding="utf-8")
     return fitted

@@ -37,6 +37,7 @@ from catfree3d.models_spec.schema import (
     GraphSpec,
     ImageSpec,
     ParitySpec,
+    RefineSpec,
     SamplingSpec,
     Spec,
     TensorSpec,
@@ -46,7 +47,7 @@ from catfree3d.models_spec.schema import (
 __all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_PERCENTILE", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES",
            "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
            "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DiffusionSpec", "GraphSpec",
-           "ImageSpec", "ParitySpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
+           "ImageSpec", "ParitySpec", "RefineSpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
            "parse_confidence", "parse_spec", "template_dict"]
 
 

@@ -10,7 +10,7 @@ from catfree3d.models_spec.fields import FieldReader
 from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, LEGACY_DEPTH_MAP_PERCENTILE,
                                           READABLE_FORMAT_VERSIONS, RESIZE_RULES, SYMBOL,
                                           TIME_PAIR_RULES, BoxParamSpec, ConfidenceSpec, DiffusionSpec, GraphSpec,
-                                          ImageSpec, ParitySpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
+                                          ImageSpec, ParitySpec, RefineSpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
 
 
 def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -> Spec:
@@ -98,6 +98,7 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
         time_pairs=(TIME_PAIR_RULES[0] if version == 1 else
                     r.choice(sm, "sampling.time_pairs", TIME_PAIR_RULES)),
         mirror=r.boolean(sm, "sampling.mirror", default=False),
+        refine=None if sm.get("refine") is None else _refine(r, r.section(sm, "sampling.refine")),
     )
 
     dims_raw = r.section(data, "dims")
@@ -162,6 +163,27 @@ def _confidence(r: FieldReader, cf: dict) -> ConfidenceSpec:
                           log_spread_default=default,
                           fit_objects=r.integer(cf, "confidence.fit_objects", minimum=1),
                           box_height_weight=height_weight, log_box_height_range=height_range)
+
+
+def _refine(r: FieldReader, rf: dict) -> RefineSpec:
+    """The ``sampling.refine`` section: a weight in (0, 1], non-negative dead zones, ratios in (0, 1.5]."""
+    weight = r.number(rf, "sampling.refine.center_weight", positive=True)
+    if weight > 1.0:
+        r.fail("sampling.refine.center_weight", f"must be <= 1, got {weight}")
+    ratios = r.get(rf, "sampling.refine.tight_over_projected")
+    if not isinstance(ratios, list) or len(ratios) != 2:
+        r.fail("sampling.refine.tight_over_projected", f"expected [w, h], got {ratios!r}")
+    field = "sampling.refine.tight_over_projected"
+    ratio = tuple(r.number({"tight_over_projected": v}, field, positive=True) for v in ratios)
+    if max(ratio) > 1.5:
+        r.fail(field, f"ratios must be <= 1.5, got {list(ratio)}")
+    return RefineSpec(
+        center_weight=weight,
+        center_deadzone=r.number(rf, "sampling.refine.center_deadzone", minimum=0.0),
+        center_deadzone_px=r.number(rf, "sampling.refine.center_deadzone_px", minimum=0.0),
+        size_deadzone=r.number(rf, "sampling.refine.size_deadzone", minimum=0.0),
+        tight_over_projected=(ratio[0], ratio[1]),
+    )
 
 
 def _interval(r: FieldReader, obj: dict, field: str, positive: bool = True) -> tuple[float, float]:

@@ -173,10 +173,31 @@ class DiffusionSpec:
 
 
 @dataclass(frozen=True)
+class RefineSpec:
+    """How the sampler moves a tight 2D box (a detector's, with its errors) onto the object its first prediction
+    saw, before a second prompt pass (:mod:`catfree3d.runtime.box_refine`).
+
+    The first prediction's 3D box is projected (clipped to the image) and its extent scaled by
+    ``tight_over_projected`` (w, h): the median ratio of a clean tight prompt box to the projection of the box the
+    model predicts for it, so the product is the tight box the model's box implies. The given box's centre then
+    moves by ``center_weight`` of its offset from that box's centre beyond a dead zone of ``center_deadzone`` box
+    widths / heights (at least ``center_deadzone_px`` px), and its width and height are clamped to within a factor
+    ``exp(size_deadzone)`` of that box's. A box inside both dead zones is left as it is."""
+
+    center_weight: float
+    center_deadzone: float
+    center_deadzone_px: float
+    size_deadzone: float
+    tight_over_projected: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class SamplingSpec:
     """Sampling defaults: proposals per object, DDIM steps, eta (0 = deterministic DDIM), the selection rule, the
-    time-pair rule (one of :data:`TIME_PAIR_RULES`) and ``mirror``: whether the sampler also predicts in the
-    mirrored image and selects among both views' proposals (optional in the file; absent = false)."""
+    time-pair rule (one of :data:`TIME_PAIR_RULES`), ``mirror``: whether the sampler also predicts in the
+    mirrored image and selects among both views' proposals (optional in the file; absent = false), and
+    ``refine``: how it refines tight 2D boxes before a second prompt pass (optional; absent = None, no
+    refinement)."""
 
     samples: int
     steps: int
@@ -184,6 +205,7 @@ class SamplingSpec:
     selection: str
     time_pairs: str
     mirror: bool = False
+    refine: RefineSpec | None = None
 
 
 @dataclass(frozen=True)

@@ -77,13 +77,14 @@ class Pipeline(Sampler):
 
     ``threads`` sizes onnxruntime's process-wide thread pool (created once per process, shared by all sessions;
     None: ORT's default or the existing pool). See :func:`catfree3d.runtime.bundle.shared_thread_pool`.
-    ``mirror``: also predict in the mirrored image (None: the bundle's ``sampling.mirror``; see
-    :class:`~catfree3d.runtime.sampler.Sampler`).
+    ``mirror``: also predict in the mirrored image (None: the bundle's ``sampling.mirror``); ``refine``: refine
+    tight 2D boxes before a second prompt pass (None: where the bundle's spec has ``sampling.refine``); see
+    :class:`~catfree3d.runtime.sampler.Sampler`.
     """
 
     def __init__(self, bundle: Bundle | str | Path, providers: Sequence[str] | str | None = None,
-                 threads: int | None = None, mirror: bool | None = None) -> None:
+                 threads: int | None = None, mirror: bool | None = None, refine: bool | None = None) -> None:
         self.bundle = bundle if isinstance(bundle, Bundle) else Bundle.load(bundle)
         engine = OrtEngine(self.bundle, providers, threads)
-        super().__init__(engine, self.bundle.spec, mirror=mirror)
+        super().__init__(engine, self.bundle.spec, mirror=mirror, refine=refine)
         self.providers = engine.providers

@@ -13,14 +13,21 @@ times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + n
 ``prompt_vectors`` (prompt vectors + boxes mapped into the letterboxed frame), ``prompt_encoder``, ``ddim``
 (noise and the DDIM arithmetic of every step), ``denoise_1`` ... ``denoise_S`` (one per step), ``selection``
 (min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected or exact 2D box
-moved onto it, :mod:`catfree3d.runtime.box_fit`).
+moved onto it, :mod:`catfree3d.runtime.box_fit`) and ``refine`` (tight 2D boxes moved onto the object before a
+second prompt pass, :mod:`catfree3d.runtime.box_refine`; that pass counts into the stages above).
 
 The mirrored view (``mirror``; default: the spec's ``sampling.mirror``): the image is also mirrored
 (:mod:`catfree3d.runtime.mirror`) and run through the backbone, the objects are prompted and sampled there as well
 (each object's noise drawn beside its original view's), and the mirrored proposals, mapped back to the camera,
 join the original ones: the selection, the spread and the confidence see all 2P of them. Each structure of a
-prediction carries its mirrored twin (``mirrored``, None without the view), so callers use the same four calls.
+prediction carries its mirrored twin (``mirrored``, None without the view), so callers use the same calls.
 The stages of the mirrored view count into the same stage names.
+
+The refinement (``refine``; default: whenever the spec has ``sampling.refine``): :meth:`Sampler.predict_objects`
+prompts, samples and decodes the objects of an encoded image, moves each tight 2D box onto the object that
+prediction saw (:mod:`catfree3d.runtime.box_refine`) and predicts the objects whose box moved once more. Callers
+with encoded features (``Detector3D``, the annotator, the evaluation) call it; :meth:`Sampler.predict` is
+``encode_image`` then it.
 
 Sizes come from the spec: B = ``len(spec.box_params.names)`` box parameters, the graphs' tensor names and order
 from ``spec.graphs``. Results depend only on the inputs and the seed.
@@ -29,8 +36,9 @@ from ``spec.graphs``. Results depend only on the inputs and the seed.
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Any, Callable, ContextManager, Protocol, Sequence
 
 import numpy as np
@@ -38,6 +46,7 @@ import numpy as np
 from catfree3d.models_spec import ImageSpec, Spec
 from catfree3d.runtime import box_params
 from catfree3d.runtime.box_fit import BOX_KINDS, fit_to_2d_boxes
+from catfree3d.runtime.box_refine import refine_boxes
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
@@ -50,7 +59,7 @@ from catfree3d.runtime.spread import proposal_spread
 #: A stage timer: ``with clock("backbone"): ...``.
 Clock = Callable[[str], ContextManager[None]]
 #: Stages that are numpy glue around the graphs (everything else is a model stage).
-GLUE_STAGES = ("preprocess", "prompt_vectors", "ddim", "selection", "decode")
+GLUE_STAGES = ("preprocess", "prompt_vectors", "ddim", "selection", "decode", "refine")
 
 
 def no_clock(stage: str) -> ContextManager[None]:
@@ -182,16 +191,20 @@ class Sampler:
 
     ``alphas_cumprod`` (T,) overrides the spec's schedule table (training validates with the template spec,
     whose table is None, and the model's own table). ``mirror``: also predict in the mirrored image (None: the
-    spec's ``sampling.mirror``); it doubles the backbone's work.
+    spec's ``sampling.mirror``); it doubles the backbone's work. ``refine``: move tight 2D boxes onto the object
+    and prompt again (None: whenever the spec has ``sampling.refine``; True needs it), in :meth:`predict_objects`.
     """
 
     def __init__(self, engine: Engine, spec: Spec, alphas_cumprod: np.ndarray | None = None,
-                 mirror: bool | None = None) -> None:
+                 mirror: bool | None = None, refine: bool | None = None) -> None:
         self.engine = engine
         self.spec = spec
         table = spec.diffusion.alphas_cumprod if alphas_cumprod is None else alphas_cumprod
         self._alphas = None if table is None else np.asarray(table, dtype=np.float64)
         self.mirror = spec.sampling.mirror if mirror is None else bool(mirror)
+        if refine and spec.sampling.refine is None:
+            raise InputError("this bundle's spec has no sampling.refine: it cannot refine 2D boxes")
+        self.refine = spec.sampling.refine is not None if refine is None else bool(refine)
 
     @property
     def box_size(self) -> int:
@@ -251,14 +264,16 @@ class Sampler:
         return Conditions(cond, prompt_native, prompts, mirrored)
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
-               seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock) -> Samples:
+               seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock,
+               batch_rows: tuple[int, np.ndarray] | None = None) -> Samples:
         """DDIM sampling of ``samples`` proposals per object (spec defaults where None), in each view.
 
         Noise: ``rng.standard_normal((N, V P, B))`` for x_T, then one (N, V P, B) array per step when eta > 0, with
         ``rng = numpy.random.default_rng(seed)`` (or the Generator given) and V views (2 with the mirrored view:
         each object's first P rows are its original view's, the next P its mirrored view's), so an object's
-        proposals do not depend on the other objects. A "regress" model makes one pass on x_t = 0 at t =
-        regress_t and draws no noise.
+        proposals do not depend on the other objects. ``batch_rows`` = (M, rows (N,) int): the objects are those
+        rows of a batch of M, and get their rows of that batch's noise. A "regress" model makes one pass on x_t = 0
+        at t = regress_t and draws no noise.
         """
         sp, df = self.spec.sampling, self.spec.diffusion
         samples = positive_int("samples", sp.samples if samples is None else samples)
@@ -282,7 +297,9 @@ class Sampler:
                 raise ValueError("DDIM sampling needs the trained alphas_cumprod table (spec or argument)")
             with clock("ddim"):
                 rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-                x_all, noise_all = draw_noise(rng, n, samples * len(views), steps, eta, self.box_size)
+                total, rows = (n, slice(None)) if batch_rows is None else batch_rows
+                x_all, noise_all = draw_noise(rng, total, samples * len(views), steps, eta, self.box_size)
+                x_all, noise_all = x_all[rows], None if noise_all is None else [a[rows] for a in noise_all]
             drawn = []
             for k, view in enumerate(views):
                 part = slice(k * samples, (k + 1) * samples)
@@ -340,6 +357,38 @@ class Sampler:
         return Prediction(center, dims, R, corners, confidence[rows, best], mu_all[rows, best], params[rows, best],
                           spread_m, spread_deg, proposals, flags)
 
+    def predict_objects(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
+                        surface: np.ndarray | None = None, box_kinds: Sequence[str] | np.ndarray | None = None,
+                        map_spread: np.ndarray | None = None, samples: int | None = None, steps: int | None = None,
+                        seed: int | np.random.Generator = 0, eta: float | None = None,
+                        return_proposals: bool = False, clock: Clock = no_clock) -> Prediction:
+        """Boxes of the objects of an encoded image: :meth:`encode_prompts`, :meth:`sample` and :meth:`decode`.
+
+        With ``refine`` (:mod:`catfree3d.runtime.box_refine`) the tight boxes are then moved onto the object the
+        prediction saw, and the objects whose box moved are prompted and sampled again at their refined boxes (with
+        their depths, kinds and spreads, and their own rows of the first pass's noise), while the others keep their
+        prediction: an object's result still does not depend on the other objects. Arguments as for those three
+        calls."""
+        replay = copy.deepcopy(seed) if isinstance(seed, np.random.Generator) else seed
+        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, box_kinds, map_spread)
+        drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
+        pred = self.decode(drawn, conditions.prompts, return_proposals, clock)
+        if not self.refine or self.spec.sampling.refine is None:
+            return pred
+        prompts = conditions.prompts
+        with clock("refine"):
+            refined, moved = refine_boxes(prompts.boxes, pred.corners, prompts.K, prompts.image_size,
+                                          self.spec.sampling.refine)
+            rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
+        if rows.size == 0:
+            return pred
+        spread = None if map_spread is None else np.asarray(map_spread, dtype=np.float64)[rows]
+        again = self.encode_prompts(features, refined[rows], prompts.depths[rows], prompts.K, prompts.surface[rows],
+                                    clock, prompts.box_kinds[rows], spread)
+        drawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,
+                            batch_rows=(len(prompts.boxes), rows))
+        return _replace_rows(pred, rows, self.decode(drawn, again.prompts, return_proposals, clock))
+
     def _params_of(self, prompts: ObjectPrompts, center: np.ndarray, dims: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Box parameters (N, P, B) in the original image's frame of camera-frame boxes center (N, P, 3) m, dims
         (N, P, 3) m, R (N, P, 3, 3) of the objects of ``prompts``."""
@@ -373,9 +422,29 @@ class Sampler:
             return self.decode(empty, ObjectPrompts(boxes, depths, none, K, size, _box_kinds(None, 0), boxes),
                                return_proposals)
         features = self.encode_image(image_rgb, clock, image_spec)
-        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, box_kinds, map_spread)
-        drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
-        return self.decode(drawn, conditions.prompts, return_proposals, clock)
+        return self.predict_objects(features, boxes, depths, K, surface, box_kinds, map_spread, samples, steps, seed,
+                                    eta, return_proposals, clock)
+
+
+def _replace_rows(pred: Prediction, rows: np.ndarray, sub: Prediction) -> Prediction:
+    """``pred`` with its objects ``rows`` (M,) int replaced by the M objects of ``sub`` (a prediction of the same
+    proposal count)."""
+    def put(old: np.ndarray, new: np.ndarray) -> np.ndarray:
+        out = old.copy()
+        out[rows] = new
+        return out
+
+    changed: dict[str, Any] = {}
+    for f in fields(Prediction):
+        value, new = getattr(pred, f.name), getattr(sub, f.name)
+        if isinstance(value, np.ndarray):
+            changed[f.name] = put(value, new)
+        elif f.name == "proposals" and value is not None:
+            changed[f.name] = {k: put(v, new[k]) for k, v in value.items()}
+    flags = list(pred.out_of_range)
+    for j, i in enumerate(rows):
+        flags[i] = sub.out_of_range[j]
+    return replace(pred, **changed, out_of_range=tuple(flags))
 
 
 def range_flags(spec: Spec, prompts: ObjectPrompts, dims: np.ndarray) -> tuple[tuple[str, ...], ...]:

@@ -90,6 +90,9 @@ class Detector3D:
     covers every file of the bundle; any other bundle raises BundleError.
     ``mirror``: also predict in the mirrored image and keep, per object, the proposal with the smallest predicted
     error among both views' (None: the bundle's ``sampling.mirror``); it runs the backbone twice.
+    ``refine``: move each tight 2D box (``box_kind="tight"``, a detector's) onto the object the first prediction
+    saw and predict again where it moved (None: where the bundle's spec has ``sampling.refine``;
+    :mod:`catfree3d.runtime.box_refine`); it runs the prompt encoder and the denoiser twice when a box moves.
     Raises BundleError for a missing or tampered bundle, InputError for an unknown provider or a bad thread count,
     TypeError for a ``bundle`` that is neither a path nor a Bundle.
 
@@ -106,6 +109,7 @@ class Detector3D:
         expected_sha256: str | None = None,
         variant: str | None = None,
         mirror: bool | None = None,
+        refine: bool | None = None,
     ) -> None:
         from catfree3d.runtime.bundle import Bundle, default_bundle_path
         from catfree3d.runtime.errors import BundleError
@@ -121,9 +125,10 @@ class Detector3D:
             if variant is not None and bundle.variant != variant:
                 raise InputError(f"variant={variant!r}: the Bundle given was loaded as variant {bundle.variant!r}")
         self.bundle = bundle
-        if mirror is not None and not isinstance(mirror, bool):
-            raise TypeError(f"mirror: expected True, False or None, got {type(mirror).__name__}")
-        self._pipeline = Pipeline(bundle, providers=providers, threads=threads, mirror=mirror)
+        for name, flag in (("mirror", mirror), ("refine", refine)):
+            if flag is not None and not isinstance(flag, bool):
+                raise TypeError(f"{name}: expected True, False or None, got {type(flag).__name__}")
+        self._pipeline = Pipeline(bundle, providers=providers, threads=threads, mirror=mirror, refine=refine)
         self._image: tuple[Any, np.ndarray] | None = None  # set_image: (features, (W, H))
 
     @property
@@ -135,6 +140,11 @@ class Detector3D:
     def mirror(self) -> bool:
         """Whether predictions also use the mirrored image (the ``mirror`` argument, else the bundle's default)."""
         return self._pipeline.mirror
+
+    @property
+    def refine(self) -> bool:
+        """Whether tight 2D boxes are refined before a second pass (the ``refine`` argument, else the bundle's)."""
+        return self._pipeline.refine
 
     @property
     def variant(self) -> str | None:
@@ -280,10 +290,9 @@ class Detector3D:
                                           return_proposals=return_proposals, surface=surface, box_kinds=box_kinds,
                                           map_spread=spread)
         else:
-            conditions = self._pipeline.encode_prompts(encoded[0], xyxy, z, K, surface,  # type: ignore[index]
-                                                       box_kinds=box_kinds, map_spread=spread)
-            drawn = self._pipeline.sample(conditions, samples=samples, steps=steps, seed=seed)
-            pred = self._pipeline.decode(drawn, conditions.prompts, return_proposals)
+            pred = self._pipeline.predict_objects(encoded[0], xyxy, z, K, surface,  # type: ignore[index]
+                                                  box_kinds, spread, samples, steps, seed,
+                                                  return_proposals=return_proposals)
         size = np.array([width, height], dtype=np.float64)
         proj = box_to_2d(pred.corners, K, size)[0]
         proposals: list[tuple[Proposal, ...] | None] = [None] * len(xyxy)

@@ -162,7 +162,7 @@ def predict_video(
     K_file: Path | None,
 ) -> None:
     """``catfree3d predict`` on a video: validate every frame's boxes, depths and K and the output paths, then run
-    the model frame by frame. ``model``: Detector3D's providers, threads, variant and mirror; ``run``: samples, steps,
+    the model frame by frame. ``model``: Detector3D's providers, threads, variant, mirror and refine; ``run``: samples, steps,
     seed, all_proposals (samples / steps None: the bundle's defaults); ``given_K``: (K, source, name) from
     --intrinsics / --K (see the predict command)."""
     from catfree3d.box_formats import open_boxes, with_min_score

@@ -106,11 +106,14 @@ def test_predict_fits_only_the_boxes_said_to_be_projected(detector) -> None:
     image = np.random.default_rng(0).integers(0, 256, (SIZE[1], SIZE[0], 3), dtype=np.uint8)
     center, dims, R = _truth()
     boxes, z = _projected(center, dims, R), center[:, 2]
-    tight = detector.predict(image, boxes, z, K, seed=1)
+    from catfree3d import Detector3D
+
+    refined = detector.predict(image, boxes, z, K, seed=1)
     mixed = detector.predict(image, boxes, z, K, seed=1, box_kind=["projected", "tight", "projected"])
     assert [b.box_kind for b in mixed] == ["projected", "tight", "projected"]
     assert mixed[0].to_dict()["box_kind"] == "projected"
-    np.testing.assert_array_equal(mixed[1].bbox3D_cam, tight[1].bbox3D_cam)
+    np.testing.assert_array_equal(mixed[1].bbox3D_cam, refined[1].bbox3D_cam)  # the other boxes' kinds do not matter
+    tight = Detector3D(detector.bundle, refine=False).predict(image, boxes, z, K, seed=1)  # as the network saw them
     for i in (0, 2):
         assert np.abs(mixed[i].bbox2D_proj - boxes[i]).max() < np.abs(tight[i].bbox2D_proj - boxes[i]).max()
         assert mixed[i].center_cam[2] == pytest.approx(z[i])

@@ -15,9 +15,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 #: sha256 of the JSON below, from the bundle of checkpoint 0e10e598 (sdk/models/default: the mirrored view on, its
-#: confidence refitted with it) with numpy 2.4.6, onnxruntime 1.32.0 and opencv 5.1.0 (other releases of these may
-#: move the last printed digits: re-pin then).
-PREDICTION_SHA256 = "a1fd74c36980bd792f128fb3715a805c3b9c6d26e80135b0033a3baa2bac191f"
+#: confidence refitted with it, tight boxes refined) with numpy 2.4.6, onnxruntime 1.32.0 and opencv 5.1.0 (other
+#: releases of these may move the last printed digits: re-pin then).
+PREDICTION_SHA256 = "885fc5b027392a5b8edfd04e95934119adac167166797237c87f31321d892629"
 
 
 def test_default_bundle_predictions_are_byte_identical() -> None:

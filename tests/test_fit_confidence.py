@@ -50,6 +50,9 @@ def test_fit_writes_a_verified_bundle_with_the_new_confidence_and_the_same_graph
     assert _files(bundle_copy) == before  # the source bundle is untouched
     bundle = Bundle.load(out)  # every hash checks out
     assert bundle.spec.confidence is not None and bundle.spec.confidence.fit_objects == fitted["fit_objects"]
+    refine = bundle.spec.sampling.refine  # the refinement's ratio, fitted on the same predictions
+    assert refine is not None and all(0.5 < r < 1.2 for r in refine.tight_over_projected)
+    assert refine.tight_over_projected != Bundle.load(bundle_copy).spec.sampling.refine.tight_over_projected
     assert bundle.manifest["confidence_fit"]["images"] == 200
     after = _files(out)
     assert {k: v for k, v in after.items() if k.endswith(".onnx")} == {k: v for k, v in before.items()

@@ -1,5 +1,6 @@
 """Cold start in a fresh process: ``python -m catfree3d.export.bench.coldstart BUNDLE IMAGE_SIZE OBJECTS THREADS
-MIRROR`` (MIRROR 1: with the mirrored view, 0: without).
+MIRROR REFINE`` (MIRROR 1: with the mirrored view, 0: without; REFINE 1: with the refinement of tight boxes, 0:
+without).
 
 Prints one JSON object (seconds): ``import_s`` (importing the numpy + onnxruntime runtime), ``load_s`` (bundle
 verification and session creation), ``first_predict_s`` (the first prediction, 10 proposals, 1 step by the
@@ -17,12 +18,12 @@ import time
 
 def main(argv: list[str] | None = None) -> int:
     """Measure and print the cold start (see the module docstring)."""
-    bundle, image_size, objects, threads, mirror = (sys.argv[1:] if argv is None else argv)[:5]
+    bundle, image_size, objects, threads, mirror, refine = (sys.argv[1:] if argv is None else argv)[:6]
     start = time.perf_counter()
     from catfree3d.runtime.pipeline import Pipeline
 
     imported = time.perf_counter()
-    pipeline = Pipeline(bundle, threads=int(threads), mirror=bool(int(mirror)))
+    pipeline = Pipeline(bundle, threads=int(threads), mirror=bool(int(mirror)), refine=bool(int(refine)))
     loaded = time.perf_counter()
     from catfree3d.export.bench.stages import make_scene
 

@@ -59,6 +59,7 @@ class BenchOptions:
     scaling_repeats: int = 10
     int8: bool = True
     mirror: bool | None = None  #: the mirrored view (None: the bundle's ``sampling.mirror``)
+    refine: bool | None = None  #: the refinement of tight boxes (None: where the bundle's spec has ``sampling.refine``)
 
 
 def resolve_checkpoint(bundle: Bundle, ckpt: Path | None) -> Path | None:
@@ -122,15 +123,16 @@ def _child(args: list[str], env: dict[str, str], on_line: Callable[[str], None] 
     return "".join(lines)
 
 
-def cold_start(bundle: Path, image_size: int, objects: int, threads: int, mirror: bool,
+def cold_start(bundle: Path, image_size: int, objects: int, threads: int, mirror: bool, refine: bool,
                runs: int = COLD_STARTS) -> dict[str, Any]:
     """Median over ``runs`` fresh processes of import / load / first prediction seconds (with the mirrored view
-    or not), the whole process's wall time (interpreter start-up included) and its peak RSS."""
+    and the box refinement or not), the whole process's wall time (interpreter start-up included) and its peak
+    RSS."""
     results = []
     for _ in range(runs):
         start = time.perf_counter()
         out = _child(["catfree3d.export.bench.coldstart", str(bundle), str(image_size), str(objects), str(threads),
-                      str(int(mirror))], thread_env(threads))
+                      str(int(mirror)), str(int(refine))], thread_env(threads))
         record = json.loads(out.strip().splitlines()[-1])
         record["process_wall_s"] = time.perf_counter() - start
         results.append(record)
@@ -159,6 +161,9 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
     variants = sorted(bundle.manifest.get("variants") or {}) if options.int8 else []
     mirror = bundle.spec.sampling.mirror if options.mirror is None else options.mirror
     views = 2 if mirror else 1  # backbone passes per prediction
+    refine = bundle.spec.sampling.refine is not None if options.refine is None else options.refine
+    if refine and bundle.spec.sampling.refine is None:
+        raise InputError("--refine: this bundle's spec has no sampling.refine")
     headline = [HEADLINE["objects"], HEADLINE["steps"]]
     if headline[0] not in options.objects or headline[1] not in options.steps:
         headline = [options.objects[0], options.steps[0]]
@@ -174,6 +179,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
                       "time_budget_s": None if options.time_budget_s is None
                       else options.time_budget_s / len(options.threads),
                       "compare_torch": options.compare_torch, "headline": headline, "mirror": mirror,
+                      "refine": refine,
                       "scaling": options.scaling and i == options.threads.index(max(options.threads)),
                       "scaling_repeats": options.scaling_repeats}
             cfg, res = Path(tmp) / f"config_{threads}.json", Path(tmp) / f"result_{threads}.json"
@@ -187,7 +193,8 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
             _child(["catfree3d.export.bench.worker", str(cfg), str(res)], thread_env(threads), on_line)
             workers.append(json.loads(res.read_text(encoding="utf-8")))
     progress("cold start", 0, COLD_STARTS)
-    cold = cold_start(Path(options.bundle).resolve(), options.image_size, headline[0], max(options.threads), mirror)
+    cold = cold_start(Path(options.bundle).resolve(), options.image_size, headline[0], max(options.threads), mirror,
+                      refine)
 
     size = backbone_input(bundle, options.image_size)
     from catfree3d.export.bench.compute import graph_macs
@@ -218,7 +225,8 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
     settings.update(bundle=display_path(options.bundle), ckpt=None if ckpt is None else display_path(ckpt),
                     torch_weights=None if not options.compare_torch else TORCH_WEIGHTS["checkpoint" if ckpt else
                                                                                        "random"],
-                    providers=providers, headline={"objects": headline[0], "steps": headline[1]}, mirror=mirror)
+                    providers=providers, headline={"objects": headline[0], "steps": headline[1]}, mirror=mirror,
+                    refine=refine)
     scaling = next(({"threads": w["threads"], **w["scaling"]} for w in workers if w["scaling"]), None)
     report = {
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

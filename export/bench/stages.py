@@ -49,7 +49,9 @@ class Scene:
 
 def make_scene(size: int, objects: int, seed: int = 0) -> Scene:
     """A ``size`` x ``size`` noise image with ``objects`` boxes of 5-40% of the side inside it, depths 1-10 m
-    and a 60-degree pinhole camera (latency does not depend on the content, only on these sizes)."""
+    and a 60-degree pinhole camera (latency does not depend on the content, only on these sizes, but for the
+    refinement of tight boxes, which predicts again the objects whose box it moves: on this noise image it moves
+    every box, its most costly case)."""
     rng = np.random.default_rng(seed)
     image = rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
     wh = rng.uniform(0.05, 0.4, (objects, 2)) * size

@@ -133,11 +133,11 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
     threads, samples, repeats, warmup = config["threads"], config["samples"], config["repeats"], config["warmup"]
     bundle = Bundle.load(config["bundle"])
     spec = bundle.spec
-    mirror = config["mirror"]
-    engines = {"onnxruntime": Sampler(OrtEngine(bundle, config["providers"], threads), spec, mirror=mirror)}
+    modes = {"mirror": config["mirror"], "refine": config["refine"]}
+    engines = {"onnxruntime": Sampler(OrtEngine(bundle, config["providers"], threads), spec, **modes)}
     for variant in config["variants"]:
         engines[f"onnxruntime-{variant}"] = Sampler(OrtEngine(Bundle.load(config["bundle"], variant=variant),
-                                                              config["providers"], threads), spec, mirror=mirror)
+                                                              config["providers"], threads), spec, **modes)
     if config["compare_torch"]:
         import torch
 
@@ -146,8 +146,8 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
 
         torch.set_num_threads(threads)
         model = load_checkpoint(config["ckpt"])[0] if config["ckpt"] else torch_model(bundle)
-        engines["torch"] = Sampler(TorchEngine(model), spec, mirror=mirror)
-    pipeline = Pipeline(bundle, config["providers"], threads, mirror=mirror)
+        engines["torch"] = Sampler(TorchEngine(model), spec, **modes)
+    pipeline = Pipeline(bundle, config["providers"], threads, **modes)
 
     grid = [(n, s) for n in config["objects"] for s in config["steps"]]
     budget = None if config["time_budget_s"] is None else config["time_budget_s"] / len(grid)

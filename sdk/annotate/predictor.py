@@ -70,9 +70,8 @@ class Predictor:
                     self._features.popitem(last=False)
         boxes = np.asarray(boxes, dtype=np.float64)
         depths = np.asarray(depths, dtype=np.float64)
-        conditions = p.encode_prompts(features, boxes, depths, K, surface, map_spread=map_spread)
-        drawn = p.sample(conditions, samples=self.samples, seed=self.seed)
-        pred = p.decode(drawn, conditions.prompts, return_proposals=True)
+        pred = p.predict_objects(features, boxes, depths, K, surface, map_spread=map_spread, samples=self.samples,
+                                 seed=self.seed, return_proposals=True)
         props = pred.proposals
         assert props is not None  # asked for
         pc, pd, pR, corners, confidence = (props[k] for k in ("center", "dims", "R", "corners", "confidence"))

@@ -52,6 +52,8 @@ def register(app: typer.Typer) -> None:
         int8: bool = typer.Option(True, "--int8/--no-int8", help="Measure the bundle's int8 variant if it has one."),
         mirror: bool | None = typer.Option(None, "--mirror/--no-mirror", help="With or without the mirrored view "
                                            "(a second backbone pass; default: the bundle spec's sampling.mirror)."),
+        refine: bool | None = typer.Option(None, "--refine/--no-refine", help="With or without the refinement of "
+                                           "tight boxes (default: the bundle spec's sampling.refine)."),
         as_json: bool = typer.Option(False, "--json", help="Print the JSON report (default: the Markdown table)."),
         out: Path | None = typer.Option(None, "--out", help="Folder for report.json, report.md, bench_scaling.png."),
     ) -> None:
@@ -69,7 +71,7 @@ def register(app: typer.Typer) -> None:
             providers=tuple(p.strip() for p in providers.split(",") if p.strip()) if providers else None,
             compare_torch=compare_torch, ckpt=ckpt, repeats=repeats, warmup=warmup,
             time_budget_s=time_budget or None, scaling=scaling, scaling_repeats=scaling_repeats, int8=int8,
-            mirror=mirror)
+            mirror=mirror, refine=refine)
         with progress_bar("bench") as bar:
             report = run_bench(options, lambda what, done, total: bar.update(what, done, total))
         words = [display_path(Path(a)) if Path(a).is_absolute() else a for a in sys.argv[1:]]

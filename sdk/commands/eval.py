@@ -42,6 +42,9 @@ def eval_command(
     mirror: bool | None = typer.Option(
         None, "--mirror/--no-mirror", help="Also predict in the mirrored image and keep the more certain view's box "
         "(default: the bundle spec's sampling.mirror)."),
+    refine: bool | None = typer.Option(
+        None, "--refine/--no-refine", help="Move tight 2D boxes onto the object the first prediction saw and predict "
+        "again (default: the bundle spec's sampling.refine)."),
     box_noise: str = typer.Option("0,0", "--box-noise", help="2D-box noise SIGMA_SCALE,SIGMA_TRANS (paper eq.)."),
     depth_source: str = typer.Option(
         "gt", "--depth-source",
@@ -92,7 +95,7 @@ def eval_command(
         if suite not in SUITES:
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
-               "--mirror / --no-mirror": mirror is not None,
+               "--mirror / --no-mirror": mirror is not None, "--refine / --no-refine": refine is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
                "--prompt-boxes": prompt_boxes != "gt", "--box-kind": box_kind != "auto",
                "--variant": variant is not None,
@@ -112,7 +115,7 @@ def eval_command(
     else:
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
-            mirror=mirror, box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
+            mirror=mirror, refine=refine, box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
             prompt_boxes=prompt_boxes, box_kind=box_kind, limit=limit, image_root=image_root, threads=threads,
             input_pixels=input_pixels, input_long_side=input_long_side, predictions=predictions,
         )

@@ -59,6 +59,7 @@ def run_image(detector: Detector3D, job: Job, samples: int, steps: int, seed: in
         "samples": samples,
         "steps": steps,
         "mirror": detector.mirror,
+        "refine": detector.refine,
         "seed": seed,
         "checkpoint_sha256": detector.bundle.checkpoint_sha256,
         "variant": detector.variant,
@@ -112,6 +113,10 @@ def predict(
         None, "--mirror/--no-mirror", help="Also predict in the mirrored image and keep the more certain view's box "
         "per object (default: the bundle's spec); --no-mirror runs the backbone once, for the lowest latency."
     ),
+    refine: bool | None = typer.Option(
+        None, "--refine/--no-refine", help="Move each tight box (a detector's) onto the object the first prediction "
+        "saw and predict again where it moved (default: the bundle's spec)."
+    ),
     seed: int = typer.Option(0, "--seed", help="Noise seed: same seed, same output."),
     bundle: Optional[Path] = typer.Option(None, "--bundle", help="Model bundle folder (default: the shipped one)."),
     providers: Optional[str] = typer.Option(
@@ -152,7 +157,7 @@ def predict(
     given_K = check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
-    model = dict(providers=provider_list, threads=threads, variant=variant, mirror=mirror)
+    model = dict(providers=provider_list, threads=threads, variant=variant, mirror=mirror, refine=refine)
     if len(image) == 1 and is_video(Path(image[0])):
         if depth_map is not None:
             raise InputError("--depth-map: not supported for a video (give each box a depth, or --depth)")
@@ -189,7 +194,7 @@ def _predict_all(
     todo: list[Plan], outputs: Outputs, bundle: Path | None, model: dict[str, Any], run: dict[str, Any],
     depth: float | None, exif_orientation: str, jsonl: bool,
 ) -> None:
-    """Load the model once (``model``: Detector3D's providers, threads, variant, mirror) and write every planned image's
+    """Load the model once (``model``: Detector3D's providers, threads, variant, mirror, refine) and write every planned image's
     outputs; a failure keeps the finished ones."""
     from catfree3d.atomic import write_image_atomic
     from catfree3d.detector import Detector3D

@@ -46,6 +46,7 @@ class EvalConfig:
     samples: int | None = None
     steps: int | None = None
     mirror: bool | None = None  #: the mirrored view (None: the bundle's ``sampling.mirror``)
+    refine: bool | None = None  #: tight boxes refined before a second pass (None: the bundle's ``sampling.refine``)
     box_noise: BoxNoise = BoxNoise()
     depth_source: str = "gt"
     depth_noise: float = 0.1
@@ -84,6 +85,7 @@ class EvalConfig:
                    "--box-kind": self.box_kind != "auto", "--variant": self.variant is not None,
                    "--bundle": self.bundle is not None, "--input-pixels": self.input_pixels is not None,
                    "--mirror / --no-mirror": self.mirror is not None,
+                   "--refine / --no-refine": self.refine is not None,
                    "--input-long-side": self.input_long_side is not None}
             if any(own.values()):
                 raise InputError("--predictions scores a results file made with the GT prompts; drop "
@@ -114,15 +116,16 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
         return BlindCubeMethod(), "blind camera-aligned cube (2D box back-projected at the depth, as deep as wide)"
     from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 
-    pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant, config.mirror)
+    pipeline, bundle_name = load_pipeline(config.bundle, config.threads, config.variant, config.mirror, config.refine)
     image_spec = letterbox_override(pipeline.spec.image, config.input_pixels, config.input_long_side)
     method = ModelMethod(pipeline, samples=config.samples, steps=config.steps, image_spec=image_spec)
     letterbox = "" if image_spec is None else (
         f", backbone input {'about ' + str(image_spec.input_pixels) + ' px' if image_spec.input_pixels else ''}"
         f"{' long side at most ' if image_spec.input_pixels else ' long side '}{image_spec.input_long_side}")
     views = ", the original and the mirrored view" if pipeline.mirror else ""
+    refine = ", tight boxes refined before a second pass" if pipeline.refine else ""
     return method, (f"model bundle `{bundle_name}`, {method.samples} proposals{views}, {method.steps} DDIM step(s)"
-                    f"{letterbox}")
+                    f"{refine}{letterbox}")
 
 
 def depth_map_percentile(method: Method, bundle: Path | None) -> float:

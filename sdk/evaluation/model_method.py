@@ -1,9 +1,9 @@
 """The model under evaluation: the runtime :class:`~catfree3d.runtime.pipeline.Pipeline` of a bundle.
 
 Per image the backbone runs once (features cached in the image's :class:`ImageContext` and reused by every
-setting and seed); the prompt encoder runs once per distinct prompt set (clean prompts are shared by all seeds
-and by every setting without prompt noise); DDIM then samples all objects x proposals of the image in one batch
-per seed. The sampler's seed comes from the evaluation (distinct per seed and image).
+setting and seed); per seed the pipeline's :meth:`~catfree3d.runtime.sampler.Sampler.predict_objects` prompts the
+objects, samples all objects x proposals of the image in one batch and, where it refines tight boxes, prompts
+and samples again. The sampler's seed comes from the evaluation (distinct per seed and image).
 """
 
 from __future__ import annotations
@@ -20,12 +20,13 @@ from catfree3d.runtime.pipeline import Pipeline
 
 
 def load_pipeline(bundle: Path | None, threads: int | None, variant: str | None = None,
-                  mirror: bool | None = None) -> tuple[Pipeline, str]:
+                  mirror: bool | None = None, refine: bool | None = None) -> tuple[Pipeline, str]:
     """The pipeline of ``bundle`` (default: the shipped bundle; ``variant`` e.g. "int8" picks a manifest variant;
-    ``mirror`` the mirrored view, None: the bundle's) and the bundle's name for reports."""
+    ``mirror`` the mirrored view and ``refine`` the refinement of tight boxes, None: the bundle's) and the bundle's
+    name for reports."""
     path = default_bundle_path() if bundle is None else Path(bundle)
     name = path.name if variant is None else f"{path.name} ({variant})"
-    return Pipeline(Bundle.load(path, variant=variant), threads=threads, mirror=mirror), name
+    return Pipeline(Bundle.load(path, variant=variant), threads=threads, mirror=mirror, refine=refine), name
 
 
 class ModelMethod:
@@ -42,32 +43,22 @@ class ModelMethod:
         #: A direct-regression bundle draws no noise: its predictions do not depend on the seed.
         self.stochastic = pipeline.spec.diffusion.objective != "regress"
 
-    def _conditions(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
-                    box_kinds: np.ndarray):
-        key_f = ("features", id(self.pipeline))
-        if key_f not in ctx.cache:
-            ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
-        key_c = ("conditions", id(self.pipeline), boxes.tobytes(), depths.tobytes(), surface.tobytes(),
-                 box_kinds.tobytes())
-        if key_c not in ctx.cache:
-            # Surface depths come from the image's depth map (--depth-source map): the model also sees the spread
-            # of each box's depths there, as Detector3D.predict(depth_map=...) gives it.
-            spread = None
-            if surface.any():
-                spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_percentile)[1]
-                spread = np.where(surface[:, None], spread, np.nan)
-            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
-                                                            box_kinds=box_kinds, map_spread=spread)
-        return ctx.cache[key_c]
-
     def predict(self, ctx: ImageContext, boxes: np.ndarray, depths: np.ndarray, surface: np.ndarray,
                 box_kinds: np.ndarray, seed: int) -> MethodOutput:
-        """The min-mu proposal per object (fitted to its box where ``box_kinds`` is "projected" or "exact") and
-        its confidence."""
+        """The min-mu proposal per object (fitted to its box where ``box_kinds`` is "projected" or "exact"; a
+        tight box refined first where the pipeline refines) and its confidence."""
+        key = ("features", id(self.pipeline), self.image_spec)
+        if key not in ctx.cache:
+            ctx.cache[key] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
         boxes = np.ascontiguousarray(boxes, dtype=np.float64)
-        depths = np.ascontiguousarray(depths, dtype=np.float64)
-        conditions = self._conditions(ctx, boxes, depths, np.ascontiguousarray(surface, dtype=bool),
-                                      np.asarray(box_kinds, dtype=str))
-        drawn = self.pipeline.sample(conditions, samples=self.samples, steps=self.steps, seed=seed)
-        pred = self.pipeline.decode(drawn, conditions.prompts)
+        surface = np.asarray(surface, dtype=bool)
+        # Surface depths come from the image's depth map (--depth-source map): the model also sees the spread of
+        # each box's depths there, as Detector3D.predict(depth_map=...) gives it.
+        spread = None
+        if surface.any():
+            spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_percentile)[1]
+            spread = np.where(surface[:, None], spread, np.nan)
+        pred = self.pipeline.predict_objects(ctx.cache[key], boxes, np.asarray(depths, dtype=np.float64),
+                                             ctx.record.K, surface, np.asarray(box_kinds, dtype=str), spread,
+                                             self.samples, self.steps, seed)
         return MethodOutput(pred.corners, pred.confidence)
