@@ -309,6 +309,14 @@ def _model_checks(bundle: Path, data: Path) -> None:
     assert np.array_equal(again.corners, a.corners)  # and are reproducible
     s = score(a)
     assert np.all((s.iou3d >= 0) & (s.iou3d <= 1)) and np.all(s.nhd >= 0)
+    # another letterbox on the same pipeline gets its own backbone pass, never the cached features of the first
+    from catfree3d.evaluation.evaluate import letterbox_override
+
+    small = letterbox_override(pipeline.spec.image, 40_000, None)
+    both = run_settings(dataset, [settings[0], Setting("d", ModelMethod(pipeline, samples=3, steps=1,
+                                                                         image_spec=small), (0, 1))])
+    assert calls[0] == 4 * n_images  # the two runs above: one pass per image each; this one: one per letterbox
+    assert not np.allclose(both["d"].corners, both["a"].corners)
 
 
 def test_model_method_with_the_shipped_bundle(synth_set: Path) -> None:
