@@ -23,11 +23,12 @@ join the original ones: the selection, the spread and the confidence see all 2P 
 prediction carries its mirrored twin (``mirrored``, None without the view), so callers use the same calls.
 The stages of the mirrored view count into the same stage names.
 
-The refinement (``refine``; default: whenever the spec has ``sampling.refine``): :meth:`Sampler.predict_objects`
-prompts, samples and decodes the objects of an encoded image, moves each tight 2D box onto the object that
-prediction saw (:mod:`catfree3d.runtime.box_refine`) and predicts the objects whose box moved once more. Callers
-with encoded features (``Detector3D``, the annotator, the evaluation) call it; :meth:`Sampler.predict` is
-``encode_image`` then it.
+The refinement (``refine``; default: whenever the spec has ``sampling.refine``): :meth:`Sampler.predict_encoded`
+samples and decodes the prompted objects of an encoded image, moves each tight 2D box onto the object that
+prediction saw (:mod:`catfree3d.runtime.box_refine`) and predicts the objects whose box moved once more;
+:meth:`Sampler.predict_objects` prompts them first. Callers with encoded features (``Detector3D``, the annotator;
+the evaluation, which keeps each prompt set's conditions) call these; :meth:`Sampler.predict` is ``encode_image``
+then ``predict_objects``.
 
 Sizes come from the spec: B = ``len(spec.box_params.names)`` box parameters, the graphs' tensor names and order
 from ``spec.graphs``. Results depend only on the inputs and the seed.
@@ -192,7 +193,7 @@ class Sampler:
     ``alphas_cumprod`` (T,) overrides the spec's schedule table (training validates with the template spec,
     whose table is None, and the model's own table). ``mirror``: also predict in the mirrored image (None: the
     spec's ``sampling.mirror``); it doubles the backbone's work. ``refine``: move tight 2D boxes onto the object
-    and prompt again (None: whenever the spec has ``sampling.refine``; True needs it), in :meth:`predict_objects`.
+    and prompt again (None: whenever the spec has ``sampling.refine``; True needs it), in :meth:`predict_encoded`.
     """
 
     def __init__(self, engine: Engine, spec: Spec, alphas_cumprod: np.ndarray | None = None,
@@ -362,23 +363,32 @@ class Sampler:
                         map_spread: np.ndarray | None = None, samples: int | None = None, steps: int | None = None,
                         seed: int | np.random.Generator = 0, eta: float | None = None,
                         return_proposals: bool = False, clock: Clock = no_clock) -> Prediction:
-        """Boxes of the objects of an encoded image: :meth:`encode_prompts`, :meth:`sample` and :meth:`decode`.
+        """Boxes of the objects of an encoded image: :meth:`encode_prompts`, then :meth:`predict_encoded`.
+        Arguments as for those calls."""
+        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, box_kinds, map_spread)
+        return self.predict_encoded(features, conditions, map_spread, samples, steps, seed, eta, return_proposals,
+                                    clock)
+
+    def predict_encoded(self, features: ImageFeatures, conditions: Conditions, map_spread: np.ndarray | None = None,
+                        samples: int | None = None, steps: int | None = None,
+                        seed: int | np.random.Generator = 0, eta: float | None = None,
+                        return_proposals: bool = False, clock: Clock = no_clock) -> Prediction:
+        """:meth:`sample` and :meth:`decode` of the objects of ``conditions`` (:meth:`encode_prompts` of
+        ``features``, with the depth-map spreads ``map_spread``).
 
         With ``refine`` (:mod:`catfree3d.runtime.box_refine`) the tight boxes are then moved onto the object the
         prediction saw, and the objects whose box moved are prompted and sampled again at their refined boxes (with
         their depths, kinds and spreads, and their own rows of the first pass's noise), while the others keep their
-        prediction: an object's result still does not depend on the other objects. Arguments as for those three
-        calls."""
+        prediction: an object's result still does not depend on the other objects."""
         replay = copy.deepcopy(seed) if isinstance(seed, np.random.Generator) else seed
-        conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, box_kinds, map_spread)
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
         pred = self.decode(drawn, conditions.prompts, return_proposals, clock)
-        if not self.refine or self.spec.sampling.refine is None:
+        rule = self.spec.sampling.refine if self.refine else None
+        if rule is None:
             return pred
         prompts = conditions.prompts
         with clock("refine"):
-            refined, moved = refine_boxes(prompts.boxes, pred.corners, prompts.K, prompts.image_size,
-                                          self.spec.sampling.refine)
+            refined, moved = refine_boxes(prompts.boxes, pred.corners, prompts.K, prompts.image_size, rule)
             rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
         if rows.size == 0:
             return pred

@@ -1,9 +1,11 @@
 """The model under evaluation: the runtime :class:`~catfree3d.runtime.pipeline.Pipeline` of a bundle.
 
 Per image the backbone runs once (features cached in the image's :class:`ImageContext` and reused by every
-setting and seed); per seed the pipeline's :meth:`~catfree3d.runtime.sampler.Sampler.predict_objects` prompts the
-objects, samples all objects x proposals of the image in one batch and, where it refines tight boxes, prompts
-and samples again. The sampler's seed comes from the evaluation (distinct per seed and image).
+setting and seed); the prompt encoder runs once per distinct prompt set (clean prompts are shared by all seeds
+and by every setting without prompt noise); per seed the pipeline's
+:meth:`~catfree3d.runtime.sampler.Sampler.predict_encoded` samples all objects x proposals of the image in one batch
+and, where it refines tight boxes, prompts and samples the moved ones again. The sampler's seed comes from the
+evaluation (distinct per seed and image).
 """
 
 from __future__ import annotations
@@ -47,18 +49,23 @@ class ModelMethod:
                 box_kinds: np.ndarray, seed: int) -> MethodOutput:
         """The min-mu proposal per object (fitted to its box where ``box_kinds`` is "projected" or "exact"; a
         tight box refined first where the pipeline refines) and its confidence."""
-        key = ("features", id(self.pipeline), self.image_spec)
-        if key not in ctx.cache:
-            ctx.cache[key] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
+        key_f = ("features", id(self.pipeline), self.image_spec)
+        if key_f not in ctx.cache:
+            ctx.cache[key_f] = self.pipeline.encode_image(ctx.image_rgb, image_spec=self.image_spec)
         boxes = np.ascontiguousarray(boxes, dtype=np.float64)
-        surface = np.asarray(surface, dtype=bool)
+        depths = np.ascontiguousarray(depths, dtype=np.float64)
+        surface = np.ascontiguousarray(surface, dtype=bool)
+        box_kinds = np.asarray(box_kinds, dtype=str)
         # Surface depths come from the image's depth map (--depth-source map): the model also sees the spread of
         # each box's depths there, as Detector3D.predict(depth_map=...) gives it.
         spread = None
         if surface.any():
             spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_percentile)[1]
             spread = np.where(surface[:, None], spread, np.nan)
-        pred = self.pipeline.predict_objects(ctx.cache[key], boxes, np.asarray(depths, dtype=np.float64),
-                                             ctx.record.K, surface, np.asarray(box_kinds, dtype=str), spread,
-                                             self.samples, self.steps, seed)
+        key_c = ("conditions", key_f, boxes.tobytes(), depths.tobytes(), surface.tobytes(), box_kinds.tobytes())
+        if key_c not in ctx.cache:  # clean prompts: one prompt-encoder pass for every seed and setting
+            ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
+                                                            box_kinds=box_kinds, map_spread=spread)
+        pred = self.pipeline.predict_encoded(ctx.cache[key_f], ctx.cache[key_c], spread, self.samples, self.steps,
+                                             seed)
         return MethodOutput(pred.corners, pred.confidence)
