@@ -58,14 +58,22 @@ def rotation_6d_to_matrix(d6: np.ndarray) -> np.ndarray:
     d6 = np.asarray(d6, dtype=np.float64)
     a1, a2 = d6[..., :3], d6[..., 3:6]
     n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
-    b1 = np.where(n1 > 1e-150, a1 / np.where(n1 > 1e-150, n1, 1.0), np.array([1.0, 0.0, 0.0]))
+    tiny = n1 <= 1e-150
+    b1 = a1 / np.where(tiny, 1.0, n1)
+    if tiny.any():
+        b1 = np.where(tiny, np.array([1.0, 0.0, 0.0]), b1)
     u2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
-    spare = np.eye(3)[np.argmin(np.abs(b1), axis=-1)]
-    spare = spare - np.sum(b1 * spare, axis=-1, keepdims=True) * b1
     degenerate = np.linalg.norm(u2, axis=-1, keepdims=True) <= 1e-9 * np.linalg.norm(a2, axis=-1, keepdims=True)
-    b2 = _normalize(np.where(degenerate, spare, u2))
-    b3 = np.cross(b1, b2)
-    return np.stack([b1, b2, b3], axis=-2)
+    if degenerate.any():
+        spare = np.eye(3)[np.argmin(np.abs(b1), axis=-1)]
+        u2 = np.where(degenerate, spare - np.sum(b1 * spare, axis=-1, keepdims=True) * b1, u2)
+    b2 = _normalize(u2)
+    out = np.empty(d6.shape[:-1] + (3, 3))
+    out[..., 0, :], out[..., 1, :] = b1, b2
+    out[..., 2, 0] = b1[..., 1] * b2[..., 2] - b1[..., 2] * b2[..., 1]  # b1 x b2
+    out[..., 2, 1] = b1[..., 2] * b2[..., 0] - b1[..., 0] * b2[..., 2]
+    out[..., 2, 2] = b1[..., 0] * b2[..., 1] - b1[..., 1] * b2[..., 0]
+    return out
 
 
 def matrix_to_rotation_6d(R: np.ndarray) -> np.ndarray:
@@ -88,16 +96,22 @@ def ray_rotation(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
     Rotation by acos(o_z) about normalize([-o_y, o_x, 0]) with o the unit ray; identity on the optical axis.
     """
     o = _normalize(pixel_rays(uv, K))
-    axis = np.stack([-o[..., 1], o[..., 0], np.zeros_like(o[..., 0])], axis=-1)
-    s = np.linalg.norm(axis, axis=-1)  # sin(angle)
-    c = np.clip(o[..., 2], -1.0, 1.0)  # cos(angle)
-    k = axis / np.maximum(s, _EPS)[..., None]
-    kx = np.zeros(k.shape[:-1] + (3, 3))
-    kx[..., 0, 1], kx[..., 0, 2] = -k[..., 2], k[..., 1]
-    kx[..., 1, 0], kx[..., 1, 2] = k[..., 2], -k[..., 0]
-    kx[..., 2, 0], kx[..., 2, 1] = -k[..., 1], k[..., 0]
-    eye = np.broadcast_to(np.eye(3), kx.shape)
-    return eye + s[..., None, None] * kx + (1.0 - c)[..., None, None] * (kx @ kx)
+    ox, oy = o[..., 0], o[..., 1]
+    s = np.sqrt(oy * oy + ox * ox)  # sin(angle)
+    c1 = 1.0 - np.clip(o[..., 2], -1.0, 1.0)  # 1 - cos(angle)
+    m = np.maximum(s, _EPS)
+    a, b = -oy / m, ox / m  # the unit axis (a, b, 0); M = I + s [k]x + (1 - c) [k]x^2, written out
+    M = np.empty(o.shape[:-1] + (3, 3))
+    M[..., 0, 0] = 1.0 - c1 * (b * b)
+    M[..., 0, 1] = c1 * (b * a)
+    M[..., 0, 2] = s * b
+    M[..., 1, 0] = c1 * (a * b)
+    M[..., 1, 1] = 1.0 - c1 * (a * a)
+    M[..., 1, 2] = -(s * a)
+    M[..., 2, 0] = -(s * b)
+    M[..., 2, 1] = s * a
+    M[..., 2, 2] = 1.0 - c1 * (b * b + a * a)
+    return M
 
 
 def allocentric_to_egocentric(R_allo: np.ndarray, uv: np.ndarray, K: np.ndarray) -> np.ndarray:

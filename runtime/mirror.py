@@ -23,8 +23,10 @@ def mirror_input(tensor: np.ndarray, resized_size: tuple[int, int]) -> np.ndarra
     content fills the top-left ``resized_size`` (w, h) px (padding below and to the right): the content mirrored
     in place, the padding kept; a new C-contiguous array."""
     w, h = resized_size
-    out = tensor.copy()
+    out = np.empty_like(tensor, order="C")
     out[..., :h, :w] = tensor[..., :h, w - 1::-1]
+    out[..., :h, w:] = tensor[..., :h, w:]
+    out[..., h:, :] = tensor[..., h:, :]
     return out
 
 

@@ -112,4 +112,7 @@ def make_prompt(fields: Sequence[str], boxes_xyxy: np.ndarray, depth: np.ndarray
         "surface": np.zeros(n) if surface is None else np.asarray(surface, dtype=np.float64).reshape(n),
         "spread": np.where(known[:, None], spread, 0.0), "map": known.astype(np.float64),
     }
-    return np.stack([np.broadcast_to(FIELDS[f](q), (n,)) for f in fields], axis=-1).astype(np.float32)
+    out = np.empty((n, len(fields)), dtype=np.float32)
+    for j, f in enumerate(fields):
+        out[:, j] = FIELDS[f](q)
+    return out

@@ -14,7 +14,8 @@ times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + n
 (noise and the DDIM arithmetic of every step), ``denoise_1`` ... ``denoise_S`` (one per step), ``selection``
 (min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected or exact 2D box
 moved onto it, :mod:`catfree3d.runtime.box_fit`) and ``refine`` (tight 2D boxes moved onto the object before a
-second prompt pass, :mod:`catfree3d.runtime.box_refine`; that pass counts into the stages above).
+second prompt pass, :mod:`catfree3d.runtime.box_refine`, with the decoding of the chosen proposals it reads; that
+pass counts into the stages above).
 
 The mirrored view (``mirror``; default: the spec's ``sampling.mirror``): the image is also mirrored
 (:mod:`catfree3d.runtime.mirror`) and run through the backbone, the objects are prompted and sampled there as well
@@ -24,9 +25,9 @@ prediction carries its mirrored twin (``mirrored``, None without the view), so c
 The stages of the mirrored view count into the same stage names.
 
 The refinement (``refine``; default: whenever the spec has ``sampling.refine``): :meth:`Sampler.predict_encoded`
-samples and decodes the prompted objects of an encoded image, moves each tight 2D box onto the object that
-prediction saw (:mod:`catfree3d.runtime.box_refine`) and predicts the objects whose box moved once more;
-:meth:`Sampler.predict_objects` prompts them first. Callers with encoded features (``Detector3D``, the annotator;
+samples the prompted objects of an encoded image, moves each tight 2D box onto the object that sampling's chosen
+proposal saw (:mod:`catfree3d.runtime.box_refine`), samples the objects whose box moved once more and decodes every
+object once; :meth:`Sampler.predict_objects` prompts them first. Callers with encoded features (``Detector3D``, the annotator;
 the evaluation, which keeps each prompt set's conditions) call these; :meth:`Sampler.predict` is ``encode_image``
 then ``predict_objects``.
 
@@ -39,7 +40,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any, Callable, ContextManager, Protocol, Sequence
 
 import numpy as np
@@ -122,6 +123,15 @@ class ObjectPrompts:
         """The arguments of :func:`catfree3d.runtime.box_params.decode` after ``params``."""
         return self.boxes, self.depths, self.surface, self.K, np.asarray(self.image_size, dtype=np.float64)
 
+    def with_rows(self, rows: np.ndarray, other: ObjectPrompts) -> ObjectPrompts:
+        """These prompts with the objects ``rows`` (M,) int replaced by the M objects of ``other`` (same image)."""
+        return replace(self, boxes=_put(self.boxes, rows, other.boxes), depths=_put(self.depths, rows, other.depths),
+                       surface=_put(self.surface, rows, other.surface),
+                       box_kinds=_put(self.box_kinds, rows, other.box_kinds),
+                       boxes_in=_put(self.boxes_in, rows, other.boxes_in),
+                       mirrored=None if self.mirrored is None or other.mirrored is None
+                       else self.mirrored.with_rows(rows, other.mirrored))
+
 
 @dataclass(frozen=True)
 class Conditions:
@@ -148,6 +158,19 @@ class Samples:
     params: np.ndarray
     mu: np.ndarray
     mirrored: Samples | None = None
+
+    def with_rows(self, rows: np.ndarray, other: Samples) -> Samples:
+        """These proposals with the objects ``rows`` (M,) int replaced by the M objects of ``other``."""
+        return Samples(_put(self.params, rows, other.params), _put(self.mu, rows, other.mu),
+                       None if self.mirrored is None or other.mirrored is None
+                       else self.mirrored.with_rows(rows, other.mirrored))
+
+
+def _put(values: np.ndarray, rows: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """A copy of the per-object ``values`` (N, ...) with its ``rows`` (M,) set to ``new`` (M, ...)."""
+    out = values.copy()
+    out[rows] = new
+    return out
 
 
 @dataclass(frozen=True)
@@ -250,11 +273,18 @@ class Sampler:
         if surface.any() and "surface" not in self.spec.prompt_fields:
             raise InputError("this bundle (spec format 1) takes centre depths only; surface depths need a "
                              "format-2 bundle")
+        return self._encode_checked(features, boxes, depths, K, surface, box_kinds, map_spread, clock)
+
+    def _encode_checked(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
+                        surface: np.ndarray, box_kinds: np.ndarray, map_spread: np.ndarray | None,
+                        clock: Clock) -> Conditions:
+        """:meth:`encode_prompts` of inputs already checked: float64 boxes (N, 4), depths (N,), K (3, 3), surface
+        (N,) bool, box_kinds (N,) str."""
         size = features.transform.original_size
         mirrored = None
         if features.mirrored is not None:
-            mirrored = self.encode_prompts(features.mirrored, mirror_boxes(boxes, size[0]), depths,
-                                           mirror_K(K, size[0]), surface, clock, box_kinds, map_spread)
+            mirrored = self._encode_checked(features.mirrored, mirror_boxes(boxes, size[0]), depths,
+                                            mirror_K(K, size[0]), surface, box_kinds, map_spread, clock)
         with clock("prompt_vectors"):
             prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface, map_spread)
             boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
@@ -301,11 +331,11 @@ class Sampler:
                 total, rows = (n, slice(None)) if batch_rows is None else batch_rows
                 x_all, noise_all = draw_noise(rng, total, samples * len(views), steps, eta, self.box_size)
                 x_all, noise_all = x_all[rows], None if noise_all is None else [a[rows] for a in noise_all]
-            drawn = []
+            drawn, pairs = [], time_pairs(df.T, steps, sp.time_pairs)
             for k, view in enumerate(views):
                 part = slice(k * samples, (k + 1) * samples)
                 x = x_all[:, part]
-                for i, (t_now, t_next) in enumerate(time_pairs(df.T, steps, sp.time_pairs)):
+                for i, (t_now, t_next) in enumerate(pairs):
                     with clock(f"denoise_{i + 1}"):
                         x0, mu = self._denoise(x, t_now, view)
                     with clock("ddim"):
@@ -326,16 +356,11 @@ class Sampler:
         objects' ``prompts`` (``Conditions.prompts``), with the proposals' spread around it; flag results outside
         the bundle's training ranges. With the mirrored view the mirrored proposals, decoded in the mirrored
         image and mapped back to the camera, follow the original ones."""
+        mirrored = samples.mirrored is not None and prompts.mirrored is not None
+        p = samples.params.shape[1]
         with clock("decode"):  # every proposal once (the spread needs them all); the chosen box is one of them
-            pc, pd, pR = box_params.decode(self.spec.box_params, samples.params, *prompts.frame())
-            params, mu_all = samples.params, samples.mu
-            if samples.mirrored is not None and prompts.mirrored is not None:
-                mc, md, mR = box_params.decode(self.spec.box_params, samples.mirrored.params,
-                                               *prompts.mirrored.frame())
-                mc, mR = mirror_poses(mc, mR)
-                pc, pd, pR = (np.concatenate(pair, axis=1) for pair in ((pc, mc), (pd, md), (pR, mR)))
-                params = np.concatenate([params, self._params_of(prompts, mc, md, mR)], axis=1)
-                mu_all = np.concatenate([mu_all, samples.mirrored.mu], axis=1)
+            pc, pd, pR = self._decode_views(samples, prompts, mirrored)
+            mu_all = np.concatenate([samples.mu, samples.mirrored.mu], axis=1) if mirrored else samples.mu
         with clock("selection"):
             best, rows = min_mu_index(mu_all), np.arange(mu_all.shape[0])
         with clock("decode"):
@@ -343,10 +368,20 @@ class Sampler:
             center, dims, R, corners = pc[rows, best], pd[rows, best], pR[rows, best], all_corners[rows, best]
             spread_m, spread_deg = proposal_spread(corners, R, all_corners, pR)
             confidence = confidences(self.spec.confidence, mu_all, spread_m, dims, prompts.boxes_in)
+            # parameters in the original image's frame: a mirrored proposal's are its box's, encoded there
+            chosen = samples.params[rows, np.minimum(best, p - 1)]
             proposals = None
             if return_proposals:
+                params = samples.params
+                if mirrored:
+                    params = np.concatenate([params, self._params_of(prompts, pc[:, p:], pd[:, p:], pR[:, p:])],
+                                            axis=1)
+                chosen = params[rows, best]
                 proposals = {"params": params, "mu": mu_all, "confidence": confidence,
                              "center": pc, "dims": pd, "R": pR, "corners": all_corners}
+            elif mirrored and np.any(best >= p):
+                own = self._params_of(prompts, center[:, None], dims[:, None], R[:, None])[:, 0]
+                chosen = np.where((best >= p)[:, None], own, chosen)
             fit = prompts.box_kinds != "tight"
             if fit.any():  # the chosen box moved onto its projected or exact 2D box (proposals stay as drawn)
                 center, dims = center.copy(), dims.copy()
@@ -355,8 +390,27 @@ class Sampler:
                                                          prompts.box_kinds[fit] == "exact")
                 corners = box_corners(center, dims, R)
             flags = range_flags(self.spec, prompts, dims)
-        return Prediction(center, dims, R, corners, confidence[rows, best], mu_all[rows, best], params[rows, best],
+        return Prediction(center, dims, R, corners, confidence[rows, best], mu_all[rows, best], chosen,
                           spread_m, spread_deg, proposals, flags)
+
+    def _decode_views(self, samples: Samples, prompts: ObjectPrompts,
+                      mirrored: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera-frame center (N, V P, 3) m, dims (N, V P, 3) and R (N, V P, 3, 3) of every proposal, V = 2 with
+        the ``mirrored`` view (its proposals follow the original ones): both views in one
+        :func:`catfree3d.runtime.box_params.decode` call, each object with its view's intrinsics."""
+        views = [prompts, prompts.mirrored] if mirrored else [prompts]
+        params = [samples.params, samples.mirrored.params] if mirrored else [samples.params]
+        n = samples.params.shape[0]
+        frames = [view.frame() for view in views]
+        boxes, depths, surface = (np.concatenate([f[i] for f in frames]) for i in range(3))
+        K = np.concatenate([np.broadcast_to(f[3], (n, 3, 3)) for f in frames])
+        c, d, R = box_params.decode(self.spec.box_params, np.concatenate(params), boxes, depths, surface, K,
+                                    frames[0][4])
+        if not mirrored:
+            return c, d, R
+        mc, mR = mirror_poses(c[n:], R[n:])
+        return (np.concatenate([c[:n], mc], axis=1), np.concatenate([d[:n], d[n:]], axis=1),
+                np.concatenate([R[:n], mR], axis=1))
 
     def predict_objects(self, features: ImageFeatures, boxes: np.ndarray, depths: np.ndarray, K: np.ndarray,
                         surface: np.ndarray | None = None, box_kinds: Sequence[str] | np.ndarray | None = None,
@@ -377,27 +431,44 @@ class Sampler:
         ``features``, with the depth-map spreads ``map_spread``).
 
         With ``refine`` (:mod:`catfree3d.runtime.box_refine`) the tight boxes are then moved onto the object the
-        prediction saw, and the objects whose box moved are prompted and sampled again at their refined boxes (with
-        their depths, kinds and spreads, and their own rows of the first pass's noise), while the others keep their
-        prediction: an object's result still does not depend on the other objects."""
+        prediction saw (its chosen proposal, decoded alone), and the objects whose box moved are prompted and sampled
+        again at their refined boxes (with their depths, kinds and spreads, and their own rows of the first pass's
+        noise), while the others keep their proposals: an object's result still does not depend on the other
+        objects. Every object's proposals are then decoded once, from the pass that counts for it."""
         replay = copy.deepcopy(seed) if isinstance(seed, np.random.Generator) else seed
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
-        pred = self.decode(drawn, conditions.prompts, return_proposals, clock)
-        rule = self.spec.sampling.refine if self.refine else None
-        if rule is None:
-            return pred
         prompts = conditions.prompts
-        with clock("refine"):
-            refined, moved = refine_boxes(prompts.boxes, pred.corners, prompts.K, prompts.image_size, rule)
-            rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
-        if rows.size == 0:
-            return pred
-        spread = None if map_spread is None else np.asarray(map_spread, dtype=np.float64)[rows]
-        again = self.encode_prompts(features, refined[rows], prompts.depths[rows], prompts.K, prompts.surface[rows],
-                                    clock, prompts.box_kinds[rows], spread)
-        drawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,
-                            batch_rows=(len(prompts.boxes), rows))
-        return _replace_rows(pred, rows, self.decode(drawn, again.prompts, return_proposals, clock))
+        rule = self.spec.sampling.refine if self.refine else None
+        if rule is not None:
+            with clock("refine"):
+                refined, moved = refine_boxes(prompts.boxes, self._chosen_corners(drawn, prompts), prompts.K,
+                                              prompts.image_size, rule)
+                rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
+            if rows.size:
+                spread = None if map_spread is None else np.asarray(map_spread, dtype=np.float64)[rows]
+                again = self._encode_checked(features, refined[rows], prompts.depths[rows], prompts.K,
+                                             prompts.surface[rows], prompts.box_kinds[rows], spread, clock)
+                redrawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,
+                                      batch_rows=(len(prompts.boxes), rows))
+                drawn, prompts = drawn.with_rows(rows, redrawn), prompts.with_rows(rows, again.prompts)
+        return self.decode(drawn, prompts, return_proposals, clock)
+
+    def _chosen_corners(self, samples: Samples, prompts: ObjectPrompts) -> np.ndarray:
+        """Corners (N, 8, 3) m (camera frame) of each object's min-mu proposal, as :meth:`decode` would give it
+        for a tight box, decoding only that proposal (in its view's frame)."""
+        mu = samples.mu if samples.mirrored is None else np.concatenate([samples.mu, samples.mirrored.mu], axis=1)
+        best, rows, p = min_mu_index(mu), np.arange(mu.shape[0]), samples.params.shape[1]
+        params, frame = samples.params[rows, np.minimum(best, p - 1)], list(prompts.frame())
+        frame[3] = np.broadcast_to(frame[3], (len(rows), 3, 3))
+        in_mirror = best >= p
+        if samples.mirrored is not None and prompts.mirrored is not None and in_mirror.any():
+            params = np.where(in_mirror[:, None], samples.mirrored.params[rows, np.maximum(best - p, 0)], params)
+            frame[0] = np.where(in_mirror[:, None], prompts.mirrored.boxes, frame[0])
+            frame[3] = np.where(in_mirror[:, None, None], prompts.mirrored.K, frame[3])
+        center, dims, R = (a[:, 0] for a in box_params.decode(self.spec.box_params, params[:, None], *frame))
+        mc, mR = mirror_poses(center, R)
+        center, R = np.where(in_mirror[:, None], mc, center), np.where(in_mirror[:, None, None], mR, R)
+        return box_corners(center, dims, R)
 
     def _params_of(self, prompts: ObjectPrompts, center: np.ndarray, dims: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Box parameters (N, P, B) in the original image's frame of camera-frame boxes center (N, P, 3) m, dims
@@ -434,27 +505,6 @@ class Sampler:
         features = self.encode_image(image_rgb, clock, image_spec)
         return self.predict_objects(features, boxes, depths, K, surface, box_kinds, map_spread, samples, steps, seed,
                                     eta, return_proposals, clock)
-
-
-def _replace_rows(pred: Prediction, rows: np.ndarray, sub: Prediction) -> Prediction:
-    """``pred`` with its objects ``rows`` (M,) int replaced by the M objects of ``sub`` (a prediction of the same
-    proposal count)."""
-    def put(old: np.ndarray, new: np.ndarray) -> np.ndarray:
-        out = old.copy()
-        out[rows] = new
-        return out
-
-    changed: dict[str, Any] = {}
-    for f in fields(Prediction):
-        value, new = getattr(pred, f.name), getattr(sub, f.name)
-        if isinstance(value, np.ndarray):
-            changed[f.name] = put(value, new)
-        elif f.name == "proposals" and value is not None:
-            changed[f.name] = {k: put(v, new[k]) for k, v in value.items()}
-    flags = list(pred.out_of_range)
-    for j, i in enumerate(rows):
-        flags[i] = sub.out_of_range[j]
-    return replace(pred, **changed, out_of_range=tuple(flags))
 
 
 def range_flags(spec: Spec, prompts: ObjectPrompts, dims: np.ndarray) -> tuple[tuple[str, ...], ...]:
