@@ -7,7 +7,8 @@
 # for the torch column of the benchmark, or - when it is not at hand (the torch side then times the manifest's
 # model_config with random head weights: the same computation, the same latency); PREVIOUS_BUNDLE: the bundle it
 # replaces, benchmarked against it in alternating pairs (three each, runs/regen/pair_*.txt). Needs the test
-# splits of the README's results section in data/outdoor, data/synth and data/mixedtest. Accuracy runs go two
+# splits of the README's results section in data/outdoor, data/synth and data/mixedtest, and the validation split
+# data/mixed5 (docs/TRAINING.md) that the confidence figure's fit reads. Accuracy runs go two
 # at a time (one per core); the timed ones (benchmark, memory, slider speed, input policy) run alone afterwards.
 # TIMED=0 skips the timed runs, for a change that leaves the graphs and the runtime's speed as they were (a
 # confidence refit with `catfree3d fit-confidence`).
@@ -42,6 +43,9 @@ lane_b() {
     --viz docs/figures/example_viz.png --out runs/regen/example.json
   python benchmarks/annotate_session.py --images 5 --seed 3000 --out runs/regen/annotate_session.json
   python benchmarks/annotate_screenshot.py
+  python benchmarks/confidence_terms.py --fit data/mixed5/val.json --test data/mixedtest/test.json \
+    --test data/outdoor/test.json --test data/synth/test.json --plot docs/figures/confidence_threshold.png \
+    --threads 1 > runs/regen/confidence_terms.md
 }
 
 lane_a > runs/regen/lane_a.log 2>&1 &
