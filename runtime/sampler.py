@@ -456,12 +456,13 @@ class Sampler:
     def _chosen_corners(self, samples: Samples, prompts: ObjectPrompts) -> np.ndarray:
         """Corners (N, 8, 3) m (camera frame) of each object's min-mu proposal, as :meth:`decode` would give it
         for a tight box, decoding only that proposal (in its view's frame)."""
-        mu = samples.mu if samples.mirrored is None else np.concatenate([samples.mu, samples.mirrored.mu], axis=1)
+        mirrored = samples.mirrored is not None and prompts.mirrored is not None
+        mu = np.concatenate([samples.mu, samples.mirrored.mu], axis=1) if mirrored else samples.mu
         best, rows, p = min_mu_index(mu), np.arange(mu.shape[0]), samples.params.shape[1]
         params, frame = samples.params[rows, np.minimum(best, p - 1)], list(prompts.frame())
         frame[3] = np.broadcast_to(frame[3], (len(rows), 3, 3))
         in_mirror = best >= p
-        if samples.mirrored is not None and prompts.mirrored is not None and in_mirror.any():
+        if in_mirror.any():
             params = np.where(in_mirror[:, None], samples.mirrored.params[rows, np.maximum(best - p, 0)], params)
             frame[0] = np.where(in_mirror[:, None], prompts.mirrored.boxes, frame[0])
             frame[3] = np.where(in_mirror[:, None, None], prompts.mirrored.K, frame[3])
