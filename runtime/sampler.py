@@ -108,7 +108,8 @@ class ObjectPrompts:
     original image's ``K`` (3, 3) and ``image_size`` (W, H) px, ``box_kinds`` (N,) str (what each 2D box is,
     :data:`catfree3d.runtime.box_fit.BOX_KINDS`: the chosen box is fitted to a projected or exact one) and
     ``boxes_in`` (N, 4), the boxes xyxy in the backbone input's px (the confidence weighs their height);
-    ``mirrored`` the same objects in the mirrored image (None without the mirrored view)."""
+    ``mirrored`` the same objects in the mirrored image (None without the mirrored view); ``map_spread`` (N, 4) the
+    depth-map spreads they were prompted with (None: none given; a second prompt pass reuses them)."""
 
     boxes: np.ndarray
     depths: np.ndarray
@@ -118,6 +119,7 @@ class ObjectPrompts:
     box_kinds: np.ndarray
     boxes_in: np.ndarray
     mirrored: ObjectPrompts | None = None
+    map_spread: np.ndarray | None = None
 
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arguments of :func:`catfree3d.runtime.box_params.decode` after ``params``."""
@@ -130,7 +132,9 @@ class ObjectPrompts:
                        box_kinds=_put(self.box_kinds, rows, other.box_kinds),
                        boxes_in=_put(self.boxes_in, rows, other.boxes_in),
                        mirrored=None if self.mirrored is None or other.mirrored is None
-                       else self.mirrored.with_rows(rows, other.mirrored))
+                       else self.mirrored.with_rows(rows, other.mirrored),
+                       map_spread=None if self.map_spread is None or other.map_spread is None
+                       else _put(self.map_spread, rows, other.map_spread))
 
 
 @dataclass(frozen=True)
@@ -291,7 +295,8 @@ class Sampler:
         with clock("prompt_encoder"):
             cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
         prompts = ObjectPrompts(boxes, depths, surface, K, size, box_kinds, boxes_in,
-                                None if mirrored is None else mirrored.prompts)
+                                None if mirrored is None else mirrored.prompts,
+                                None if map_spread is None else np.asarray(map_spread, dtype=np.float64))
         return Conditions(cond, prompt_native, prompts, mirrored)
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
@@ -420,15 +425,14 @@ class Sampler:
         """Boxes of the objects of an encoded image: :meth:`encode_prompts`, then :meth:`predict_encoded`.
         Arguments as for those calls."""
         conditions = self.encode_prompts(features, boxes, depths, K, surface, clock, box_kinds, map_spread)
-        return self.predict_encoded(features, conditions, map_spread, samples, steps, seed, eta, return_proposals,
-                                    clock)
+        return self.predict_encoded(features, conditions, samples, steps, seed, eta, return_proposals, clock)
 
-    def predict_encoded(self, features: ImageFeatures, conditions: Conditions, map_spread: np.ndarray | None = None,
+    def predict_encoded(self, features: ImageFeatures, conditions: Conditions,
                         samples: int | None = None, steps: int | None = None,
                         seed: int | np.random.Generator = 0, eta: float | None = None,
                         return_proposals: bool = False, clock: Clock = no_clock) -> Prediction:
         """:meth:`sample` and :meth:`decode` of the objects of ``conditions`` (:meth:`encode_prompts` of
-        ``features``, with the depth-map spreads ``map_spread``).
+        ``features``).
 
         With ``refine`` (:mod:`catfree3d.runtime.box_refine`) the tight boxes are then moved onto the object the
         prediction saw (its chosen proposal, decoded alone), and the objects whose box moved are prompted and sampled
@@ -445,7 +449,7 @@ class Sampler:
                                               prompts.image_size, rule)
                 rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
             if rows.size:
-                spread = None if map_spread is None else np.asarray(map_spread, dtype=np.float64)[rows]
+                spread = None if prompts.map_spread is None else prompts.map_spread[rows]
                 again = self._encode_checked(features, refined[rows], prompts.depths[rows], prompts.K,
                                              prompts.surface[rows], prompts.box_kinds[rows], spread, clock)
                 redrawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,

@@ -66,6 +66,5 @@ class ModelMethod:
         if key_c not in ctx.cache:  # clean prompts: one prompt-encoder pass for every seed and setting
             ctx.cache[key_c] = self.pipeline.encode_prompts(ctx.cache[key_f], boxes, depths, ctx.record.K, surface,
                                                             box_kinds=box_kinds, map_spread=spread)
-        pred = self.pipeline.predict_encoded(ctx.cache[key_f], ctx.cache[key_c], spread, self.samples, self.steps,
-                                             seed)
+        pred = self.pipeline.predict_encoded(ctx.cache[key_f], ctx.cache[key_c], self.samples, self.steps, seed)
         return MethodOutput(pred.corners, pred.confidence)
