@@ -55,7 +55,7 @@ def measure(data: Omni3DDataset, limit: int, bundle: Path | None,
         ctx = ImageContext.from_record(record)
         if not ctx.objects:
             continue
-        measured = ctx.map_depths(ctx.boxes, pipeline.spec.depth_map_percentile)[0]
+        measured = ctx.map_depths(ctx.boxes, pipeline.spec.depth_map_rule)[0]
         keep = np.isfinite(measured)
         if not keep.any():
             continue

@@ -27,6 +27,7 @@ from catfree3d.export.config import TrainConfig, spec
 from catfree3d.export.features import FeatureCache
 from catfree3d.export.model import ModelConfig
 from catfree3d.export.torch_geometry import decode_corners
+from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime import box_params
 from catfree3d.runtime.geometry import box_corners
 from catfree3d.runtime.mirror import mirror_K, mirror_boxes, mirror_poses
@@ -74,9 +75,10 @@ class ObjectTable:
     size: np.ndarray
 
     @classmethod
-    def from_dataset(cls, dataset: Omni3DDataset, percentile: float, surface_cache: Path | None = None) -> ObjectTable:
-        """The table of ``dataset``; surface depths (the depth-map rule at ``percentile``, 0-100: the contract's
-        ``depth_map_percentile``) and spreads read from its depth maps, or from ``surface_cache``
+    def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
+                     surface_cache: Path | None = None) -> ObjectTable:
+        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's) and spreads read from
+        its depth maps, or from ``surface_cache``
         (.npy of (2, N, 5): depth and spread in the GT and in the projected boxes) when that file exists (it is
         written after the first read: decoding thousands of maps takes a minute)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "tight", "boxes_proj", "center", "dims", "R",
@@ -108,7 +110,7 @@ class ObjectTable:
             per_image = []
             for rec, objs in zip(dataset.images, objects):
                 depth_map = record_depth_map(rec)
-                per_image.append([np.column_stack(surface_depths(depth_map, arr[k][objs], percentile))
+                per_image.append([np.column_stack(surface_depths(depth_map, arr[k][objs], rule))
                                   for k in ("boxes", "boxes_proj")])
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])
             if surface_cache is not None:

@@ -7,7 +7,7 @@ from functools import lru_cache
 from typing import Any
 
 from catfree3d.errors import InputError
-from catfree3d.models_spec import Spec, load_spec
+from catfree3d.models_spec import DepthMapRule, Spec, load_spec
 
 
 @lru_cache(maxsize=1)
@@ -34,9 +34,10 @@ class TrainConfig:
     exp(N(0, depth_noise^2)), visible-surface depth from the depth map, that surface depth times exp(N(0, s^2))
     with s ~ U(0, ``noisy_depth_max``)); a surface depth comes without its depth-map spread (the prompt's ``dq``
     fields, as from a single LiDAR return) with probability ``map_context_drop``. Surface depths are read from the
-    maps by the depth-map rule at ``depth_map_percentile`` (0-100, of the valid depths in the box's central 50% x
-    50%); the checkpoint's contract records it and the export writes it into the bundle's spec
-    (``prompt.depth_map_percentile``), so the runtime reads maps as training did. ``photometric``: cache
+    maps by the depth-map rule: the ``depth_map_percentile`` (0-100) of the valid depths in the box's central
+    ``depth_map_region`` x ``depth_map_region`` (a side fraction; 1: the whole box); the checkpoint's contract
+    records it and the export writes it into the bundle's spec (``prompt.depth_map_percentile`` and
+    ``prompt.depth_map_region``), so the runtime reads maps as training did. ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
@@ -50,6 +51,8 @@ class TrainConfig:
     uniform t, above 1 weights the low-noise end, where a model must use x_t (multi-step DDIM then refines).
     ``dz_weight`` > 0 adds that weight times the surface-to-centre offset's own L1 error in reference sizes
     (catfree3d.export.diffusion.dz_l1), which the eta weighting of the box term does not discount.
+    ``dims_weight`` > 0 adds that weight times the L1 error of the sorted log dimensions
+    (catfree3d.export.diffusion.dims_l1), which a box a few centimetres thick feels and the corner term hardly does.
     ``contain_weight`` > 0 adds that weight times how far each predicted box's projection falls short of its clean
     tight 2D box (catfree3d.export.diffusion.containment): the silhouette lies inside the projection of the true box.
     ``style_mix_prob``: with this probability per step the channel statistics of the cached feature maps at the
@@ -88,6 +91,7 @@ class TrainConfig:
     noisy_depth_max: float = 0.15
     map_context_drop: float = 0.3
     depth_map_percentile: float = 25.0
+    depth_map_region: float = 0.5
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
@@ -98,11 +102,17 @@ class TrainConfig:
     wta_weight: float = 0.0
     t_power: float = 1.0
     dz_weight: float = 0.0
+    dims_weight: float = 0.0
     contain_weight: float = 0.0
     style_mix_prob: float = 0.0
     style_mix_alpha: float = 0.1
     style_mix_levels: tuple[int, ...] = (0, 1)
     model: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def depth_map_rule(self) -> DepthMapRule:
+        """The depth-map rule of the run's surface prompts (``depth_map_percentile``, ``depth_map_region``)."""
+        return DepthMapRule(percentile=float(self.depth_map_percentile), region=float(self.depth_map_region))
 
     def __post_init__(self) -> None:
         for name, allowed in (("objective", ("diffusion", "regress")), ("eta_weighting", ("normalized", "paper"))):
@@ -116,15 +126,18 @@ class TrainConfig:
         if not 0.0 < self.depth_map_percentile <= 100.0:
             raise InputError(f"training option depth_map_percentile must be in (0, 100], got "
                              f"{self.depth_map_percentile}")
+        if not 0.0 < self.depth_map_region <= 1.0:
+            raise InputError(f"training option depth_map_region must be in (0, 1], got {self.depth_map_region}")
         if not (0.0 <= self.style_mix_prob <= 1.0 and self.style_mix_alpha > 0
                 and set(self.style_mix_levels) <= {0, 1, 2}):
             raise InputError(f"training options: style_mix_prob must be in [0, 1], style_mix_alpha > 0 and "
                              f"style_mix_levels among 0, 1, 2, got {self.style_mix_prob}, {self.style_mix_alpha} "
                              f"and {list(self.style_mix_levels)}")
-        if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0 and self.contain_weight >= 0):
-            raise InputError(f"training options: wta_weight, dz_weight and contain_weight must be >= 0 and t_power "
-                             f"> 0, got {self.wta_weight}, {self.dz_weight}, {self.contain_weight} and "
-                             f"{self.t_power}")
+        if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0 and self.contain_weight >= 0
+                and self.dims_weight >= 0):
+            raise InputError(f"training options: wta_weight, dz_weight, dims_weight and contain_weight must be >= 0 "
+                             f"and t_power > 0, got {self.wta_weight}, {self.dz_weight}, {self.dims_weight}, "
+                             f"{self.contain_weight} and {self.t_power}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable dict of every field."""

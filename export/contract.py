@@ -4,9 +4,9 @@ At training time :func:`contract_record` stores, in every checkpoint (key ``"con
 image section the feature cache was built with (letterbox ``input_long_side``, ``stride``, ``pad_value``;
 normalisation ``normalize_mean``, ``normalize_std``), the named DDIM time-pair rule and the backbone's tap channels
 (the spec symbols ``C8``, ``C16``, ``C32``) and the depth-map rule its surface prompts were read with
-(``prompt.depth_map_percentile``, from the training config). At export :func:`filled_spec` writes the checkpoint's
-record, not the template of the day, into the bundle's ``spec.json``, so editing ``models_spec/spec.json`` later
-never changes how an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports
+(``prompt.depth_map_percentile`` and ``prompt.depth_map_region``, from the training config). At export
+:func:`filled_spec` writes the checkpoint's record, not the template of the day, into the bundle's ``spec.json``,
+so editing ``models_spec/spec.json`` later never changes how an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports
 with the template's values, and the export report says so (``contract: "template"``).
 """
 
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.export.backbone import TAP_CHANNELS
-from catfree3d.models_spec import LEGACY_DEPTH_MAP_PERCENTILE, SPEC_FORMAT_VERSION, Spec, parse_spec, template_dict
+from catfree3d.models_spec import LEGACY_DEPTH_MAP_RULE, SPEC_FORMAT_VERSION, DepthMapRule, Spec, parse_spec, template_dict
 from catfree3d.runtime.errors import InputError
 
 if TYPE_CHECKING:
@@ -36,20 +36,23 @@ def tap_symbols(data: dict) -> list[str]:
     return [t["shape"][1] for t in data["graphs"]["backbone"]["outputs"] if isinstance(t["shape"][1], str)]
 
 
-def contract_record(depth_map_percentile: float) -> dict[str, Any]:
+def contract_record(depth_map_rule: DepthMapRule) -> dict[str, Any]:
     """The checkpoint's ``"contract"``: spec format, image section, time-pair rule and tap channels by symbol,
     as training uses them now (the template spec and :data:`catfree3d.export.backbone.TAP_CHANNELS`), and the
-    depth-map rule the run reads its surface prompts with (``TrainConfig.depth_map_percentile``)."""
+    depth-map rule the run reads its surface prompts with (``TrainConfig.depth_map_percentile`` and
+    ``depth_map_region``)."""
     data = template_dict()
     return {"format_version": SPEC_FORMAT_VERSION, "image": data["image"],
             "time_pairs": data["sampling"]["time_pairs"], "dims": dict(zip(tap_symbols(data), TAP_CHANNELS)),
-            "depth_map_percentile": float(depth_map_percentile)}
+            "depth_map_percentile": float(depth_map_rule.percentile), "depth_map_region": float(depth_map_rule.region)}
 
 
-def contract_depth_map_percentile(contract: dict[str, Any] | None) -> float:
-    """The depth-map rule (percentile, 0-100) a checkpoint's ``contract`` records: the median for a record from
-    before the field, or for a checkpoint without a record."""
-    return float((contract or {}).get("depth_map_percentile", LEGACY_DEPTH_MAP_PERCENTILE))
+def contract_depth_map_rule(contract: dict[str, Any] | None) -> DepthMapRule:
+    """The depth-map rule a checkpoint's ``contract`` records; each field missing from a record from before it (or
+    from a checkpoint without a record) is the legacy one (:data:`catfree3d.models_spec.LEGACY_DEPTH_MAP_RULE`)."""
+    record = contract or {}
+    return DepthMapRule(percentile=float(record.get("depth_map_percentile", LEGACY_DEPTH_MAP_RULE.percentile)),
+                        region=float(record.get("depth_map_region", LEGACY_DEPTH_MAP_RULE.region)))
 
 
 def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
@@ -79,7 +82,8 @@ def filled_spec(model: "CatFree3D", contract: dict[str, Any] | None = None,
         data["image"] = dict(contract["image"])
         data["sampling"]["time_pairs"] = contract["time_pairs"]
         data["dims"].update(contract["dims"])
-    data["prompt"]["depth_map_percentile"] = contract_depth_map_percentile(contract)
+    rule = contract_depth_map_rule(contract)
+    data["prompt"].update(depth_map_percentile=rule.percentile, depth_map_region=rule.region)
     data["diffusion"].update(T=int(cfg.T), schedule=cfg.schedule, objective=cfg.objective,
                              regress_t=int(cfg.regress_t),
                              alphas_cumprod=[float(a) for a in np.asarray(model.alphas_cumprod, dtype=np.float64)])

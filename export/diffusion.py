@@ -92,6 +92,22 @@ def containment(corners: torch.Tensor, boxes: torch.Tensor, K: torch.Tensor, siz
     return (per_object * exact).sum() / exact.sum().clamp(min=1.0)
 
 
+def dims_l1(outputs: list[torch.Tensor], x0: torch.Tensor, index: int, scale: float,
+            log_dims_range: float) -> torch.Tensor:
+    """The dimensions' own error: mean over the objects, their copies, the three dimensions and the head's stages of
+    |log(d_hat / d)| between the predicted and the GT dimensions, each sorted (so a box that is right with its axes
+    named otherwise costs nothing).
+
+    outputs: each stage's x0 (N, P, B); x0 (N, B) the GT parameters, whose columns ``index`` .. ``index`` + 2 hold
+    ``scale`` log(d / r) / ``log_dims_range`` (the relative encoding, catfree3d.runtime.box_params). Natural-log
+    units: a panel predicted six times as thick as it is costs log 6 = 1.8 on that dimension, where the corner term
+    sees a few centimetres of a box a metre across.
+    """
+    gt = torch.sort(x0[:, None, index:index + 3], dim=-1).values
+    errs = [(torch.sort(x[..., index:index + 3], dim=-1).values - gt).abs().mean() for x in outputs]
+    return torch.stack(errs).mean() * log_dims_range / scale
+
+
 def dz_l1(outputs: list[torch.Tensor], x0: torch.Tensor, surface: torch.Tensor, index: int,
           scale: float) -> torch.Tensor:
     """The surface-to-centre offset's own error: mean over the surface-prompted objects, their copies and the

@@ -33,14 +33,15 @@ from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners, make_batch, training_ranges
 from catfree3d.export.config import TrainConfig
-from catfree3d.export.contract import contract_depth_map_percentile, contract_record
+from catfree3d.export.contract import contract_depth_map_rule, contract_record
 from catfree3d.export.curves import plot_curves
-from catfree3d.export.diffusion import containment, dz_l1, q_sample, training_loss
+from catfree3d.export.diffusion import containment, dims_l1, dz_l1, q_sample, training_loss
 from catfree3d.export.feature_style import mix_styles
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
 from catfree3d.export.warm_start import initial_weights
+from catfree3d.models_spec import DepthMapRule
 
 CHECKPOINT = "last.pt"
 
@@ -120,15 +121,15 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
 
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
-               rank: int, percentile: float, max_images: int | None = None,
+               rank: int, rule: DepthMapRule, max_images: int | None = None,
                augment: int | None = None) -> tuple[ObjectTable, FeatureCache]:
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
-    depths = cache_root / f"{cache_key(dataset, False)}-depths-p{percentile:g}.npy"
-    table = ObjectTable.from_dataset(dataset, percentile, depths)
-    say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: percentile "
-        f"{percentile:g} of each box's central region); feature cache ...")
+    depths = cache_root / f"{cache_key(dataset, False)}-depths-p{rule.percentile:g}-r{rule.region:g}.npy"
+    table = ObjectTable.from_dataset(dataset, rule, depths)
+    say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: "
+        f"{rule.describe()}); feature cache ...")
     if rank == 0:
         bar = _bar_callback("features", rank == 0)
         try:
@@ -191,15 +192,15 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(out / "config.json", json.dumps(tcfg.to_dict(), indent=2) + "\n")
-    # A resumed run keeps the contract it started with: one without the depth-map field was trained on the
-    # median, and a checkpoint from before the record keeps none (it exports with the template's values).
-    contract = checkpoint.get("contract") if checkpoint is not None else contract_record(tcfg.depth_map_percentile)
-    percentile = contract_depth_map_percentile(contract)
+    # A resumed run keeps the contract it started with: a field it lacks is the legacy rule's (the median of the
+    # central 50% x 50%), and a checkpoint from before the record keeps none (it exports with the template's values).
+    contract = checkpoint.get("contract") if checkpoint is not None else contract_record(tcfg.depth_map_rule)
+    rule = contract_depth_map_rule(contract)
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"
     cache_threads = tcfg.cache_threads or tcfg.threads
-    table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, percentile,
+    table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, rule,
                               tcfg.max_train_images, tcfg.photometric)
-    val = _load_data(tcfg.val, cache_root, False, cache_threads, say, rank, percentile) if tcfg.val else None
+    val = _load_data(tcfg.val, cache_root, False, cache_threads, say, rank, rule) if tcfg.val else None
 
     torch.manual_seed(tcfg.seed)
     net = CatFree3D(mcfg)
@@ -267,6 +268,9 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
             if tcfg.dz_weight > 0:
                 dz = dz_l1(outputs, batch.x0, batch.surface, mcfg.param_names.index("dz"), mcfg.scale)
                 loss, parts = loss + tcfg.dz_weight * dz, {**parts, "dz": float(dz.detach())}
+            if tcfg.dims_weight > 0:
+                dims = dims_l1(outputs, batch.x0, mcfg.param_names.index("w"), mcfg.scale, mcfg.log_dims_range)
+                loss, parts = loss + tcfg.dims_weight * dims, {**parts, "dims": float(dims.detach())}
             if tcfg.contain_weight > 0:
                 short = torch.stack([containment(c, batch.boxes, batch.K, batch.size, batch.exact)
                                      for c in corners]).mean()

@@ -25,7 +25,7 @@ from catfree3d.models_spec.schema import (
     BOX_ENCODINGS,
     DTYPES,
     GRAPH_NAMES,
-    LEGACY_DEPTH_MAP_PERCENTILE,
+    LEGACY_DEPTH_MAP_RULE,
     READABLE_FORMAT_VERSIONS,
     RESIZE_RULES,
     SPEC_FORMAT_VERSION,
@@ -33,6 +33,7 @@ from catfree3d.models_spec.schema import (
     TIME_PAIR_RULES,
     BoxParamSpec,
     ConfidenceSpec,
+    DepthMapRule,
     DiffusionSpec,
     GraphSpec,
     ImageSpec,
@@ -44,9 +45,9 @@ from catfree3d.models_spec.schema import (
     TrainingRanges,
 )
 
-__all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_PERCENTILE", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES",
+__all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_RULE", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES",
            "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
-           "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DiffusionSpec", "GraphSpec",
+           "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DepthMapRule", "DiffusionSpec", "GraphSpec",
            "ImageSpec", "ParitySpec", "RefineSpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
            "parse_confidence", "parse_spec", "template_dict"]
 

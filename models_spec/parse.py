@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 from typing import Any, Mapping
 
 from catfree3d.models_spec.fields import FieldReader
-from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, LEGACY_DEPTH_MAP_PERCENTILE,
+from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, LEGACY_DEPTH_MAP_RULE,
                                           READABLE_FORMAT_VERSIONS, RESIZE_RULES, SYMBOL,
                                           TIME_PAIR_RULES, BoxParamSpec, ConfidenceSpec, DiffusionSpec, GraphSpec,
                                           ImageSpec, ParitySpec, RefineSpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
@@ -40,11 +41,17 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
 
     prompt = r.section(data, "prompt")
     prompt_fields = r.names(prompt, "prompt.fields")
-    percentile = LEGACY_DEPTH_MAP_PERCENTILE
+    rule = LEGACY_DEPTH_MAP_RULE
     if prompt.get("depth_map_percentile") is not None:
         percentile = r.number(prompt, "prompt.depth_map_percentile", positive=True)
         if percentile > 100:
             r.fail("prompt.depth_map_percentile", f"must be <= 100, got {percentile:g}")
+        rule = replace(rule, percentile=percentile)
+    if prompt.get("depth_map_region") is not None:
+        region = r.number(prompt, "prompt.depth_map_region", positive=True)
+        if region > 1:
+            r.fail("prompt.depth_map_region", f"must be <= 1, got {region:g}")
+        rule = replace(rule, region=region)
 
     bp = r.section(data, "box_params")
     names = r.names(bp, "box_params.names")
@@ -135,7 +142,7 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
     return Spec(data=copy.deepcopy(data), source=source, trained=trained, image=image, prompt_fields=prompt_fields,
                 box_params=box_params, diffusion=diffusion, sampling=sampling, graphs=graphs, parity=parity,
                 dims=dims, training_ranges=ranges, confidence=confidence, format_version=version,
-                depth_map_percentile=percentile)
+                depth_map_rule=rule)
 
 
 def parse_confidence(section: Any, source: str = "spec.json") -> ConfidenceSpec:

@@ -28,9 +28,6 @@ BOX_ENCODINGS = {"absolute": 11, "relative": 12}
 #: ``linspace_floor``: times = floor(linspace(-1, T-1, steps+1)) reversed, pairs (t_now, t_next), the last t_next
 #: is -1 (ends with x0).
 TIME_PAIR_RULES = ("linspace_floor",)
-#: The depth-map rule of a bundle whose spec has no ``prompt.depth_map_percentile`` (every bundle before the field):
-#: the median of the valid depths in the box's central region.
-LEGACY_DEPTH_MAP_PERCENTILE = 50.0
 #: The template shipped with the package.
 TEMPLATE_PATH = Path(__file__).with_name("spec.json")
 #: The three graphs of a bundle, in pipeline order.
@@ -39,6 +36,29 @@ GRAPH_NAMES = ("backbone", "prompt_encoder", "denoise_step")
 DTYPES = ("float32",)
 #: A shape symbol: a name, optionally divided by a positive integer (``H/8``).
 SYMBOL = re.compile(r"^(?P<name>[A-Z][A-Za-z0-9_]*)(?:/(?P<div>[1-9][0-9]*))?$")
+
+
+@dataclass(frozen=True)
+class DepthMapRule:
+    """How a box's depth is read from a depth map (``prompt.depth_map_percentile`` and ``prompt.depth_map_region``):
+    the ``percentile`` (0-100] of the valid depths (finite, > 0) over the pixels whose centres lie in the box's
+    central ``region`` x ``region`` (a fraction of each side in (0, 1]; 1: the whole box), after clipping the box
+    to the image. The defaults are the rule of a bundle whose spec has neither field (every bundle before them):
+    the median of the central 50% x 50%."""
+
+    percentile: float = 50.0
+    region: float = 0.5
+
+    def describe(self) -> str:
+        """The rule in words, for reports and messages."""
+        where = "the whole box" if self.region == 1.0 else \
+            f"the box's central {100 * self.region:g}% x {100 * self.region:g}%"
+        return f"percentile {self.percentile:g} of the valid depths in {where}"
+
+
+#: The depth-map rule of a bundle whose spec has neither ``prompt.depth_map_percentile`` nor
+#: ``prompt.depth_map_region``.
+LEGACY_DEPTH_MAP_RULE = DepthMapRule()
 
 
 @dataclass(frozen=True)
@@ -236,7 +256,7 @@ class Spec:
     training_ranges: TrainingRanges | None = None
     confidence: ConfidenceSpec | None = None
     format_version: int = SPEC_FORMAT_VERSION
-    depth_map_percentile: float = LEGACY_DEPTH_MAP_PERCENTILE
+    depth_map_rule: DepthMapRule = LEGACY_DEPTH_MAP_RULE
 
     def sizes(self, **dynamic: int) -> dict[str, int]:
         """Symbol sizes for :meth:`TensorSpec.resolve`: the fixed ``dims`` plus the given dynamic ones."""

@@ -23,6 +23,7 @@ import numpy as np
 
 from catfree3d.box3d import ROUND_DIGITS, Box3D, Proposal, frozen_array, json_ready, plain_json
 from catfree3d.errors import InputError
+from catfree3d.models_spec import DepthMapRule
 from catfree3d.inputs import (
     check_boxes,
     check_depths,
@@ -55,10 +56,10 @@ DEPTH_KINDS = ("center", "surface")
 
 def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
                 depth_map: str | os.PathLike[str] | np.ndarray | None, depth_scale: float | None, xyxy: np.ndarray,
-                size: tuple[int, int], percentile: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                size: tuple[int, int], rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Per-box depths (N,) m of boxes (N, 4) xyxy px of an image of ``size`` (W, H): ``depth``, with the NaN ones
-    (all of them without ``depth``) read from ``depth_map`` by the ``--depth-map`` rule at the bundle's
-    ``percentile``; the depth-map spreads
+    (all of them without ``depth``) read from ``depth_map`` by the bundle's depth-map ``rule``; the depth-map
+    spreads
     (N, 4) of those (NaN rows elsewhere; None without a map) and which ones they are (N,) bool."""
     if depth is None and depth_map is None:
         raise InputError("give depth (metres per box) or depth_map")
@@ -73,7 +74,7 @@ def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
     from_map = np.isnan(z)
     spread = np.full((len(xyxy), len(SPREAD_PERCENTILES)), np.nan)
     z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, size, depth_scale), xyxy[from_map],
-                                               "depth_map", np.flatnonzero(from_map).tolist(), percentile=percentile)
+                                               "depth_map", np.flatnonzero(from_map).tolist(), rule=rule)
     return check_depths(z, len(xyxy), "depth"), spread, from_map
 
 
@@ -270,7 +271,7 @@ class Detector3D:
         xyxy = check_boxes(to_xyxy(boxes, boxes_format), (width, height))
         check_proposals(len(xyxy), samples, "boxes")
         z, spread, from_map = _box_depths(depth, depth_map, depth_scale, xyxy, (width, height),
-                                          self.bundle.spec.depth_map_percentile)
+                                          self.bundle.spec.depth_map_rule)
         if depth_kind is None:
             depth_kind = ["surface" if m else "center" for m in from_map]
         kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))

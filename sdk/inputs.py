@@ -21,10 +21,11 @@ Box files (:class:`BoxSource`), one of:
 
 Depth maps (``load_depth_map``): a 16-bit PNG in millimetres (0 = no depth) or a ``.npy`` array in metres, of
 the image's size. The depth of a box (``depths_from_map``) is **a percentile of the valid depths (finite, > 0)
-over the pixels whose centres lie in the central 50% x 50% of the box after clipping it to the image** (the box's
-edges mostly show background): the bundle's ``prompt.depth_map_percentile``, the rule its surface prompts were
-trained with (50, the median, for a bundle without the field). It is the depth of the visible surface, so it sits
-in front of the object's centre. ``map_depths`` gives it with the spread of the whole box's depths around it (the
+over the pixels whose centres lie in a central region of the box after clipping it to the image**: the bundle's
+depth-map rule (:class:`catfree3d.models_spec.DepthMapRule`; its spec's ``prompt.depth_map_percentile`` and
+``prompt.depth_map_region``), the rule its surface prompts were trained with (the median of the central 50% x 50%
+for a bundle without the fields). It is the depth of the visible surface, so it sits in front of the object's
+centre. ``map_depths`` gives it with the spread of the whole box's depths around it (the
 prompt's ``dq`` fields), which tells the model whether it is one surface, a thin object before a far background,
 or an occluder.
 
@@ -62,12 +63,11 @@ import numpy as np
 
 from catfree3d.errors import InputError
 from catfree3d.gt_prompts import prompt_box_2d
+from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.prompts import SPREAD_PERCENTILES, depth_spread
 
 #: Horizontal field of view (degrees) assumed when no intrinsics are given (a common phone / webcam lens).
 DEFAULT_FOV_DEG = 60.0
-#: Side fraction of the central region of a box whose depths are pooled (0.5: the middle half of each side).
-DEPTH_REGION_FRACTION = 0.5
 #: Image file suffixes picked up when predicting on a folder or glob of images.
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -878,10 +878,9 @@ def map_in_metres(depth_map: PathLike | np.ndarray, image_size: tuple[int, int],
     return depth
 
 
-def depth_region(box: np.ndarray, image_size: tuple[int, int],
-                 fraction: float = DEPTH_REGION_FRACTION) -> tuple[int, int, int, int]:
-    """Pixel index ranges [c0, c1) x [r0, r1) of a box's central region (see the module docstring; ``fraction``
-    1: the whole box), after clipping the box to the image; never empty."""
+def depth_region(box: np.ndarray, image_size: tuple[int, int], fraction: float) -> tuple[int, int, int, int]:
+    """Pixel index ranges [c0, c1) x [r0, r1) of a box's central ``fraction`` x ``fraction`` (of each side; 1: the
+    whole box), after clipping the box to the image; never empty."""
     width, height = image_size
     x1, y1 = max(box[0], -0.5), max(box[1], -0.5)
     x2, y2 = min(box[2], width - 0.5), min(box[3], height - 0.5)
@@ -900,10 +899,10 @@ def depth_region(box: np.ndarray, image_size: tuple[int, int],
 
 def depths_from_map(
     depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None, *,
-    percentile: float,
+    rule: DepthMapRule,
 ) -> np.ndarray:
-    """Per-box depth (N,) metres: the ``percentile``-th percentile (0-100; the bundle's
-    ``Spec.depth_map_percentile``, 50 = the median) of the valid depths in each box's central region.
+    """Per-box depth (N,) metres by the depth-map ``rule`` (the bundle's ``Spec.depth_map_rule``): its percentile
+    of the valid depths in each box's central region.
 
     ``depth_map`` (H, W) metres with NaN for no depth (as :func:`load_depth_map` gives); ``boxes`` (N, 4) checked
     xyxy pixels; ``indices`` the boxes' numbers used in messages (default 0..N-1). A box whose region holds no
@@ -911,31 +910,32 @@ def depths_from_map(
     """
     out = np.empty(len(boxes), dtype=np.float64)
     for k, box in enumerate(boxes):
-        values = _valid_depths(depth_map, box)
+        values = _valid_depths(depth_map, box, rule.region)
         if values.size == 0:
-            c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]))
+            c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), rule.region)
+            where = "box" if rule.region == 1.0 else "central region"
             raise InputError(
-                f"{source}: box {k if indices is None else indices[k]}: no valid depth (finite, > 0) in its central "
-                f"region x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
+                f"{source}: box {k if indices is None else indices[k]}: no valid depth (finite, > 0) in its {where} "
+                f"x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
             )
-        out[k] = float(np.percentile(values, percentile))
+        out[k] = float(np.percentile(values, rule.percentile))
     return out
 
 
 def map_depths(
     depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None, *,
-    percentile: float,
+    rule: DepthMapRule,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`depths_from_map`'s depths (N,) m and the spread of each whole box's depths around them (N, 4): the
     prompt's ``dq`` fields (:func:`catfree3d.runtime.prompts.depth_spread`)."""
-    out = depths_from_map(depth_map, boxes, source, indices, percentile=percentile)
+    out = depths_from_map(depth_map, boxes, source, indices, rule=rule)
     spread = np.empty((len(boxes), len(SPREAD_PERCENTILES)), dtype=np.float64)
     for k, box in enumerate(boxes):
         spread[k] = depth_spread(_valid_depths(depth_map, box, 1.0), out[k])  # the whole box holds its centre
     return out, spread
 
 
-def _valid_depths(depth_map: np.ndarray, box: np.ndarray, fraction: float = DEPTH_REGION_FRACTION) -> np.ndarray:
+def _valid_depths(depth_map: np.ndarray, box: np.ndarray, fraction: float) -> np.ndarray:
     """The valid depths (M,) m of ``depth_map`` (H, W) in the region of ``box`` (:func:`depth_region`)."""
     c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), fraction)
     values = depth_map[r0:r1, c0:c1]

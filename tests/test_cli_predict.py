@@ -19,6 +19,7 @@ from catfree3d.atomic import write_text_atomic
 from catfree3d.cli import main
 from catfree3d.errors import InputError
 from catfree3d.inputs import default_intrinsics, depth_region
+from catfree3d.models_spec import DepthMapRule
 
 
 REPO = Path(__file__).resolve().parents[1]
@@ -131,7 +132,7 @@ def test_depth_map_gives_the_median_of_the_central_region(scene: Path, tiny_bund
     (scene / "boxes.json").write_text(json.dumps([o["bbox"] for o in OBJECTS]))
     mm = np.full((H, W), 9000, np.uint16)
     for i, box in enumerate(OBJECTS):
-        c0, c1, r0, r1 = depth_region(np.array(box["bbox"], float), (W, H))
+        c0, c1, r0, r1 = depth_region(np.array(box["bbox"], float), (W, H), 0.5)
         mm[r0:r1, c0:c1] = 1000 * (i + 1)
     cv2.imwrite(str(scene / "depth.png"), mm)
     code, stdout, _ = cli(
@@ -142,33 +143,49 @@ def test_depth_map_gives_the_median_of_the_central_region(scene: Path, tiny_bund
     assert [b["depth"] for b in json.loads(stdout)["boxes"]] == [1.0, 2.0, 3.0]
 
 
-@pytest.fixture(scope="module")
-def p25_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny bundle's network exported from a checkpoint whose contract records the p25 depth-map rule."""
+def _rule_bundle(tmp_path_factory: pytest.TempPathFactory, name: str, rule: DepthMapRule) -> Path:
+    """The tiny bundle's network exported from a checkpoint whose contract records the depth-map ``rule``."""
     torch = pytest.importorskip("torch")
     from catfree3d.export.contract import contract_record
     from catfree3d.export.onnx_export import export_checkpoint
     from conftest import build_tiny_bundle
 
     state = torch.load(build_tiny_bundle(tmp_path_factory)[1], map_location="cpu", weights_only=False)
-    root = tmp_path_factory.mktemp("p25")
-    torch.save({**state, "contract": contract_record(depth_map_percentile=25)}, root / "last.pt")
+    root = tmp_path_factory.mktemp(name)
+    torch.save({**state, "contract": contract_record(rule)}, root / "last.pt")
     export_checkpoint(root / "last.pt", root / "bundle")
     return root / "bundle"
 
 
-def test_depth_map_is_read_by_the_bundles_own_rule(scene: Path, tiny_bundle: Path, p25_bundle: Path, cli) -> None:
-    """Each bundle reads a map by the percentile it was trained with: a post filling a third of each box's central
-    region before a far wall gives the wall's depth to a median-trained bundle and the post's to a p25 one, in the
-    CLI and in Python alike."""
+@pytest.fixture(scope="module")
+def p25_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bundle trained on the 25th percentile of each box's central 50% x 50%."""
+    return _rule_bundle(tmp_path_factory, "p25", DepthMapRule(percentile=25))
+
+
+@pytest.fixture(scope="module")
+def whole_box_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bundle trained on the 25th percentile of each whole box."""
+    return _rule_bundle(tmp_path_factory, "whole", DepthMapRule(percentile=25, region=1.0))
+
+
+def test_depth_map_is_read_by_the_bundles_own_rule(scene: Path, tiny_bundle: Path, p25_bundle: Path,
+                                                    whole_box_bundle: Path, cli) -> None:
+    """Each bundle reads a map by the rule it was trained with. A post filling a third of each box's central
+    region before a far wall gives the wall's depth to a median-trained bundle and the post's to a p25 one; nearer
+    posts in the box's margins, outside the central region, are what a bundle trained on the whole box reads; in
+    the CLI and in Python alike."""
     boxes = [o["bbox"] for o in OBJECTS]
     (scene / "boxes.json").write_text(json.dumps(boxes))
     mm = np.full((H, W), 9000, np.uint16)
     for i, box in enumerate(boxes):
-        c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H))
+        c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H), 0.5)
         mm[r0:r1, c0:c0 + (c1 - c0) // 3 + 1] = 1000 * (i + 1)
+        x0, x1, y0, y1 = depth_region(np.array(box, float), (W, H), 1.0)
+        mm[y0:y1, x0:c0] = mm[y0:y1, c1:x1] = 500 * (i + 1)  # half the box, all outside its central region
     cv2.imwrite(str(scene / "depth.png"), mm)
-    for bundle, expected in ((tiny_bundle, [9.0] * 3), (p25_bundle, [1.0, 2.0, 3.0])):
+    for bundle, expected in ((tiny_bundle, [9.0] * 3), (p25_bundle, [1.0, 2.0, 3.0]),
+                             (whole_box_bundle, [0.5, 1.0, 1.5])):
         code, stdout, _ = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth-map",
                               scene / "depth.png", "--K", scene / "K.json", "--bundle", bundle)
         assert code == 0
@@ -190,7 +207,7 @@ def test_depth_map_prompts_carry_the_spread_of_each_region(scene: Path, tiny_bun
     for box in boxes:
         x1, y1, x2, y2 = box
         deep[y1:y2 + 1, x1:x2 + 1] = 20000
-        c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H))
+        c0, c1, r0, r1 = depth_region(np.array(box, float), (W, H), 0.5)
         deep[r0:r1, c0:c1] = 3000
     out = {}
     for name, mm in (("flat", flat), ("deep", deep)):

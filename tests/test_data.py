@@ -202,3 +202,46 @@ def test_cli_check_and_show(synth_set: Path, tmp_path: Path) -> None:
     assert res.returncode == 2 and res.stdout == ""
     line = res.stderr.strip()
     assert len(line.splitlines()) == 1 and line.startswith("error:") and "center_cam" in line
+
+
+def test_merge_keeps_every_image_and_box_and_their_files(synth_set: Path, tmp_path: Path) -> None:
+    """``data merge`` of a room set and a street set in other folders: one file whose images, depth maps and 3D
+    boxes are those of the inputs (paths rewritten for the output's folder, ids renumbered, categories united by
+    name), which ``data check`` passes with the images opened."""
+    streets = tmp_path / "streets"
+    generate(streets, 3, seed=4, size=96, split="train", scene="outdoor")
+    out = tmp_path / "merged" / "all.json"
+    res = _cli("data", "merge", str(synth_set), str(streets / "train.json"), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["images"] == 8
+    res = _cli("data", "check", str(out))
+    assert res.returncode == 0, res.stderr
+    merged = load_omni3d(out, check_images=True)
+    parts = [load_omni3d(synth_set), load_omni3d(streets / "train.json")]
+    originals = [rec for ds in parts for rec in ds.images]
+    assert [rec.id for rec in merged.images] == list(range(8))
+    for rec, orig in zip(merged.images, originals):
+        assert rec.file_path.resolve() == orig.file_path.resolve()
+        assert rec.depth_path.resolve() == orig.depth_path.resolve()
+        assert [o.category for o in rec.objects] == [o.category for o in orig.objects]
+        assert all(np.array_equal(a.bbox3D_cam, b.bbox3D_cam) for a, b in zip(rec.objects, orig.objects))
+    doc = json.loads(out.read_text())
+    names = [c["name"] for c in doc["categories"]]
+    assert len(names) == len(set(names)) and {"car", "chair"} <= set(names)
+    assert len({a["id"] for a in doc["annotations"]}) == len(doc["annotations"])
+
+
+def test_merge_never_overwrites_an_input_and_rejects_conflicting_groups(synth_set: Path, tmp_path: Path) -> None:
+    before = synth_set.read_bytes()
+    res = _cli("data", "merge", str(synth_set), str(synth_set), "--out", str(synth_set))
+    assert res.returncode == 2 and "one of the inputs" in res.stderr and synth_set.read_bytes() == before
+
+    def regroup(doc: dict) -> None:  # the first category changes sides
+        first = doc["categories"][0]
+        first["group"] = "novel" if first.get("group") == "seen" else "seen"
+
+    other = _broken(synth_set, tmp_path, regroup)
+    out = tmp_path / "m.json"
+    res = _cli("data", "merge", str(synth_set), str(other), "--out", str(out))
+    assert res.returncode == 2 and "group" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert not out.exists()

@@ -17,6 +17,7 @@ from catfree3d.evaluation.evaluate import EvalConfig, run_eval
 from catfree3d.evaluation.methods import BlindCubeMethod, GroundTruthMethod, UnprojectionMethod
 from catfree3d.box_noise import MIN_BOX_PX, BoxNoise, perturb_boxes
 from catfree3d.evaluation.context import ImageContext
+from catfree3d.models_spec import DepthMapRule
 from catfree3d.evaluation.runner import Setting, run_settings
 from catfree3d.evaluation.scores import average_precision, score, summarize
 from catfree3d.runtime.geometry import box_corners, box_to_2d
@@ -134,7 +135,7 @@ def test_blind_cube_is_as_deep_as_wide_and_camera_aligned(tiny_set: Path) -> Non
 
 def test_depth_source_map_prompts_with_the_visible_surface(synth_set: Path) -> None:
     ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
-    boxes, depths, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_percentile=50)
+    boxes, depths, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=DepthMapRule())
     assert np.array_equal(boxes, ctx.boxes) and surface.any()
     # the visible surface lies in front of the centre for most objects (not all: the centre of a chair's box may
     # show the wall behind it), and the map's values are what the prompt carries

@@ -25,9 +25,12 @@ from catfree3d.inputs import (
     map_depths,
     parse_intrinsics,
 )
+from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.geometry import box_corners, box_to_2d
 
 K_OK = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
+#: The depth-map rule of a bundle without the fields: the median of the central 50% x 50%.
+MEDIAN = DepthMapRule()
 
 
 def _write_json(path: Path, data: object) -> Path:
@@ -324,9 +327,9 @@ def test_box_depth_is_a_percentile_of_central_region() -> None:
     depth[40, 40] = 100.0  # one outlier does not move a median
     box = np.array([[10.0, 10.0, 89.0, 89.0]])
     assert np.nanmedian(depth[10:90, 10:90]) == 9.0  # the whole box would give the background
-    assert depths_from_map(depth, box, percentile=50).tolist() == [3.0]
+    assert depths_from_map(depth, box, rule=MEDIAN).tolist() == [3.0]
     # the region is clipped to the image first: a box half outside still samples its visible centre
-    assert depths_from_map(depth, np.array([[20.0, -60.0, 80.0, 79.0]]), percentile=50).tolist() == [3.0]
+    assert depths_from_map(depth, np.array([[20.0, -60.0, 80.0, 79.0]]), rule=MEDIAN).tolist() == [3.0]
 
 
 def test_box_depth_percentile_reads_the_near_quarter_of_an_open_object() -> None:
@@ -335,10 +338,23 @@ def test_box_depth_percentile_reads_the_near_quarter_of_an_open_object() -> None
     depth = np.full((100, 100), 8.0)  # the wall behind
     depth[:, 40:54] = 2.0  # a post: 14 of the central region's 40 columns
     box = np.array([[10.0, 10.0, 89.0, 89.0]])
-    assert depths_from_map(depth, box, percentile=50).tolist() == [8.0]
-    assert depths_from_map(depth, box, percentile=25).tolist() == [2.0]
-    z, spread = map_depths(depth, box, percentile=25)
+    assert depths_from_map(depth, box, rule=MEDIAN).tolist() == [8.0]
+    assert depths_from_map(depth, box, rule=DepthMapRule(percentile=25)).tolist() == [2.0]
+    z, spread = map_depths(depth, box, rule=DepthMapRule(percentile=25))
     assert z.tolist() == [2.0] and spread.shape == (1, 4)
+
+
+def test_box_depth_over_the_whole_box_reads_an_object_off_its_centre() -> None:
+    """A bicycle's frame, a bench's legs: the object's pixels lie in the box's margins and its centre shows the wall
+    behind. The central region reads the wall at any percentile; the whole box (``prompt.depth_map_region`` 1)
+    reads the object."""
+    depth = np.full((100, 100), 8.0)
+    depth[10:90, 10:30] = depth[10:90, 70:90] = 2.0  # two posts, in the margins of the box: half its columns
+    box = np.array([[10.0, 10.0, 89.0, 89.0]])
+    assert depths_from_map(depth, box, rule=DepthMapRule(percentile=10)).tolist() == [8.0]
+    assert depths_from_map(depth, box, rule=DepthMapRule(percentile=25, region=1.0)).tolist() == [2.0]
+    z, spread = map_depths(depth, box, rule=DepthMapRule(percentile=25, region=1.0))
+    assert z.tolist() == [2.0] and spread[0, 1] == 0.0  # the rule's own percentile of the whole box: dq25 = 0
 
 
 def test_box_depth_without_valid_pixels_names_the_box() -> None:
@@ -346,9 +362,13 @@ def test_box_depth_without_valid_pixels_names_the_box() -> None:
     depth[:, :10] = 2.0
     boxes = np.array([[0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 40.0, 40.0]])
     with pytest.raises(InputError, match=r"d\.png: box 7: no valid depth \(finite, > 0\) in its central region"):
-        depths_from_map(depth, boxes, "d.png", indices=[4, 7], percentile=50)
+        depths_from_map(depth, boxes, "d.png", indices=[4, 7], rule=MEDIAN)
+    with pytest.raises(InputError, match=r"d\.png: box 7: no valid depth \(finite, > 0\) in its box x 20"):
+        depths_from_map(depth, boxes, "d.png", indices=[4, 7], rule=DepthMapRule(region=1.0))
 
 
 def test_tiny_box_samples_its_nearest_pixel() -> None:
     depth = np.arange(100, dtype=np.float64).reshape(10, 10) + 1.0
-    assert depths_from_map(depth, np.array([[4.8, 2.9, 5.1, 3.2]]), percentile=25).tolist() == [depth[3, 5]]
+    for region in (0.5, 1.0):
+        rule = DepthMapRule(percentile=25, region=region)
+        assert depths_from_map(depth, np.array([[4.8, 2.9, 5.1, 3.2]]), rule=rule).tolist() == [depth[3, 5]]

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from catfree3d.models_spec import GRAPH_NAMES, SpecError, TensorSpec, load_spec, parse_spec, template_dict
+from catfree3d.models_spec import (GRAPH_NAMES, DepthMapRule, SpecError, TensorSpec, load_spec, parse_spec,
+                                   template_dict)
 
 
 def _trained() -> dict:
@@ -115,6 +116,8 @@ def test_fitted_confidence_section_is_read():
         ("prompt.depth_map_percentile", 0, r"prompt.depth_map_percentile: must be > 0"),
         ("prompt.depth_map_percentile", 101, r"prompt.depth_map_percentile: must be <= 100, got 101"),
         ("prompt.depth_map_percentile", "25", r"prompt.depth_map_percentile: expected a finite number"),
+        ("prompt.depth_map_region", 0, r"prompt.depth_map_region: must be > 0"),
+        ("prompt.depth_map_region", 1.5, r"prompt.depth_map_region: must be <= 1, got 1.5"),
     ],
 )
 def test_invalid_fields_are_named(path, value, message):
@@ -137,12 +140,15 @@ def test_format1_bundle_spec_still_loads():
 
 
 def test_a_bundle_without_the_depth_map_rule_reads_maps_by_the_median():
-    """Bundles from before ``prompt.depth_map_percentile`` were trained on the median of the box's central region."""
+    """Bundles from before ``prompt.depth_map_percentile`` were trained on the median of the box's central region,
+    and those from before ``prompt.depth_map_region`` on the central 50% x 50%."""
     data = _trained()
-    data["prompt"]["depth_map_percentile"] = 25
-    assert parse_spec(data, trained=True).depth_map_percentile == 25
+    data["prompt"].update(depth_map_percentile=25, depth_map_region=1.0)
+    assert parse_spec(data, trained=True).depth_map_rule == DepthMapRule(percentile=25, region=1.0)
+    del data["prompt"]["depth_map_region"]
+    assert parse_spec(data, trained=True).depth_map_rule == DepthMapRule(percentile=25, region=0.5)
     del data["prompt"]["depth_map_percentile"]
-    assert parse_spec(data, trained=True).depth_map_percentile == 50
+    assert parse_spec(data, trained=True).depth_map_rule == DepthMapRule(percentile=50, region=0.5)
 
 
 def test_the_shipped_bundle_spec_is_read():

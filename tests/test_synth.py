@@ -25,7 +25,7 @@ from catfree3d.synth.outdoor_categories import (
     OUTDOOR_CATEGORIES,
 )
 from catfree3d.synth.outdoor import cast_shadow
-from catfree3d.synth.randobj import random_object
+from catfree3d.synth.randobj import flatten, random_object
 from catfree3d.synth.render import render_scene
 from catfree3d.synth.scene import allowed_categories, sample_scene
 from catfree3d.synth.shapes import BOX, Parts
@@ -95,6 +95,38 @@ def test_random_objects_vary_and_span_sizes() -> None:
     assert min(diag) < 0.3 and max(diag) > 2.0
     assert min(n_parts) == 2 and max(n_parts) >= 8
     assert 0.1 < np.mean(sym) < 0.6
+
+
+def test_flattened_random_objects_are_panels_a_few_percent_thick() -> None:
+    """A flat panel (a sign, a board, a picture) is 2-8% as thick along local x as its largest side, whatever
+    the assembly; the assemblies themselves are never that thin."""
+    rng = np.random.default_rng(4)
+    ratios, plain = [], []
+    for _ in range(100):
+        parts, _ = random_object(rng)
+        dims = centred_mesh(parts)[1]  # [w, h, l]: l on local x
+        plain.append(dims[2] / dims[:2].max())
+        flatten(parts, rng)
+        dims = centred_mesh(parts)[1]
+        ratios.append(dims[2] / dims[:2].max())
+    assert min(plain) > 0.1
+    assert 0.02 - 1e-9 <= min(ratios) and max(ratios) <= 0.08 + 1e-9
+
+
+def test_flat_share_adds_wall_panels_and_zero_keeps_the_files(small_set: Path, tmp_path: Path) -> None:
+    """``--flat-share 0`` (the default) draws nothing more, so it writes the files it wrote before the option;
+    a positive share makes some random objects flat panels and records the share in the JSON's info."""
+    generate(tmp_path / "zero", 6, seed=3, size=96, split="train", flat_share=0.0)
+    for rel in ("train.json", "images/train_000000.jpg", "depth/train_000005.png"):
+        assert (small_set / rel).read_bytes() == (tmp_path / "zero" / rel).read_bytes(), rel
+    generate(tmp_path / "flat", 12, seed=5, size=96, split="train", scene="mixed", flat_share=1.0)
+    doc = json.loads((tmp_path / "flat" / "train.json").read_text())
+    assert doc["info"]["flat_share"] == 1.0
+    thin = [min(a["dimensions"]) / max(a["dimensions"]) for a in doc["annotations"]
+            if a["category_name"] == "random_object"]
+    assert thin and max(thin) <= 0.08 + 1e-6
+    res = _cli("synth", "--out", str(tmp_path / "bad"), "--images", "1", "--flat-share", "1.5")
+    assert res.returncode == 2 and "--flat-share" in res.stderr and not (tmp_path / "bad" / "train.json").exists()
 
 
 def test_gt_corners_match_centre_dims_rotation_and_projection(scenes: list) -> None:

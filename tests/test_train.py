@@ -20,6 +20,7 @@ from catfree3d.export.config import TrainConfig
 from catfree3d.export.features import build_cache
 from catfree3d.errors import InputError
 from catfree3d.export.train import train
+from catfree3d.models_spec import DepthMapRule
 
 TINY_MODEL = {"d_model": 32, "stages": 2, "roi_channels": 8, "attn_dim": 16}
 CLI = [str(Path(sys.executable).with_name("catfree3d")), "train"]
@@ -65,20 +66,22 @@ def test_smoke_loss_falls_and_run_files_are_written(tiny_data: dict[str, Path], 
     ckpt = torch.load(out / "last.pt", weights_only=False)
     assert ckpt["step"] == 60 and len(ckpt["alphas_cumprod"]) == ckpt["config"]["T"]
     # the surface prompts were read by the default depth-map rule, which the checkpoint's contract records
-    assert ckpt["contract"]["depth_map_percentile"] == 25
-    assert list(tiny_data["cache"].glob("train-*-depths-p25.npy"))
+    assert ckpt["contract"]["depth_map_percentile"] == 25 and ckpt["contract"]["depth_map_region"] == 0.5
+    assert list(tiny_data["cache"].glob("train-*-depths-p25-r0.5.npy"))
 
 
-def test_surface_prompts_follow_the_depth_map_percentile(tiny_data: dict[str, Path]) -> None:
-    """The training table's surface depths are the depth-map rule at the given percentile: a nearer percentile
-    never reads a farther depth, and open objects before a far background read nearer."""
+def test_surface_prompts_follow_the_depth_map_rule(tiny_data: dict[str, Path]) -> None:
+    """The training table's surface depths are the given depth-map rule: a nearer percentile never reads a farther
+    depth, and open objects before a far background read nearer; the whole box is another region."""
     from catfree3d.export.batches import ObjectTable
 
     dataset = load_omni3d(tiny_data["train"])
-    near, median = ObjectTable.from_dataset(dataset, 25.0), ObjectTable.from_dataset(dataset, 50.0)
+    near, median, whole = (ObjectTable.from_dataset(dataset, DepthMapRule(percentile=p, region=r))
+                           for p, r in ((25, 0.5), (50, 0.5), (25, 1.0)))
     both = np.isfinite(near.surface) & np.isfinite(median.surface)
     assert both.sum() > 10 and np.all(near.surface[both] <= median.surface[both])
     assert np.any(near.surface[both] < median.surface[both])
+    assert np.any(np.isfinite(whole.surface) & (whole.surface != near.surface))
 
 
 def test_regress_objective_trains(tiny_data: dict[str, Path], tmp_path: Path) -> None:
@@ -269,6 +272,30 @@ def test_dz_term_counts_only_surface_prompts_in_reference_sizes(tiny_data: dict[
     assert len(rows) == 6 and all(np.isfinite(r["dz"]) and r["dz"] > 0 for r in rows)
 
 
+def test_dims_term_is_the_sorted_log_dimension_error(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    """dims_l1 is the mean |log(d_hat / d)| of the sorted dimensions: 0 for the GT box and for the same box with
+    its axes named otherwise, log 6 / 3 for a panel predicted six times as thick; a run with dims_weight logs the
+    term and still trains."""
+    from catfree3d.export.diffusion import dims_l1
+
+    scale, log_range = 2.0, 2.0
+    dims = torch.tensor([[0.05, 1.0, 0.6]])  # a panel, in reference sizes (r = 1)
+    x0 = torch.zeros(1, 12)
+    x0[:, 2:5] = scale * torch.log(dims) / log_range
+    out = x0[:, None].repeat(1, 3, 1)
+    assert float(dims_l1([out], x0, 2, scale, log_range)) == pytest.approx(0.0, abs=1e-7)
+    out[:, :, 2:5] = out[:, :, [4, 2, 3]]  # the same box, axes renamed
+    assert float(dims_l1([out], x0, 2, scale, log_range)) == pytest.approx(0.0, abs=1e-7)
+    out[:, :, 3] += scale * np.log(6.0) / log_range  # the 5 cm side predicted 30 cm
+    assert float(dims_l1([out, out], x0, 2, scale, log_range)) == pytest.approx(np.log(6.0) / 3, rel=1e-5)
+    with pytest.raises(InputError, match="dims_weight"):
+        TrainConfig(dims_weight=-1.0)
+    run = tmp_path / "dims"
+    train(_config(tiny_data, run, steps=6, val_every=6, dims_weight=1.0))
+    rows = [r for r in _log(run) if "loss" in r]
+    assert len(rows) == 6 and all(np.isfinite(r["dims"]) and r["dims"] > 0 for r in rows)
+
+
 def test_containment_term_counts_only_shortfalls_of_exact_boxes(tiny_data: dict[str, Path], tmp_path: Path) -> None:
     """containment is zero for the GT box and for a larger one, grows as the box shrinks inside its tight 2D box,
     ignores sides at the image border and objects not marked exact; a batch marks exactly the clean tight prompts;
@@ -296,7 +323,7 @@ def test_containment_term_counts_only_shortfalls_of_exact_boxes(tiny_data: dict[
     at_border[:, 0] = 0.0  # a side at the border says nothing: only the other three count
     assert short(0.9, box_px=at_border) < short(0.9)
     dataset = load_omni3d(tiny_data["train"])
-    table = ObjectTable.from_dataset(dataset, 50.0)
+    table = ObjectTable.from_dataset(dataset, DepthMapRule())
     cache = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch")
     images = [i for i, objs in enumerate(table.objects) if len(objs)][:2]
     picks = [table.objects[i] for i in images]
@@ -323,7 +350,7 @@ def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Pat
     from catfree3d.export.features import build_cache
 
     dataset = load_omni3d(tiny_data["train"])
-    table = ObjectTable.from_dataset(dataset, 50.0)
+    table = ObjectTable.from_dataset(dataset, DepthMapRule())
     cache = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch")
     images = [i for i, objs in enumerate(table.objects) if len(objs)][:2]
     picks = [table.objects[i] for i in images]

@@ -19,6 +19,7 @@ import numpy as np
 from catfree3d.annotate.labels import read_labels
 from catfree3d.annotate.session import DEFAULT_DEPTH_M, ImageEntry, Obj
 from catfree3d.errors import InputError
+from catfree3d.models_spec import DepthMapRule
 
 #: Depth map suffixes looked up per image (``<stem><suffix>``) when --depth-map is a folder.
 DEPTH_MAP_SUFFIXES = (".png", ".npy")
@@ -42,9 +43,9 @@ def image_root(paths: list[Path]) -> Path:
     return Path(os.path.commonpath([str(p.resolve().parent) for p in paths]))
 
 
-def load_entries(inputs: Inputs, out: Path, percentile: float) -> tuple[list[ImageEntry], Path, dict]:
+def load_entries(inputs: Inputs, out: Path, rule: DepthMapRule) -> tuple[list[ImageEntry], Path, dict]:
     """The session's images with their objects, the image root, and what the labels file holds for other images.
-    Boxes without a depth read it from the depth map at ``percentile`` (the bundle's depth-map rule).
+    Boxes without a depth read it from the depth map by ``rule`` (the bundle's depth-map rule).
 
     Every input is validated first (InputError with the file and item); nothing is predicted here."""
     from catfree3d.inputs import (
@@ -107,7 +108,7 @@ def load_entries(inputs: Inputs, out: Path, percentile: float) -> tuple[list[Ima
             missing = np.flatnonzero(np.isnan(z))
             if missing.size and dmap is not None:
                 z[missing] = depths_from_map(dmap, boxes[missing], str(inputs.depth_map), indices=missing.tolist(),
-                                             percentile=percentile)
+                                             rule=rule)
                 for k in missing:
                     sources[k] = "depth map"
             elif missing.size:

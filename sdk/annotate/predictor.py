@@ -43,8 +43,8 @@ class Predictor:
 
         self.pipeline = Pipeline(Bundle.load(default_bundle_path() if bundle is None else bundle), threads=threads)
         self.checkpoint_sha256 = self.pipeline.bundle.checkpoint_sha256
-        #: The bundle's depth-map rule (``Spec.depth_map_percentile``), for the depths read from a depth map.
-        self.depth_map_percentile = self.pipeline.spec.depth_map_percentile
+        #: The bundle's depth-map rule (``Spec.depth_map_rule``), for the depths read from a depth map.
+        self.depth_map_rule = self.pipeline.spec.depth_map_rule
         self.samples = samples
         self.seed = seed
         self._features: OrderedDict[object, object] = OrderedDict()

@@ -96,8 +96,8 @@ def open_session(inputs: Inputs, out: Path, *, export: Path | None = None, bundl
     try:
         from catfree3d.runtime.bundle import default_bundle_path, read_spec
 
-        percentile = read_spec(default_bundle_path() if bundle is None else bundle).depth_map_percentile
-        entries, root, kept = load_entries(inputs, out, percentile)
+        rule = read_spec(default_bundle_path() if bundle is None else bundle).depth_map_rule
+        entries, root, kept = load_entries(inputs, out, rule)
         from catfree3d.annotate.predictor import Predictor
 
         predictor = Predictor(bundle, threads=threads, samples=samples, seed=seed)

@@ -165,7 +165,7 @@ class Session:
         its central region."""
         from catfree3d.depth_prompts import surface_depths
 
-        return surface_depths(self.depth_map(index), np.array([bbox]), self.predictor.depth_map_percentile)[1][0]
+        return surface_depths(self.depth_map(index), np.array([bbox]), self.predictor.depth_map_rule)[1][0]
 
     # -------------------------------------------------------------------------------------- predictions
 
@@ -288,7 +288,7 @@ class Session:
             try:
                 dmap = self.depth_map(index)
                 assert dmap is not None  # the entry has a depth map
-                depth = depths_from_map(dmap, np.array([bbox]), percentile=self.predictor.depth_map_percentile)
+                depth = depths_from_map(dmap, np.array([bbox]), rule=self.predictor.depth_map_rule)
                 return float(depth[0]), "depth map"
             except InputError:
                 pass  # no valid depth under this box: fall through to the next source

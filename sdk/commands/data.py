@@ -1,14 +1,16 @@
-"""`catfree3d data check|show`: validate an Omni3D-format annotation file, or draw its ground-truth boxes."""
+"""`catfree3d data check|show|merge`: validate an Omni3D-format annotation file, draw its ground-truth boxes, or
+merge several into one."""
 
 from __future__ import annotations
 
 import json
 from collections import Counter
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-data_app = typer.Typer(help="Omni3D-format annotation files: validate, draw.", no_args_is_help=True)
+data_app = typer.Typer(help="Omni3D-format annotation files: validate, draw, merge.", no_args_is_help=True)
 
 
 def _quantiles(values: list[float]) -> dict | None:
@@ -101,6 +103,18 @@ def show(
         write_image_atomic(dest, drawn)
         written.append(str(dest))
     typer.echo(json.dumps({"file": str(ds.path), "written": len(written), "out": str(out)}))
+
+
+@data_app.command("merge")
+def merge(
+    files: Annotated[list[Path], typer.Argument(help="Annotation JSON files (two or more), in order.")],
+    out: Annotated[Path, typer.Option("--out", help="The merged JSON file to write (not one of the inputs).")],
+) -> None:
+    """Merge annotation files into one: ids renumbered, categories united by name, image paths rewritten relative
+    to --out's folder; prints a summary."""
+    from catfree3d.merge import merge_omni3d
+
+    typer.echo(json.dumps(merge_omni3d(files, out)))
 
 
 def register(app: typer.Typer) -> None:

@@ -85,8 +85,9 @@ def predict(
     depth: Optional[float] = typer.Option(None, "--depth", help="Depth (m) of every box without its own depth."),
     depth_map: Optional[Path] = typer.Option(
         None, "--depth-map", help="Metric depth map: 16-bit PNG (mm) or .npy (m), the image's size (a folder of "
-        "<stem>.png/.npy for many images). Box depth = the bundle's percentile (its spec's "
-        "prompt.depth_map_percentile; 50 = median) of the valid depths in the box's central 50% x 50%."
+        "<stem>.png/.npy for many images). Box depth = the bundle's depth-map rule: a percentile (its spec's "
+        "prompt.depth_map_percentile; 50 = median) of the valid depths in the box's central region "
+        "(prompt.depth_map_region of each side; 1 = the whole box)."
     ),
     depth_kind: str = typer.Option(
         "center", "--depth-kind", help="What --depth and the boxes' own depths measure: center (the box centre's "
@@ -207,7 +208,7 @@ def _predict_all(
     try:
         with progress_bar("predict", total=len(todo)) as bar:
             for plan in todo:
-                job = prepare(plan, depth, exif_orientation, detector.bundle.spec.depth_map_percentile)
+                job = prepare(plan, depth, exif_orientation, detector.bundle.spec.depth_map_rule)
                 doc, result = run_image(detector, job, **run)
                 assumed = assumed or doc["K_assumed"]
                 outside += [(plan.path, i, b.out_of_range) for i, b in enumerate(result) if b.out_of_range]

@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 
     from catfree3d.box_formats import PromptSource
     from catfree3d.inputs import BoxPrompts, ImageHeader
+    from catfree3d.models_spec import DepthMapRule
 
 #: Suffixes --viz may write.
 VIZ_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -138,12 +139,12 @@ def resolve_depths(
     depth_map: Path | None,
     size: tuple[int, int],
     depth_kind: str,
-    percentile: float | None = None,
+    rule: DepthMapRule | None = None,
 ) -> tuple[np.ndarray, tuple[str, ...], np.ndarray | None]:
     """Per-box depth (N,) metres, what each measures and the depth map (H, W) m the depths of kind "surface"
     without a depth of their own were read from (None when none was). The box file's own depth and --depth are of
     kind ``depth_kind`` (--depth-kind); depths read from --depth-map are of the visible surface, by the depth-map
-    rule at the bundle's ``percentile`` (required with ``depth_map``)."""
+    ``rule``, the bundle's (required with ``depth_map``)."""
     import numpy as np
 
     from catfree3d.inputs import check_depths, depths_from_map, load_depth_map
@@ -154,10 +155,10 @@ def resolve_depths(
     dmap = None
     if missing.size:
         if depth_map is not None:
-            assert percentile is not None, "a depth map needs the bundle's depth-map percentile"
+            assert rule is not None, "a depth map needs the bundle's depth-map rule"
             dmap = load_depth_map(depth_map, size)
             z[missing] = depths_from_map(dmap, boxes[missing], str(depth_map), indices=missing.tolist(),
-                                         percentile=percentile)
+                                         rule=rule)
             for i in missing:
                 kinds[i] = "surface"
         elif depth is not None:
@@ -256,14 +257,14 @@ def plan_image(
                 depth_kind, box_kind)
 
 
-def prepare(plan: Plan, depth: float | None, exif_orientation: str, percentile: float) -> Job:
-    """Decode the image (and depth map) of a plan and fill in every box's depth (``percentile``: the bundle's
-    depth-map rule)."""
+def prepare(plan: Plan, depth: float | None, exif_orientation: str, rule: DepthMapRule) -> Job:
+    """Decode the image (and depth map) of a plan and fill in every box's depth (``rule``: the bundle's depth-map
+    rule)."""
     from catfree3d.inputs import load_image
 
     rgb = load_image(plan.path, exif_orientation=exif_orientation)
     z, kinds, dmap = resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map,
-                                    plan.size, plan.depth_kind, percentile)
+                                    plan.size, plan.depth_kind, rule)
     return Job(plan.path, rgb, plan.boxes, z, kinds, resolve_box_kinds(plan.prompts, plan.box_kind),
                plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores, dmap, plan.prompts.depths)
 

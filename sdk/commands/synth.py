@@ -38,6 +38,10 @@ def register(app: typer.Typer) -> None:
         categories: str = typer.Option(None, "--categories", help="Comma-separated category names to draw "
                                        "(default: all of the split's)."),
         workers: int = typer.Option(1, "--workers", help="Worker processes (does not change the output)."),
+        flat_share: float = typer.Option(0.0, "--flat-share", help="Share of the random objects squashed into "
+                                         "flat panels, 2-8% as thick as they are large (boards, signs, pictures; "
+                                         "in rooms hung on or standing against a wall). 0 keeps every other "
+                                         "option's files as they were."),
     ) -> None:
         """Render synthetic indoor / street scenes with exact 3D box ground truth (Omni3D JSON + JPEG + depth PNG)."""
         from catfree3d.synth.writer import generate
@@ -45,6 +49,6 @@ def register(app: typer.Typer) -> None:
         names = tuple(c.strip() for c in categories.split(",") if c.strip()) if categories else None
         with progress_bar(f"synth {split}", total=images) as bar:
             path, n_obj = generate(out, images, seed=seed, size=size, split=split, categories=names, workers=workers,
-                                   progress=_counting(bar), scene=scene)
+                                   progress=_counting(bar), scene=scene, flat_share=flat_share)
         summary = {"json": str(path), "images": images, "objects": n_obj, "split": split}
         typer.echo(json.dumps(summary if scene == "indoor" else {**summary, "scene": scene}))

@@ -25,6 +25,7 @@ from catfree3d.data import ImageRecord, Object3D
 from catfree3d.depth_prompts import record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.gt_prompts import gt_box_2d, gt_corners, projected_box_2d
+from catfree3d.models_spec import DepthMapRule
 
 _MASK = (1 << 64) - 1  # SeedSequence takes non-negative integers
 
@@ -75,16 +76,15 @@ class ImageContext:
 
     def prompts(
         self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator, depth_source: str = "gt",
-        prompt_boxes: str = "gt", depth_map_percentile: float | None = None,
+        prompt_boxes: str = "gt", depth_map_rule: DepthMapRule | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Prompt boxes (N, 4) px, depths (N,) m and surface flags (N,) bool.
 
         Boxes (``prompt_boxes`` "gt": :attr:`boxes`, "projected": :attr:`boxes_proj`) are corrupted by
         ``box_noise``. ``depth_source`` "gt": the GT centre depth times
         exp(N(0, depth_noise^2)) (``surface`` False); "map": the visible-surface depth of each (noisy) box read from
-        the image's depth map by the ``--depth-map`` rule at ``depth_map_percentile`` (the bundle's, required with
-        "map"; ``surface`` True), or the GT centre depth where the
-        box's central region holds no valid depth. The generator is always advanced by the same draws (box noise
+        the image's depth map by the ``--depth-map`` rule ``depth_map_rule`` (the bundle's, required with "map";
+        ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth. The generator is always advanced by the same draws (box noise
         first, then depth), so two settings given generators in the same state see the same noise.
         """
         clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
@@ -92,25 +92,25 @@ class ImageContext:
         depths = perturb_depths(self.depths, depth_noise, rng)
         surface = np.zeros(len(depths), dtype=bool)
         if depth_source == "map":
-            if depth_map_percentile is None:
-                raise ValueError('depth_source "map" needs the depth-map percentile of the bundle under test')
-            measured = self.map_depths(boxes, depth_map_percentile)[0]
+            if depth_map_rule is None:
+                raise ValueError('depth_source "map" needs the depth-map rule of the bundle under test')
+            measured = self.map_depths(boxes, depth_map_rule)[0]
             surface = np.isfinite(measured)
             depths = np.where(surface, measured, depths)
         return boxes, depths, surface
 
-    def map_depths(self, boxes: np.ndarray, percentile: float) -> tuple[np.ndarray, np.ndarray]:
+    def map_depths(self, boxes: np.ndarray, rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray]:
         """Surface depths (N,) m and the spreads of the boxes' depths around them (N, 4) of boxes (N, 4) px by the
-        ``--depth-map`` rule at ``percentile`` (0-100; :func:`catfree3d.depth_prompts.surface_depths`, NaN where
-        none) on the image's depth map (read once); InputError when the image has none."""
+        depth-map ``rule`` (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none) on the image's depth map
+        (read once); InputError when the image has none."""
         if "depth_map" not in self.cache:
             self.cache["depth_map"] = record_depth_map(self.record)
             if self.cache["depth_map"] is None:
                 raise InputError(f"{self.record.file_path}: image {self.record.id}: --depth-source map needs "
                                  "a depth map (depth_path) for every image")
-        key = ("map_depths", float(percentile), np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
+        key = ("map_depths", rule, np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
         if key not in self.cache:
-            self.cache[key] = surface_depths(self.cache["depth_map"], boxes, percentile)
+            self.cache[key] = surface_depths(self.cache["depth_map"], boxes, rule)
         return self.cache[key]
 
     def box_kinds(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:

@@ -9,7 +9,7 @@ evaluated; the report counts them.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
@@ -21,7 +21,7 @@ from catfree3d.box_noise import BoxNoise
 from catfree3d.evaluation.report import eval_report, write_json
 from catfree3d.evaluation.runner import Progress, Setting, run_settings
 from catfree3d.evaluation.scores import score, summarize
-from catfree3d.models_spec import ImageSpec
+from catfree3d.models_spec import DepthMapRule, ImageSpec
 from catfree3d.runtime.box_fit import BOX_KINDS
 
 DEPTH_SOURCES = ("gt", "noisy", "map")
@@ -128,16 +128,16 @@ def build_method(config: EvalConfig) -> tuple[Method, str]:
                     f"{refine}{letterbox}")
 
 
-def depth_map_percentile(method: Method, bundle: Path | None) -> float:
-    """The depth-map rule of ``--depth-source map``: the model's bundle's (``Spec.depth_map_percentile``); a
+def depth_map_rule(method: Method, bundle: Path | None) -> DepthMapRule:
+    """The depth-map rule of ``--depth-source map``: the model's bundle's (``Spec.depth_map_rule``); a
     baseline reads the maps as the bundle ``bundle`` (default: the shipped one) would, so the two compare on the
     same depths."""
     from catfree3d.evaluation.model_method import ModelMethod
     from catfree3d.runtime.bundle import default_bundle_path, read_spec
 
     if isinstance(method, ModelMethod):
-        return method.pipeline.spec.depth_map_percentile
-    return read_spec(default_bundle_path() if bundle is None else bundle).depth_map_percentile
+        return method.pipeline.spec.depth_map_rule
+    return read_spec(default_bundle_path() if bundle is None else bundle).depth_map_rule
 
 
 def letterbox_override(image: ImageSpec, input_pixels: int | None, input_long_side: int | None) -> ImageSpec | None:
@@ -159,10 +159,10 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
-    percentile = depth_map_percentile(method, config.bundle) if config.depth_source == "map" else None
+    rule = depth_map_rule(method, config.bundle) if config.depth_source == "map" else None
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
                       "map" if config.depth_source == "map" else "gt", config.prompt_boxes, config.box_kind,
-                      percentile)
+                      rule)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
@@ -179,7 +179,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "depth_source": config.depth_source,
         "prompt_boxes": config.prompt_boxes,
         "box_kind": config.box_kind,
-        "depth_map_percentile": percentile,
+        "depth_map_rule": None if rule is None else asdict(rule),
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,

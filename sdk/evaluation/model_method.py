@@ -60,7 +60,7 @@ class ModelMethod:
         # each box's depths there, as Detector3D.predict(depth_map=...) gives it.
         spread = None
         if surface.any():
-            spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_percentile)[1]
+            spread = ctx.map_depths(boxes, self.pipeline.spec.depth_map_rule)[1]
             spread = np.where(surface[:, None], spread, np.nan)
         key_c = ("conditions", key_f, boxes.tobytes(), depths.tobytes(), surface.tobytes(), box_kinds.tobytes())
         if key_c not in ctx.cache:  # clean prompts: one prompt-encoder pass for every seed and setting

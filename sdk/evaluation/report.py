@@ -12,6 +12,7 @@ from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
 from catfree3d.evaluation.scores import AP_THRESHOLDS
+from catfree3d.models_spec import DepthMapRule
 
 _ARROWS = {"iou3d": "IoU3D (%) ↑", "nhd": "NHD ↓", "giou3d": "GIoU3D (%) ↑", "ap3d": "AP3D (%) ↑"}
 
@@ -86,9 +87,10 @@ def ap_table(summary: dict) -> str:
 
 
 def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: str = "auto",
-                 depth_map_percentile: float | None = None) -> str:
+                 depth_map_rule: dict | None = None) -> str:
     """Sentences saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method (with
-    "map", the depth-map rule's ``depth_map_percentile``), and what it was told the boxes are (``box_kind``)."""
+    "map", the depth-map rule ``depth_map_rule``: the fields of a :class:`~catfree3d.models_spec.DepthMapRule`),
+    and what it was told the boxes are (``box_kind``)."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
              "computed": "the GT 3D box projected and clipped"}
@@ -100,9 +102,9 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
         if noise["sigma_scale"] > 0 or noise["sigma_trans"] > 0 else ""
     )
     depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
-             "map": f"surface depth from the depth maps (percentile {depth_map_percentile or 0:g} of the box's "
-                    f"central 50% x 50%; {100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
-                    "GT centre depth where a box's centre region has no valid depth)"}[depth_source]
+             "map": f"surface depth from the depth maps ({DepthMapRule(**(depth_map_rule or {})).describe()}; "
+                    f"{100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
+                    "GT centre depth where the rule's region of a box has no valid depth)"}[depth_source]
     kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
             "projected": "all told as projected", "exact": "all told as exact tight boxes"}[box_kind]
     return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}. Box kind: {box_kind} ({kind})."
@@ -118,7 +120,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"Seeds: {len(summary['seeds'])}.",
         "",
         prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"],
-                     meta.get("depth_map_percentile")),
+                     meta.get("depth_map_rule")),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",

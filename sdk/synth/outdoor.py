@@ -26,7 +26,7 @@ from catfree3d.synth.outdoor_categories import (
     PAVEMENT,
     ROADSIDE,
 )
-from catfree3d.synth.randobj import random_object
+from catfree3d.synth.randobj import flatten, random_object
 from catfree3d.synth.shapes import BOX, Mesh, Parts, build_mesh, rot_y
 from catfree3d.synth.street import (Footprints, Street, backdrop, footprint, road_mesh, sample_camera,
                                     sample_street, sky)
@@ -192,10 +192,13 @@ def cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: np
                 np.zeros_like(mesh.pattern))
 
 
-def _scaled_random_object(rng: np.random.Generator) -> tuple[Mesh, np.ndarray, bool]:
-    """A random assembly (:func:`random_object`) rescaled to an outdoor size (largest extent in RANDOM_SIZE): its
-    centred mesh, dims [w, h, l] and symmetry flag."""
+def _scaled_random_object(rng: np.random.Generator, flat_share: float) -> tuple[Mesh, np.ndarray, bool]:
+    """A random assembly (:func:`random_object`; with probability ``flat_share`` squashed into a flat panel, a sign
+    or a board: :func:`flatten`) rescaled to an outdoor size (largest extent in RANDOM_SIZE): its centred mesh,
+    dims [w, h, l] and symmetry flag."""
     parts, symmetric = random_object(rng)
+    if flat_share > 0 and rng.random() < flat_share:
+        flatten(parts, rng)
     mesh, dims = centred_mesh(parts)
     k = float(np.exp(rng.uniform(*np.log(RANDOM_SIZE)))) / float(dims.max())
     mesh.tris = mesh.tris * k
@@ -203,9 +206,10 @@ def _scaled_random_object(rng: np.random.Generator) -> tuple[Mesh, np.ndarray, b
     return mesh, dims * k, symmetric
 
 
-def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...]) -> Scene:
+def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...],
+                        flat_share: float = 0.0) -> Scene:
     """A random street scene (long image side ``size`` px) drawing annotated objects from ``names`` (outdoor
-    names and / or ``random_object``)."""
+    names and / or ``random_object``); ``flat_share`` of the random objects are flat panels."""
     st = sample_street(rng)
     cam, high = sample_camera(rng, size, st)
     z0, z1 = cam.position[2] - 60.0, cam.position[2] + 400.0
@@ -226,7 +230,7 @@ def sample_street_scene(rng: np.random.Generator, size: int, split: str, names: 
     picks = _choose(rng, int(rng.integers(N_OBJECTS[0], N_OBJECTS[1] + 1)), split, names)
     for name in picks:
         if name == RANDOM_OBJECT:
-            mesh, dims, symmetric = _scaled_random_object(rng)
+            mesh, dims, symmetric = _scaled_random_object(rng, flat_share)
             placement = PAVEMENT
         else:
             cat = OUTDOOR_BY_NAME[name]

@@ -4,6 +4,10 @@ A base primitive of random kind and proportions gets further primitives attached
 (on top, below, beside, in front, behind), with random relative sizes and overlaps; the assembly is then optionally
 mirrored (across the x-y plane, or across both vertical planes, which makes it symmetric under a 180 degree yaw).
 The largest extent is log-uniform in 0.12-2.6 m. Same frame as the named categories.
+
+:func:`flatten` squashes such an assembly into a flat panel (a board, a sign, a framed picture, a screen), the
+shape of the many real objects a few centimetres thick that the named training categories lack (``catfree3d synth
+--flat-share``).
 """
 
 from __future__ import annotations
@@ -11,13 +15,16 @@ from __future__ import annotations
 import numpy as np
 
 from catfree3d.synth.materials import FAMILIES, color, pattern, shade_of
-from catfree3d.synth.shapes import BOX, FRUSTUM, SPHERE, WEDGE, Parts, rot_y
+from catfree3d.synth.shapes import BOX, FRUSTUM, SPHERE, WEDGE, Parts, build_mesh, rot_y
 
 _KINDS = np.array([BOX, BOX, BOX, FRUSTUM, FRUSTUM, SPHERE, WEDGE])
 _DIRS = np.array([[0, -1, 0], [0, -1, 0], [1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1], [0, 1, 0]], dtype=float)
 _FAMILY_NAMES = tuple(FAMILIES)
 #: Smallest part extent relative to the object's size (thinner parts vanish between pixel centres).
 MIN_THICKNESS = 0.04
+#: A flat panel's thickness (its extent along local x, the axis normal to a wall it hangs on) as a fraction of its
+#: largest extent: uniform in this range (1.5-6 cm for a 75 cm panel).
+FLAT_THICKNESS = (0.02, 0.08)
 
 
 def random_object(rng: np.random.Generator) -> tuple[Parts, bool]:
@@ -77,6 +84,21 @@ def random_object(rng: np.random.Generator) -> tuple[Parts, bool]:
                         pattern=base.pattern[k], ratio=base.ratio[k])
     _rescale(out, scale)
     return out, bool(mode == "mirror_xz")
+
+
+def flatten(parts: Parts, rng: np.random.Generator) -> None:
+    """Squash an assembly of :func:`random_object` into a flat panel, in place: its parts lose their turns about
+    the vertical, and its extent along local x becomes :data:`FLAT_THICKNESS` of its largest extent (an assembly
+    already that thin is left as it is). Mirror symmetries survive the squash."""
+    parts.rot = [np.eye(3) for _ in parts.rot]
+    vertices = build_mesh(parts).tris.reshape(-1, 3)  # a frustum's wide end reaches past its part's box
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    extent = hi - lo
+    k = min(1.0, rng.uniform(*FLAT_THICKNESS) * float(extent[1:].max()) / float(extent[0]))
+    mid = (lo[0] + hi[0]) / 2
+    for centre, size in zip(parts.center, parts.size):
+        centre[0] = mid + (centre[0] - mid) * k
+        size[0] *= k
 
 
 def _rescale(parts: Parts, target: float) -> None:

@@ -46,27 +46,29 @@ def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, SPLITS.index(split), index]))
 
 
-def sample_any(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...], scene: str) -> Scene:
+def sample_any(rng: np.random.Generator, size: int, split: str, names: tuple[str, ...], scene: str,
+               flat_share: float = 0.0) -> Scene:
     """A scene of family ``scene`` (indoor | outdoor | mixed) drawing from ``names``; ``mixed`` picks a street (with
     probability OUTDOOR_SHARE) or a room with the generator's first draw (a family without allowed names is never
-    picked), and a room is dense with probability DENSE_SHARE (the second draw), else plain."""
+    picked), and a room is dense with probability DENSE_SHARE (the second draw), else plain. ``flat_share``: the
+    share of random objects squashed into flat panels (:func:`catfree3d.synth.randobj.flatten`)."""
     if scene == "indoor":
-        return sample_scene(rng, size, split, names)
+        return sample_scene(rng, size, split, names, flat_share=flat_share)
     indoor = tuple(c for c in names if c in CATEGORY_NAMES)
     outdoor = tuple(c for c in names if c in OUTDOOR_NAMES or c == RANDOM_OBJECT)
     if scene == "outdoor":
-        return sample_street_scene(rng, size, split, outdoor)
+        return sample_street_scene(rng, size, split, outdoor, flat_share)
     street = rng.random() < OUTDOOR_SHARE
     if street and outdoor or not indoor:
-        return sample_street_scene(rng, size, split, outdoor)
-    return sample_scene(rng, size, split, indoor, dense=bool(rng.random() < DENSE_SHARE))
+        return sample_street_scene(rng, size, split, outdoor, flat_share)
+    return sample_scene(rng, size, split, indoor, dense=bool(rng.random() < DENSE_SHARE), flat_share=flat_share)
 
 
 def make_scene(seed: int, split: str, index: int, size: int, categories: tuple[str, ...] | None = None,
-               scene: str = "indoor") -> tuple[Scene, Rendered]:
+               scene: str = "indoor", flat_share: float = 0.0) -> tuple[Scene, Rendered]:
     """Sample and render image ``index`` of a split (in memory)."""
     names = allowed_categories(split, categories, scene)
-    sampled = sample_any(scene_rng(seed, split, index), size, split, names, scene)
+    sampled = sample_any(scene_rng(seed, split, index), size, split, names, scene, flat_share)
     return sampled, render_scene(sampled)
 
 
@@ -83,10 +85,10 @@ def encode_depth(depth: np.ndarray, scale: float) -> np.ndarray:
     return np.clip(units, 0, 65535).astype(np.uint16)
 
 
-def _image_job(args: tuple[Path, int, str, int, int, tuple[str, ...] | None, str]) -> tuple[dict, list[dict]]:
+def _image_job(args: tuple[Path, int, str, int, int, tuple[str, ...] | None, str, float]) -> tuple[dict, list[dict]]:
     """Render image ``index`` and write its JPEG and depth PNG; return its image record and annotations."""
-    out, seed, split, index, size, categories, family = args
-    scene, rendered = make_scene(seed, split, index, size, categories, family)
+    out, seed, split, index, size, categories, family, flat_share = args
+    scene, rendered = make_scene(seed, split, index, size, categories, family, flat_share)
     stem = f"{split}_{index:06d}"
     quality = JPEG_QUALITY if scene.look is None else scene.look.jpeg
     ok, jpg = cv2.imencode(".jpg", rendered.image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
@@ -132,6 +134,7 @@ def generate(
     workers: int = 1,
     progress: Callable[[Iterator], Iterator] | None = None,
     scene: str = "indoor",
+    flat_share: float = 0.0,
 ) -> tuple[Path, int]:
     """Generate ``images`` images of ``split`` into folder ``out``; returns the JSON path (``out/<split>.json``)
     and the number of annotated objects written.
@@ -139,6 +142,8 @@ def generate(
     ``categories`` restricts the named categories drawn (names as in ``ALL_NAMES``); ``workers`` > 1 renders
     in a process pool (same output). ``progress`` wraps the result iterator (e.g. a progress bar). ``scene``:
     ``indoor`` (rooms; square images of ``size``), ``outdoor`` (streets; long side ``size``) or ``mixed``.
+    ``flat_share``: the share of random objects squashed into flat panels (0, the default, draws nothing more, so
+    every other option gives the files it gave before the option).
     """
     if scene not in SCENES:
         raise InputError(f"--scene must be one of {', '.join(SCENES)}, got {scene!r}")
@@ -150,6 +155,8 @@ def generate(
         raise InputError(f"--size must lie in [32, 4096] pixels, got {size}")
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
+    if not 0.0 <= flat_share <= 1.0:
+        raise InputError(f"--flat-share must lie in [0, 1], got {flat_share}")
     if categories is not None:
         known = allowed_categories("train", None, scene) + allowed_categories("test", None, scene)
         unknown = sorted(set(categories) - set(known))
@@ -161,7 +168,7 @@ def generate(
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)
-    jobs = [(out, seed, split, i, size, categories, scene) for i in range(images)]
+    jobs = [(out, seed, split, i, size, categories, scene, flat_share) for i in range(images)]
     wrap = progress or (lambda it: it)
     if workers == 1:
         results = list(wrap(map(_image_job, jobs)))
@@ -185,6 +192,8 @@ def generate(
     }
     if scene != "indoor":
         info["scene"] = scene
+    if flat_share > 0:
+        info["flat_share"] = flat_share
     listed = CATEGORY_NAMES if scene == "indoor" else ALL_NAMES
     doc = {
         "info": info,
