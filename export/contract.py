@@ -6,8 +6,9 @@ normalisation ``normalize_mean``, ``normalize_std``), the named DDIM time-pair r
 (the spec symbols ``C8``, ``C16``, ``C32``) and the depth-map rule its surface prompts were read with
 (``prompt.depth_map_percentile`` and ``prompt.depth_map_region``, from the training config). At export
 :func:`filled_spec` writes the checkpoint's record, not the template of the day, into the bundle's ``spec.json``,
-so editing ``models_spec/spec.json`` later never changes how an old checkpoint exports. A checkpoint from before the record (no ``"contract"`` key) exports
-with the template's values, and the export report says so (``contract: "template"``).
+so editing ``models_spec/spec.json`` later never changes how an old checkpoint exports. A checkpoint from before
+the record (no ``"contract"`` key) exports with the template's values, and the export report says so
+(``contract: "template"``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from catfree3d.export.backbone import TAP_CHANNELS
-from catfree3d.models_spec import LEGACY_DEPTH_MAP_RULE, SPEC_FORMAT_VERSION, DepthMapRule, Spec, parse_spec, template_dict
+from catfree3d.models_spec import (LEGACY_DEPTH_MAP_RULE, SPEC_FORMAT_VERSION, DepthMapRule, Spec, parse_spec,
+                                   template_dict)
 from catfree3d.runtime.errors import InputError
 
 if TYPE_CHECKING:
@@ -44,7 +46,8 @@ def contract_record(depth_map_rule: DepthMapRule) -> dict[str, Any]:
     data = template_dict()
     return {"format_version": SPEC_FORMAT_VERSION, "image": data["image"],
             "time_pairs": data["sampling"]["time_pairs"], "dims": dict(zip(tap_symbols(data), TAP_CHANNELS)),
-            "depth_map_percentile": float(depth_map_rule.percentile), "depth_map_region": float(depth_map_rule.region)}
+            "depth_map_percentile": float(depth_map_rule.percentile),
+            "depth_map_region": float(depth_map_rule.region)}
 
 
 def contract_depth_map_rule(contract: dict[str, Any] | None) -> DepthMapRule:

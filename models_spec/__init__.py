@@ -47,7 +47,8 @@ from catfree3d.models_spec.schema import (
 
 __all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_RULE", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES",
            "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
-           "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DepthMapRule", "DiffusionSpec", "GraphSpec",
+           "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DepthMapRule",
+           "DiffusionSpec", "GraphSpec",
            "ImageSpec", "ParitySpec", "RefineSpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",
            "parse_confidence", "parse_spec", "template_dict"]
 

@@ -53,26 +53,24 @@ def merge_omni3d(inputs: Sequence[Path], out: Path) -> dict:
         load_omni3d(path)  # the same checks as `data check`, without the images
     out_dir = out_resolved.parent
     images, annotations, categories = [], [], {}
-    groups: dict[str, object] = {}
     sources = []
     for path in inputs:
         doc = json.loads(path.read_text(encoding="utf-8"))
+        source_dir = path.resolve().parent
         names = {c["id"]: c["name"] for c in doc.get("categories", [])}
         for c in doc.get("categories", []):
             name = c["name"]
-            if name in groups and groups[name] != c.get("group"):
+            if name in categories and categories[name].get("group") != c.get("group"):
                 raise InputError(f"data merge: {path}: category {name!r} has group {c.get('group')!r}, another "
-                                 f"input gives it {groups[name]!r}")
-            if name not in categories:
-                categories[name] = {**c, "id": len(categories)}
-                groups[name] = c.get("group")
+                                 f"input gives it {categories[name].get('group')!r}")
+            categories.setdefault(name, {**c, "id": len(categories)})
         new_ids = {}
         for image in doc["images"]:
             new_ids[image["id"]] = len(images)
             entry = {**image, "id": len(images)}
             for key in PATH_FIELDS:
                 if isinstance(entry.get(key), str):
-                    entry[key] = _rebased(entry[key], path.resolve().parent, out_dir)
+                    entry[key] = _rebased(entry[key], source_dir, out_dir)
             images.append(entry)
         for ann in doc.get("annotations", []):
             name = ann.get("category_name") or names.get(ann.get("category_id"))

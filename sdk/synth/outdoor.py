@@ -26,7 +26,7 @@ from catfree3d.synth.outdoor_categories import (
     PAVEMENT,
     ROADSIDE,
 )
-from catfree3d.synth.randobj import flatten, random_object
+from catfree3d.synth.randobj import flatten_some, random_object
 from catfree3d.synth.shapes import BOX, Mesh, Parts, build_mesh, rot_y
 from catfree3d.synth.street import (Footprints, Street, backdrop, footprint, road_mesh, sample_camera,
                                     sample_street, sky)
@@ -194,11 +194,10 @@ def cast_shadow(mesh: Mesh, R: np.ndarray, t: np.ndarray, ground: float, sun: np
 
 def _scaled_random_object(rng: np.random.Generator, flat_share: float) -> tuple[Mesh, np.ndarray, bool]:
     """A random assembly (:func:`random_object`; with probability ``flat_share`` squashed into a flat panel, a sign
-    or a board: :func:`flatten`) rescaled to an outdoor size (largest extent in RANDOM_SIZE): its centred mesh,
-    dims [w, h, l] and symmetry flag."""
+    or a board: :func:`catfree3d.synth.randobj.flatten_some`) rescaled to an outdoor size (largest extent in
+    RANDOM_SIZE): its centred mesh, dims [w, h, l] and symmetry flag."""
     parts, symmetric = random_object(rng)
-    if flat_share > 0 and rng.random() < flat_share:
-        flatten(parts, rng)
+    flatten_some(parts, rng, flat_share)
     mesh, dims = centred_mesh(parts)
     k = float(np.exp(rng.uniform(*np.log(RANDOM_SIZE)))) / float(dims.max())
     mesh.tris = mesh.tris * k

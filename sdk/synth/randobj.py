@@ -101,6 +101,15 @@ def flatten(parts: Parts, rng: np.random.Generator) -> None:
         size[0] *= k
 
 
+def flatten_some(parts: Parts, rng: np.random.Generator, share: float) -> bool:
+    """With probability ``share`` :func:`flatten` the assembly ``parts``; whether it did. A share of 0 draws
+    nothing, so the generator's stream (and every file of a set made without flat panels) stays as it was."""
+    if share > 0 and rng.random() < share:
+        flatten(parts, rng)
+        return True
+    return False
+
+
 def _rescale(parts: Parts, target: float) -> None:
     """Scale an assembly about the origin so that the largest extent of its parts' boxes is ``target`` m."""
     c, s = np.asarray(parts.center), np.asarray(parts.size)

@@ -23,7 +23,7 @@ from catfree3d.synth.categories import (
 from catfree3d.synth.look import sample_look
 from catfree3d.synth.materials import color
 from catfree3d.synth.outdoor_categories import ALL_NAMES, OUTDOOR_NAMES, group_of_any
-from catfree3d.synth.randobj import flatten, random_object
+from catfree3d.synth.randobj import flatten_some, random_object
 from catfree3d.synth.shapes import (
     BOX,
     CHECKER,
@@ -283,8 +283,8 @@ def sample_scene(rng: np.random.Generator, size: int, split: str, names: tuple[s
                  dense: bool = False, flat_share: float = 0.0) -> Scene:
     """A random room for an image of ``size`` x ``size`` pixels drawing annotated objects from ``names`` (indoor
     names). ``dense``: the denser, more occluded family of ``--scene mixed`` (long image side ``size``, a photo
-    look). ``flat_share``: the share of random objects squashed into flat panels (:func:`flatten`), hung on a
-    wall (60%) or standing against one."""
+    look). ``flat_share``: the share of random objects squashed into flat panels
+    (:func:`catfree3d.synth.randobj.flatten_some`), hung on a wall (60%) or standing against one."""
     room = np.array([rng.uniform(3.5, 9.0), rng.uniform(2.4, 3.2), rng.uniform(4.0, 10.0)])
     width = height = size
     if dense:
@@ -302,8 +302,7 @@ def sample_scene(rng: np.random.Generator, size: int, split: str, names: tuple[s
         if name == RANDOM_OBJECT:
             parts, symmetric = random_object(rng)
             placement, supports, tilt = FLOOR, False, bool(rng.random() < 0.25)
-            if flat_share > 0 and rng.random() < flat_share:
-                flatten(parts, rng)
+            if flatten_some(parts, rng, flat_share):
                 placement, tilt = (WALL if rng.random() < 0.6 else AGAINST_WALL), False
         else:
             cat = BY_NAME[name]
