@@ -51,7 +51,7 @@ def export_bundle(model: CatFree3D, out: str | Path, checkpoint: dict[str, Any],
     """Export ``model`` to the bundle folder ``out`` (replaced as a whole only once every check passed).
 
     ``checkpoint`` holds ``sha256`` (of the checkpoint file), ``file`` (its name) and the checkpoint dict's
-    ``step``, ``train_config``, ``config``, ``metrics`` and ``contract`` when known
+    ``step``, ``train_config``, ``config``, ``metrics``, ``contract`` and a weight average's ``soup`` when known
     (:func:`catfree3d.export.checkpoint.checkpoint_record`). ``calib_images`` (RGB uint8 images of the training
     domain) adds the static-QDQ int8 backbone variant. ``confidence_data`` (an Omni3D split with 3D ground truth,
     held out of training) fits the spec's ``confidence`` on up to ``confidence_images`` of its images
@@ -106,7 +106,8 @@ def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, che
         "versions": {"torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": ort.__version__,
                      "python": platform.python_version(), "opset": OPSET, "ir_version": max(ir_versions)},
         "training": portable({"model_config": checkpoint.get("config"), "train_config": checkpoint.get("train_config"),
-                              "metrics": checkpoint.get("metrics")}),
+                              "metrics": checkpoint.get("metrics"),
+                              **({"soup": checkpoint["soup"]} if checkpoint.get("soup") else {})}),
         "contract": contract,
         "variants": variants,
     }

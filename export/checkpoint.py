@@ -15,11 +15,12 @@ from catfree3d.runtime.errors import InputError
 
 def checkpoint_record(path: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
     """What the export needs of a checkpoint file: sha256, name, step, configs, metrics and the training-time
-    contract (:mod:`catfree3d.export.contract`; None for a checkpoint from before it)."""
+    contract (:mod:`catfree3d.export.contract`; None for a checkpoint from before it); ``soup``: the ingredients
+    of a weight average (:mod:`catfree3d.export.soup`), None for a trained checkpoint."""
     return {"sha256": sha256_file(path), "file": path.name, "step": checkpoint.get("step"),
             "config": checkpoint.get("config"), "train_config": checkpoint.get("train_config"),
             "metrics": checkpoint.get("metrics"), "contract": checkpoint.get("contract"),
-            "training_ranges": checkpoint.get("training_ranges")}
+            "training_ranges": checkpoint.get("training_ranges"), "soup": checkpoint.get("soup")}
 
 
 def load_checkpoint(path: str | Path) -> tuple[CatFree3D, dict[str, Any]]:

@@ -184,6 +184,9 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
         if not resume:
             raise InputError(f"{ckpt_path}: a run already exists there; pass --resume or choose another --out")
         checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if checkpoint.get("soup"):
+            raise InputError(f"{ckpt_path}: a weight average (catfree3d soup) has no run to resume; start a new run "
+                             "from it with init_from")
         saved = TrainConfig.from_dict(checkpoint["train_config"], str(ckpt_path))
         tcfg = TrainConfig.from_dict({**saved.to_dict(), "max_minutes": tcfg.max_minutes, "threads": tcfg.threads,
                                       "cache_threads": tcfg.cache_threads}, str(ckpt_path))

@@ -1,5 +1,7 @@
 """Shared test fixtures."""
 
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -16,6 +18,24 @@ def real_mini() -> Path:
     if not path.exists():
         pytest.skip("shared/data/real-mini is not available")
     return path
+
+
+def run_cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
+    """Run ``catfree3d *args`` in-process: (exit code, stdout, stderr)."""
+    from catfree3d.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["catfree3d", *map(str, args)])
+    monkeypatch.delenv("CATFREE3D_DEBUG", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        main()
+    captured = capsys.readouterr()
+    return int(exc.value.code or 0), captured.out, captured.err
+
+
+@pytest.fixture
+def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str]]:
+    """``cli(*args)`` runs ``catfree3d *args`` in-process and gives (exit code, stdout, stderr)."""
+    return lambda *args: run_cli(monkeypatch, capsys, *args)
 
 
 #: A small network: the real backbone (frozen ImageNet Lite0), a narrow head.

@@ -7,7 +7,6 @@ import os
 import shutil
 import subprocess
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -16,7 +15,6 @@ import pytest
 
 import catfree3d.detector
 from catfree3d.atomic import write_text_atomic
-from catfree3d.cli import main
 from catfree3d.errors import InputError
 from catfree3d.inputs import default_intrinsics, depth_region
 from catfree3d.models_spec import DepthMapRule
@@ -41,24 +39,6 @@ def scene(tmp_path: Path) -> Path:
     (tmp_path / "boxes.json").write_text(json.dumps(OBJECTS))
     (tmp_path / "K.json").write_text(json.dumps(K))
     return tmp_path
-
-
-def run_cli(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], *args: object
-) -> tuple[int, str, str]:
-    """Run the console entry point in-process: (exit code, stdout, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["catfree3d", *map(str, args)])
-    monkeypatch.delenv("CATFREE3D_DEBUG", raising=False)
-    with pytest.raises(SystemExit) as exc:
-        main()
-    captured = capsys.readouterr()
-    return int(exc.value.code or 0), captured.out, captured.err
-
-
-@pytest.fixture
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str]]:
-    """``cli(*args)`` runs ``catfree3d *args`` in-process and gives (exit code, stdout, stderr)."""
-    return lambda *args: run_cli(monkeypatch, capsys, *args)
 
 
 # ------------------------------------------------------------------------------------------------- outputs

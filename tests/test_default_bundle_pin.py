@@ -1,31 +1,75 @@
-"""The shipped default bundle's predictions on the shipped example are pinned byte for byte (sha256 of the JSON).
+"""The shipped default bundle's predictions on the shipped example are pinned (`tests/fixtures/default_prediction.json`).
 
-A refactoring of the runtime, the sampler or the CLI must not change a single byte of what a user gets. The pin
-changes only with the bundle, the output format or a new release of numpy, onnxruntime or opencv; update it then,
-with the command in the test's docstring.
+A refactoring of the runtime, the sampler or the CLI must not change what a user gets: every string, integer,
+flag and key must be the pinned one, and every float within 1e-4 (absolute, or relative for large values) of it.
+Not byte for byte, because onnxruntime's kernels differ with the CPU's instruction set (the previous bundle's
+bytes, pinned on an AVX2 CPU, were not those an AVX-512 one printed); on one machine the output is byte-identical across runs and thread
+counts (`tests/test_cli_predict.py`). The pin changes with the bundle or the output format; update it then with
+the command in the test's docstring.
 """
 
 from __future__ import annotations
 
-import hashlib
+import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: sha256 of the JSON below, from the bundle of checkpoint 0e10e598 (sdk/models/default: the mirrored view on, its
-#: confidence refitted with it, tight boxes refined) with numpy 2.4.6, onnxruntime 1.32.0 and opencv 5.1.0 (other
-#: releases of these may move the last printed digits: re-pin then).
-PREDICTION_SHA256 = "885fc5b027392a5b8edfd04e95934119adac167166797237c87f31321d892629"
+#: from the bundle of checkpoint a9af4204 (sdk/models/default: the soup of ten fine-tunes, both views, tight boxes
+#: refined), numpy 2.4.6, onnxruntime 1.32.0, opencv 5.1.0, on an AVX-512 x86 CPU.
+PINNED = REPO / "tests" / "fixtures" / "default_prediction.json"
+TOLERANCE = 1e-4
 
 
-def test_default_bundle_predictions_are_byte_identical() -> None:
+def _mismatches(got: object, want: object, where: str = "$") -> list[str]:
+    """Paths (``$.boxes[2].center_cam[0]``) where ``got`` differs from ``want``: floats beyond ``TOLERANCE``,
+    anything else at all."""
+    numbers = (int, float)
+    if isinstance(want, float) or (isinstance(got, float) and isinstance(want, numbers)):
+        close = (isinstance(got, numbers) and not isinstance(got, bool)
+                 and math.isclose(got, want, rel_tol=TOLERANCE, abs_tol=TOLERANCE))
+        return [] if close else [f"{where}: {got!r} != {want!r}"]
+    if isinstance(want, dict) and isinstance(got, dict):
+        if got.keys() != want.keys():
+            return [f"{where}: keys {sorted(got)} != {sorted(want)}"]
+        return [m for key in want for m in _mismatches(got[key], want[key], f"{where}.{key}")]
+    if isinstance(want, list) and isinstance(got, list):
+        if len(got) != len(want):
+            return [f"{where}: {len(got)} items != {len(want)}"]
+        return [m for i, (g, w) in enumerate(zip(got, want)) for m in _mismatches(g, w, f"{where}[{i}]")]
+    return [] if type(got) is type(want) and got == want else [f"{where}: {got!r} != {want!r}"]
+
+
+def test_default_bundle_predictions_match_the_pin() -> None:
     """``catfree3d predict examples/scene.jpg --boxes examples/boxes.json --K examples/K.json --all-proposals``
-    (run from the repository root; ``| sha256sum`` gives the pin)."""
+    (run from the repository root; ``> tests/fixtures/default_prediction.json`` re-pins)."""
     args = ["predict", "examples/scene.jpg", "--boxes", "examples/boxes.json", "--K", "examples/K.json",
             "--all-proposals"]
     run = subprocess.run([sys.executable, "-c", "from catfree3d.cli import main; main()", *args], cwd=REPO,
-                         capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=120)
+                         capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=120, check=False)
     assert run.returncode == 0, run.stderr.decode()
-    assert hashlib.sha256(run.stdout).hexdigest() == PREDICTION_SHA256
+    mismatches = _mismatches(json.loads(run.stdout), json.loads(PINNED.read_text(encoding="utf-8")))
+    assert not mismatches, f"{len(mismatches)} differences, first: {mismatches[:5]}"
+
+
+def test_the_pin_comparison_catches_a_moved_box() -> None:
+    """The comparison fails on what a refactoring could break: a coordinate moved by a millimetre, a changed flag,
+    a lost proposal; and passes on a last-digit change."""
+    want = json.loads(PINNED.read_text(encoding="utf-8"))
+    assert not _mismatches(json.loads(json.dumps(want)), want)
+    nudged = json.loads(json.dumps(want))
+    nudged["boxes"][0]["center_cam"][0] += 1e-6
+    assert not _mismatches(nudged, want)
+    moved = json.loads(json.dumps(want))
+    moved["boxes"][0]["center_cam"][0] += 1e-3
+    assert _mismatches(moved, want) == [
+        f"$.boxes[0].center_cam[0]: {moved['boxes'][0]['center_cam'][0]!r} != {want['boxes'][0]['center_cam'][0]!r}"]
+    flag = json.loads(json.dumps(want))
+    flag["boxes"][0]["out_of_range"] = not flag["boxes"][0]["out_of_range"]
+    assert _mismatches(flag, want)
+    lost = json.loads(json.dumps(want))
+    lost["boxes"][0]["proposals"].pop()
+    assert _mismatches(lost, want)

@@ -9,21 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from catfree3d.cli import main
-
-
-def _run(monkeypatch, capsys, *args: object) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["catfree3d", *map(str, args)])
-    monkeypatch.delenv("CATFREE3D_DEBUG", raising=False)
-    with pytest.raises(SystemExit) as exc:
-        main()
-    captured = capsys.readouterr()
-    return int(exc.value.code or 0), captured.out, captured.err
+from conftest import run_cli
 
 
 def test_doctor_passes_on_a_good_install(tiny_bundle: Path, monkeypatch, capsys) -> None:
-    code, out, _ = _run(monkeypatch, capsys, "doctor", "--bundle", tiny_bundle, "--json")
+    code, out, _ = run_cli(monkeypatch, capsys, "doctor", "--bundle", tiny_bundle, "--json")
     report = json.loads(out)
     assert code == 0 and report["ok"] is True
     checks = {c["check"]: c for c in report["checks"]}
@@ -36,7 +26,7 @@ def test_doctor_fails_on_a_tampered_bundle(tiny_bundle: Path, tmp_path: Path, mo
     data = bytearray((bundle / "denoise_step.onnx").read_bytes())
     data[-1] ^= 1
     (bundle / "denoise_step.onnx").write_bytes(bytes(data))
-    code, out, _ = _run(monkeypatch, capsys, "doctor", "--bundle", bundle)
+    code, out, _ = run_cli(monkeypatch, capsys, "doctor", "--bundle", bundle)
     assert code == 1 and "FAIL  bundle" in out and "sha256" in out and "something is wrong" in out
 
 
@@ -45,12 +35,12 @@ def test_doctor_fails_when_two_onnxruntime_builds_shadow_each_other(tiny_bundle:
 
     real = doctor._version
     monkeypatch.setattr(doctor, "_version", lambda d: "1.20.0" if d == "onnxruntime-gpu" else real(d))
-    code, out, _ = _run(monkeypatch, capsys, "doctor", "--bundle", tiny_bundle)
+    code, out, _ = run_cli(monkeypatch, capsys, "doctor", "--bundle", tiny_bundle)
     assert code == 1 and "FAIL  onnxruntime" in out and "shadow" in out and "onnxruntime-gpu 1.20.0" in out
 
 
 def test_doctor_fails_for_a_provider_that_is_not_installed(tiny_bundle: Path, monkeypatch, capsys) -> None:
-    code, out, _ = _run(monkeypatch, capsys, "doctor", "--bundle", tiny_bundle, "--providers", "tensorrt")
+    code, out, _ = run_cli(monkeypatch, capsys, "doctor", "--bundle", tiny_bundle, "--providers", "tensorrt")
     assert code == 1 and "FAIL  self-test" in out and "'tensorrt' is not available" in out
 
 

@@ -15,7 +15,6 @@ import subprocess
 import sys
 import warnings
 import zlib
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -24,7 +23,6 @@ import pytest
 
 import catfree3d.detector
 import catfree3d.inputs
-from catfree3d.cli import main
 from catfree3d.errors import BundleError, InputError
 from catfree3d.inputs import orient
 from catfree3d.runtime.bundle import Bundle, sha256_file, write_manifest
@@ -51,20 +49,6 @@ def scene(tmp_path: Path) -> Path:
     (tmp_path / "boxes.json").write_text(json.dumps(BOXES))
     (tmp_path / "K.json").write_text(json.dumps(K))
     return tmp_path
-
-
-@pytest.fixture
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str]]:
-    """``cli(*args)`` runs ``catfree3d *args`` in-process: (exit code, stdout, stderr)."""
-    def run(*args: object) -> tuple[int, str, str]:
-        monkeypatch.setattr(sys, "argv", ["catfree3d", *map(str, args)])
-        monkeypatch.delenv("CATFREE3D_DEBUG", raising=False)
-        with pytest.raises(SystemExit) as exc:
-            main()
-        captured = capsys.readouterr()
-        return int(exc.value.code or 0), captured.out, captured.err
-
-    return run
 
 
 @pytest.fixture

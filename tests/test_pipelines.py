@@ -3,33 +3,16 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from catfree3d.cli import main
 
 W, H = 320, 240
 K = [[400.0, 0.0, 160.0], [0.0, 400.0, 120.0], [0.0, 0.0, 1.0]]
 XYXY = [[40.0, 50.0, 120.0, 170.0], [150.0, 80.0, 300.0, 200.0]]
-
-
-def run_cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], *args: object
-            ) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["catfree3d", *map(str, args)])
-    monkeypatch.delenv("CATFREE3D_DEBUG", raising=False)
-    with pytest.raises(SystemExit) as exc:
-        main()
-    captured = capsys.readouterr()
-    return int(exc.value.code or 0), captured.out, captured.err
-
-
-@pytest.fixture
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]):
-    return lambda *args: run_cli(monkeypatch, capsys, *args)
 
 
 @pytest.fixture

@@ -1,13 +1,14 @@
 """`catfree3d export`: a training checkpoint -> a runtime bundle (three ONNX graphs, spec, manifest);
-`catfree3d fit-confidence`: a bundle's confidence fitted anew on held-out data."""
+`catfree3d fit-confidence`: a bundle's confidence fitted anew on held-out data; `catfree3d soup`: fine-tunes'
+weights averaged into one checkpoint."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Annotated
 
 import typer
-
 from catfree3d.commands.progress import progress_bar
 from catfree3d.errors import InputError
 
@@ -69,3 +70,16 @@ def register(app: typer.Typer) -> None:
         with progress_bar("fit-confidence") as bar:
             fitted = refit_bundle(bundle, out, data, images, progress=lambda message: bar.update(message))
         typer.echo(json.dumps(fitted, indent=2))
+
+    @app.command("soup")
+    def soup_command(
+        ckpts: Annotated[list[Path], typer.Argument(help="Two or more training checkpoints (runs/NAME/last.pt) of "
+                                                         "fine-tunes from one start.")],
+        out: Annotated[Path, typer.Option("--out", help="Checkpoint file to write (a new file; then `catfree3d "
+                                                        "export --ckpt OUT`).")],
+    ) -> None:
+        """Average the weights of fine-tunes from one start into one checkpoint (a model soup: same graphs, size
+        and speed); prints its ingredients as JSON on stdout."""
+        from catfree3d.export.soup import write_soup
+
+        typer.echo(json.dumps(write_soup(ckpts, out), indent=2))
