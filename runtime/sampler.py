@@ -244,14 +244,13 @@ class Sampler:
         """Letterbox, normalise (``image_spec``, default the spec's) and run the backbone on an (H, W, 3) uint8
         RGB image, and on its mirror image too with the mirrored view (its input mirrored from the image's,
         :func:`catfree3d.runtime.mirror.mirror_input`)."""
-        with clock("preprocess"):
+        with clock("preprocess"):  # both inputs before the backbone runs, while the first is still in cache
             tensor, transform = preprocess(image_rgb, image_spec or self.spec.image)
+            flipped = mirror_input(tensor, transform.resized_size) if self.mirror else None
         with clock("backbone"):
             feats = tuple(self.engine.encode_image(tensor))
         mirrored = None
-        if self.mirror:
-            with clock("preprocess"):
-                flipped = mirror_input(tensor, transform.resized_size)
+        if flipped is not None:
             with clock("backbone"):
                 mirrored = ImageFeatures(tuple(self.engine.encode_image(flipped)), transform)
         return ImageFeatures(feats, transform, mirrored)
