@@ -1,13 +1,16 @@
-"""Reading a training checkpoint for export: the model in eval mode and what the bundle manifest records of it."""
+"""Training checkpoint files: reading one (the raw dict, or the model in eval mode and what the bundle manifest
+records of it) and writing one atomically."""
 
 from __future__ import annotations
 
+import io
 import pickle
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from catfree3d.atomic import write_bytes_atomic
 from catfree3d.export.model import CatFree3D
 from catfree3d.runtime.bundle import sha256_file
 from catfree3d.runtime.errors import InputError
@@ -23,16 +26,32 @@ def checkpoint_record(path: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
             "training_ranges": checkpoint.get("training_ranges"), "soup": checkpoint.get("soup")}
 
 
-def load_checkpoint(path: str | Path) -> tuple[CatFree3D, dict[str, Any]]:
-    """The model (eval mode) of a checkpoint file and its record; InputError for a missing/bad file."""
-    path = Path(path)
+def read_checkpoint(path: Path) -> Any:
+    """The object a checkpoint file holds (``torch.load``); InputError for a missing file or one torch cannot
+    read."""
     if not path.is_file():
         raise InputError(f"{path}: checkpoint not found")
     try:
         # weights_only=False: a catfree3d checkpoint also stores optimiser and RNG state (numpy arrays); only
         # load checkpoints you trained or trust.
-        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
+        raise InputError(f"{path}: not a catfree3d checkpoint ({type(exc).__name__}: {exc})") from None
+
+
+def write_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """``torch.save`` of ``state`` to ``path``, atomically (a crash never leaves half a checkpoint)."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    write_bytes_atomic(path, buffer.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> tuple[CatFree3D, dict[str, Any]]:
+    """The model (eval mode) of a checkpoint file and its record; InputError for a missing/bad file."""
+    path = Path(path)
+    checkpoint = read_checkpoint(path)
+    try:
         model = CatFree3D.from_checkpoint(checkpoint)
-    except (OSError, RuntimeError, KeyError, TypeError, ValueError, EOFError, pickle.UnpicklingError) as exc:
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise InputError(f"{path}: not a catfree3d checkpoint ({type(exc).__name__}: {exc})") from None
     return model, checkpoint_record(path, checkpoint)

@@ -14,14 +14,12 @@ start (``init_from``) or an export (``catfree3d export --ckpt``), not a run to r
 
 from __future__ import annotations
 
-import io
-import pickle
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
-from catfree3d.atomic import write_bytes_atomic
+from catfree3d.export.checkpoint import read_checkpoint, write_checkpoint
 from catfree3d.export.contract import contract_depth_map_rule
 from catfree3d.runtime.bundle import sha256_file
 from catfree3d.runtime.errors import InputError
@@ -31,13 +29,7 @@ _SHARED = ("config", "alphas_cumprod")
 
 
 def _load(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise InputError(f"{path}: checkpoint not found")
-    try:
-        # weights_only=False: a catfree3d checkpoint also stores numpy arrays; only load checkpoints you trust.
-        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
-        raise InputError(f"{path}: not a catfree3d checkpoint ({type(exc).__name__}: {exc})") from None
+    checkpoint = read_checkpoint(path)
     if not isinstance(checkpoint, dict) or not all(k in checkpoint for k in ("model", *_SHARED)):
         raise InputError(f"{path}: not a catfree3d checkpoint (no model weights and config)")
     return checkpoint
@@ -104,8 +96,6 @@ def write_soup(paths: Sequence[str | Path], out: str | Path) -> dict[str, Any]:
     if out.exists():
         raise InputError(f"{out}: exists; write the soup to a new file")
     soup = average_checkpoints(paths)
-    buffer = io.BytesIO()
-    torch.save(soup, buffer)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes_atomic(out, buffer.getvalue())
+    write_checkpoint(out, soup)
     return {"out": str(out), "ingredients": soup["soup"]}

@@ -12,7 +12,6 @@ validation), ``curves.png``, ``last.pt`` (checkpoint: every ``checkpoint_minutes
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import signal
@@ -28,10 +27,11 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from catfree3d.atomic import write_bytes_atomic, write_text_atomic
+from catfree3d.atomic import write_text_atomic
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners, make_batch, training_ranges
+from catfree3d.export.checkpoint import write_checkpoint
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.contract import contract_depth_map_rule, contract_record
 from catfree3d.export.curves import plot_curves
@@ -115,9 +115,7 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
              "alphas_cumprod": net.alphas_cumprod.tolist(), "optimizer": opt.state_dict(),
              "scheduler": sched.state_dict(), "rng": torch.get_rng_state(), "step": step, "metrics": metrics,
              "elapsed_s": elapsed, "contract": contract}
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    write_bytes_atomic(path, buf.getvalue())
+    write_checkpoint(path, state)
 
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
