@@ -11,7 +11,9 @@
 # data/mixed5 (docs/TRAINING.md) that the confidence figure's fit reads. Accuracy runs go two
 # at a time (one per core); the timed ones (benchmark, memory, slider speed, input policy) run alone afterwards.
 # TIMED=0 skips the timed runs, for a change that leaves the graphs and the runtime's speed as they were (a
-# confidence refit with `catfree3d fit-confidence`).
+# confidence refit with `catfree3d fit-confidence`); ACCURACY=0 skips the accuracy runs instead, for a change that
+# leaves every prediction byte for byte as it was (`catfree3d upgrade-bundle`: tests/test_default_bundle_pin.py
+# still passes) and only the speed moves.
 # The prose around the tables quotes their numbers: update it from the regenerated files.
 set -euo pipefail
 REAL=${1:?usage: regenerate_docs.sh REAL_MINI_JSON CHECKPOINT}
@@ -48,10 +50,12 @@ lane_b() {
     --threads 1 > runs/regen/confidence_terms.md
 }
 
-lane_a > runs/regen/lane_a.log 2>&1 &
-a=$!
-lane_b > runs/regen/lane_b.log 2>&1 || { echo "lane b failed: runs/regen/lane_b.log" >&2; exit 1; }
-wait "$a" || { echo "lane a failed: runs/regen/lane_a.log" >&2; exit 1; }
+if [ "${ACCURACY:-1}" != 0 ]; then
+  lane_a > runs/regen/lane_a.log 2>&1 &
+  a=$!
+  lane_b > runs/regen/lane_b.log 2>&1 || { echo "lane b failed: runs/regen/lane_b.log" >&2; exit 1; }
+  wait "$a" || { echo "lane a failed: runs/regen/lane_a.log" >&2; exit 1; }
+fi
 if [ "${TIMED:-1}" = 0 ]; then
   echo "done (timed runs skipped): runs/regen holds the printed numbers"
   exit 0

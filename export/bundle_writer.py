@@ -24,7 +24,7 @@ import catfree3d
 from catfree3d.atomic import replace_dir, staging_dir
 from catfree3d.export.confidence_fit import Progress, fit_into_bundle, fit_record
 from catfree3d.export.contract import filled_spec
-from catfree3d.export.graphs import EXAMPLE_SIZES, OPSET, WRAPPERS, example_inputs, export_graph, scene_inputs
+from catfree3d.export.graphs import EXAMPLE_SIZES, OPSET, example_inputs, export_graph, graph_module, scene_inputs
 from catfree3d.export.model import CatFree3D
 from catfree3d.export.parity import check_graphs, check_pipeline
 from catfree3d.export.quantize import quantize_backbone
@@ -84,7 +84,7 @@ def _write_bundle(model: CatFree3D, spec: Spec, contract: str, folder: Path, che
     ir_versions = set()
     for name, graph in spec.graphs.items():
         _say(progress, f"exporting {graph.file}")
-        proto = export_graph(WRAPPERS[name](model), spec, graph, example_inputs(graph, scene),
+        proto = export_graph(graph_module(name, model, spec), spec, graph, example_inputs(graph, scene),
                              {**metadata, META_GRAPH: name})
         ir_versions.add(proto.ir_version)
         onnx.save_model(proto, folder / graph.file)

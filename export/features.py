@@ -1,8 +1,8 @@
 """Backbone feature cache: the frozen backbone's three maps of every image, computed once, stored fp16 in memmaps.
 
-Images are letterboxed and normalised exactly as the runtime does (:func:`catfree3d.runtime.preprocess.preprocess`)
-and run through the backbone exported to ONNX (onnxruntime is ~4x faster than eager torch on one core; the
-features match torch to ~1e-4). With ``flip`` the horizontally mirrored ORIGINAL image is cached too (mirror
+Images are letterboxed exactly as the runtime does (:func:`catfree3d.runtime.preprocess.preprocess`) and run
+through the backbone graph, which normalises them, exported to ONNX (onnxruntime is ~4x faster than eager torch on
+one core; the features match torch to ~1e-4). With ``flip`` the horizontally mirrored ORIGINAL image is cached too (mirror
 first, then letterbox, so the label transform :func:`catfree3d.export.batches.flip_labels` applies unchanged). With
 ``augment`` every copy first goes through :func:`catfree3d.export.photometric.augment` with its own generator
 (seed, image index, copy): the cache holds differently augmented copies (augmentation before caching).
@@ -61,7 +61,7 @@ def read_rgb(path: Path) -> np.ndarray:
 
 
 def _ort_runner(path: Path) -> Callable[[np.ndarray], list[np.ndarray]]:
-    """image (1,3,H,W) float32 -> [feat8, feat16, feat32] by onnxruntime on the process's shared thread pool
+    """backbone input (1, H, W, 3) uint8 -> [feat8, feat16, feat32] by onnxruntime on the process's shared thread pool
     (one thread in a cache worker process; whatever pool the process already has otherwise)."""
     from catfree3d.runtime.sessions import create_session
 
@@ -75,7 +75,9 @@ def _ort_runner(path: Path) -> Callable[[np.ndarray], list[np.ndarray]]:
 
 def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
     """The same function with the eager torch backbone (no export cost: for tiny sets)."""
-    backbone = Backbone()
+    from catfree3d.export.graphs import BackboneGraph
+
+    backbone = BackboneGraph(Backbone(), spec().image)
 
     def run(image: np.ndarray) -> list[np.ndarray]:
         with torch.inference_mode():
@@ -91,7 +93,6 @@ def _fill(folder: str, buckets: dict, jobs: list[tuple[int, str, int, int, list]
     images done. Runs in a worker process or in-process."""
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    image_spec = spec().image
     run = _ort_runner(Path(onnx)) if onnx else _torch_runner()
     maps = {
         name: [np.memmap(Path(folder) / f"bucket_{name}" / f"feat{s}.f16", dtype=np.float16, mode="r+",
@@ -108,7 +109,7 @@ def _fill(folder: str, buckets: dict, jobs: list[tuple[int, str, int, int, list]
             image = np.ascontiguousarray(rgb[:, ::-1]) if flipped else rgb
             if augment is not None:
                 image = photometric.augment(image, np.random.default_rng([augment, index, flipped]))
-            x, _ = preprocess(image, image_spec)
+            x, _ = preprocess(image, spec())
             for m, f in zip(maps[name], run(x)):
                 m[row] = f[0].astype(np.float16)
         done += 1

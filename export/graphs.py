@@ -24,7 +24,7 @@ from torch import nn
 from torch.export import Dim
 
 from catfree3d.export.model import Backbone, CatFree3D
-from catfree3d.models_spec import GraphSpec, Spec
+from catfree3d.models_spec import GraphSpec, ImageSpec, Spec
 from catfree3d.runtime.prompts import make_prompt
 
 #: ONNX opset of every graph (GridSample needs >= 16, the dynamo exporter >= 18).
@@ -34,17 +34,20 @@ EXAMPLE_SIZES = {"H": 128, "W": 128, "N": 3, "P": 5}
 
 
 class BackboneGraph(nn.Module):
-    """backbone graph: image (1, 3, H, W) -> the three feature taps (1, C_s, H/s, W/s), s = 8, 16, 32.
+    """backbone graph: image (1, H, W, 3) uint8 RGB, letterboxed -> the three feature taps (1, C_s, H/s, W/s),
+    s = 8, 16, 32; the image is normalised inside, ``(rgb - normalize_mean) / normalize_std`` of ``image``.
 
     ``model``: a whole model, or a bare frozen :class:`Backbone` (the training feature cache runs one before any
     model is trained)."""
 
-    def __init__(self, model: CatFree3D | Backbone) -> None:
+    def __init__(self, model: CatFree3D | Backbone, image: ImageSpec) -> None:
         super().__init__()
         self.backbone = model if isinstance(model, Backbone) else model.backbone
+        self.mean, self.std = float(image.normalize_mean), float(image.normalize_std)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.backbone(image)
+        x = (image.permute(0, 3, 1, 2).to(torch.float32) - self.mean) / self.std
+        return self.backbone(x)
 
 
 class PromptEncoderGraph(nn.Module):
@@ -71,16 +74,18 @@ class DenoiseStepGraph(nn.Module):
         return self.denoiser(x_t, t, cond, prompt)
 
 
-#: The wrapper of each spec graph (the keys are ``models_spec.GRAPH_NAMES``).
-WRAPPERS: dict[str, type[nn.Module]] = {
-    "backbone": BackboneGraph, "prompt_encoder": PromptEncoderGraph, "denoise_step": DenoiseStepGraph}
+def graph_module(name: str, model: CatFree3D, spec: Spec) -> nn.Module:
+    """The wrapper module of the spec graph ``name`` (one of ``models_spec.GRAPH_NAMES``) around ``model``."""
+    if name == "backbone":
+        return BackboneGraph(model, spec.image)
+    return {"prompt_encoder": PromptEncoderGraph, "denoise_step": DenoiseStepGraph}[name](model)
 
 
 def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torch.Tensor]:
     """Plausible values for every graph input at the given sizes (H, W input px, N objects, P proposals), keyed by
-    the spec's names and shaped by the spec's shapes.
+    the spec's names, shaped and typed by the spec's shapes and dtypes.
 
-    Boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m
+    The image is uniform random pixels; boxes lie inside the H x W input, prompts come from :func:`make_prompt` with a pinhole K and depths of 1-10 m
     (half of them surface depths, most of those with a depth-map spread), features are non-negative (ReLU6 maps),
     x_t is standard normal and t integer-valued in [0, T); any other input (a graph added to the spec) is standard
     normal.
@@ -98,7 +103,8 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     spread = np.where((surface & (rng.random(n) < 0.7))[:, None], np.sort(rng.normal(0.0, 0.5, (n, 4)), axis=1),
                       np.nan)  # most surface depths with a depth-map spread
     prompt = make_prompt(spec.prompt_fields, boxes, rng.uniform(1.0, 10.0, n), K, (W, H), surface, spread)
-    values = {graphs["backbone"].input_names[0]: rng.uniform(-1.0, 1.0, shapes[graphs["backbone"].input_names[0]])}
+    image = graphs["backbone"].inputs[0]
+    values = {image.name: rng.integers(0, 256, shapes[image.name])}
     values.update({name: rng.uniform(0.0, 6.0, shapes[name]) for name in graphs["backbone"].output_names})
     values.update(zip(graphs["prompt_encoder"].input_names[-2:], (boxes, prompt)))
     x_name, t_name, cond_name = graphs["denoise_step"].input_names[:3]
@@ -108,7 +114,8 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     for name in inputs:
         if name not in values:
             values[name] = rng.standard_normal(shapes[name])
-    return {k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in values.items()}
+    dtypes = {t.name: t.dtype for g in graphs.values() for t in g.inputs + g.outputs}
+    return {k: torch.from_numpy(np.asarray(v, dtype=dtypes[k])) for k, v in values.items()}
 
 
 def example_inputs(graph: GraphSpec, scene: dict[str, torch.Tensor]) -> OrderedDict[str, torch.Tensor]:
@@ -181,10 +188,11 @@ def export_graph(wrapper: nn.Module, spec: Spec, graph: GraphSpec, example: Orde
 
 def export_backbone(backbone: Backbone, spec: Spec) -> onnx.ModelProto:
     """The backbone graph of a bare frozen backbone through :func:`export_graph` (the spec's names and dynamic
-    axes, example image (1, 3, EXAMPLE_SIZES H, W)), unstamped: the feature cache's, never shipped."""
+    axes, example image (1, EXAMPLE_SIZES H, W, 3) uint8), unstamped: the feature cache's, never shipped."""
     graph = spec.graphs["backbone"]
-    image = torch.zeros(1, 3, EXAMPLE_SIZES["H"], EXAMPLE_SIZES["W"])
-    return export_graph(BackboneGraph(backbone), spec, graph, OrderedDict([(graph.input_names[0], image)]), {})
+    image = torch.zeros(1, EXAMPLE_SIZES["H"], EXAMPLE_SIZES["W"], 3, dtype=torch.uint8)
+    return export_graph(BackboneGraph(backbone, spec.image), spec, graph,
+                        OrderedDict([(graph.input_names[0], image)]), {})
 
 
 def strip_source_info(proto: onnx.ModelProto) -> None:

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from catfree3d.export.graphs import WRAPPERS, example_inputs, scene_inputs
+from catfree3d.export.graphs import example_inputs, graph_module, scene_inputs
 from catfree3d.export.model import CatFree3D
-from catfree3d.export.torch_engine import TorchEngine
+from catfree3d.export.torch_engine import torch_sampler
 from catfree3d.models_spec import Spec
 from catfree3d.runtime.bundle import Bundle
 from catfree3d.runtime.sessions import create_session
@@ -43,7 +43,7 @@ def check_graphs(model: CatFree3D, folder: Path, spec: Spec) -> dict[str, float]
     worst: dict[str, float] = {}
     for name, graph in spec.graphs.items():
         session = create_session(folder / graph.file, ["CPUExecutionProvider"])
-        wrapper = WRAPPERS[name](model).eval()
+        wrapper = graph_module(name, model, spec).eval()
         for i, sizes in enumerate(GRAPH_CHECK_SIZES):
             inputs = example_inputs(graph, scene_inputs(spec, sizes, seed=100 + i))
             expected = wrapper(*inputs.values())
@@ -74,7 +74,7 @@ def check_pipeline(model: CatFree3D, folder: Path) -> dict[str, float]:
     ``parity.confidence_abs``, else ParityError. Returns the largest corner (m) and confidence errors.
     """
     pipe = Pipeline(Bundle.load(folder))
-    reference = Sampler(TorchEngine(model), pipe.spec)
+    reference = torch_sampler(model, pipe.spec)
     tol = pipe.spec.parity
     worst = {"corners_m": 0.0, "confidence": 0.0}
     for i, case in enumerate(PIPELINE_CHECKS):

@@ -49,7 +49,7 @@ def quantize_backbone(fp32_path: Path, folder: Path, spec: Spec, images: list[np
 
     if len(images) < 2:
         raise InputError(f"int8 calibration needs at least 2 images, got {len(images)}")
-    tensors = [preprocess(image, spec.image)[0] for image in images]
+    tensors = [preprocess(image, spec)[0] for image in images]
     holdout = min(INT8_HOLDOUT, len(tensors) // 2)
     calib, check = tensors[:-holdout], tensors[-holdout:]
     input_name = spec.graphs["backbone"].input_names[0]

@@ -7,29 +7,32 @@ device; the DDIM state crosses as numpy float32 (the sampler's arithmetic is num
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 import torch
-
-if TYPE_CHECKING:
-    from catfree3d.export.model import CatFree3D
+from catfree3d.export.graphs import BackboneGraph
+from catfree3d.export.model import CatFree3D
+from catfree3d.models_spec import Spec
+from catfree3d.runtime.sampler import Sampler
 
 
 class TorchEngine:
-    """``model``'s backbone, prompt encoder and denoiser behind the sampler's engine protocol (the model's
-    train/eval mode is the caller's: :func:`catfree3d.export.checkpoint.load_checkpoint` gives eval mode)."""
+    """``model``'s backbone, prompt encoder and denoiser behind the sampler's engine protocol, for the backbone
+    input of ``spec`` (the model's train/eval mode is the caller's: :func:`catfree3d.export.checkpoint.
+    load_checkpoint` gives eval mode)."""
 
-    def __init__(self, model: "CatFree3D") -> None:
+    def __init__(self, model: CatFree3D, spec: Spec) -> None:
         self.model = model
         self.device = next(model.parameters()).device
+        self.backbone = BackboneGraph(model, spec.image) if spec.uint8_backbone else model.backbone
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32)).to(self.device)
 
     def encode_image(self, image: np.ndarray) -> tuple[torch.Tensor, ...]:
         with torch.inference_mode():
-            return tuple(self.model.backbone(self._tensor(image)))
+            return tuple(self.backbone(torch.from_numpy(np.ascontiguousarray(image)).to(self.device)))
 
     def encode_prompts(self, features: tuple[torch.Tensor, ...], boxes: np.ndarray,
                        prompt: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -43,3 +46,9 @@ class TorchEngine:
             x0, mu = self.model.denoiser(self._tensor(x_t), self._tensor(t), cond, prompt)
         return x0.float().cpu().numpy(), mu.float().cpu().numpy()
 
+
+
+def torch_sampler(model: CatFree3D, spec: Spec, **modes: Any) -> Sampler:
+    """The one sampler over ``model``'s torch modules for the bundle contract ``spec`` (``modes``: the sampler's
+    ``mirror`` and ``refine``)."""
+    return Sampler(TorchEngine(model, spec), spec, **modes)

@@ -10,10 +10,10 @@ from catfree3d.export.config import TrainConfig, spec
 from catfree3d.export.contract import filled_spec
 from catfree3d.export.features import FeatureCache
 from catfree3d.export.model import CatFree3D
-from catfree3d.export.torch_engine import TorchEngine
+from catfree3d.export.torch_engine import torch_sampler
 from catfree3d.runtime import box_params
 from catfree3d.runtime.geometry import box_corners
-from catfree3d.runtime.sampler import Conditions, Sampler, select_min_mu
+from catfree3d.runtime.sampler import Conditions, select_min_mu
 
 
 @torch.no_grad()
@@ -35,7 +35,7 @@ def validate(net: CatFree3D, table: ObjectTable, cache: FeatureCache, tcfg: Trai
         by_bucket.setdefault(cache.locate(i, False)[0], []).append(i)
     preds, gts, groups = [], [], []
     steps = spec().sampling.steps
-    box_sampler = Sampler(TorchEngine(net), filled_spec(net)[0])
+    box_sampler = torch_sampler(net, filled_spec(net)[0])
     for bucket in sorted(by_bucket):
         ids = by_bucket[bucket]
         for start in range(0, len(ids), chunk):

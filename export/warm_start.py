@@ -20,7 +20,7 @@ import torch
 from onnx import numpy_helper
 
 from catfree3d.errors import InputError
-from catfree3d.export.graphs import EXAMPLE_SIZES, WRAPPERS, example_inputs, export_graph, scene_inputs
+from catfree3d.export.graphs import EXAMPLE_SIZES, example_inputs, export_graph, graph_module, scene_inputs
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.runtime.bundle import Bundle
 
@@ -101,7 +101,7 @@ def _from_bundle(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
     out: dict[str, torch.Tensor] = {}
     for graph_name in TRAINED_GRAPHS:
         graph = sp.graphs[graph_name]
-        fresh = _initializers(export_graph(WRAPPERS[graph_name](probe), sp, graph, example_inputs(graph, scene), {}))
+        fresh = _initializers(export_graph(graph_module(graph_name, probe, sp), sp, graph, example_inputs(graph, scene), {}))
         shipped = _initializers(onnx.load_from_string(bundle.graph_bytes[graph_name]))
         prefix = "prompt_encoder." if graph_name == "prompt_encoder" else "denoiser."
         for name, p in probe.named_parameters():

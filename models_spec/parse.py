@@ -8,7 +8,7 @@ from dataclasses import replace
 from typing import Any, Mapping
 
 from catfree3d.models_spec.fields import FieldReader
-from catfree3d.models_spec.schema import (BOX_ENCODINGS, DTYPES, GRAPH_NAMES, LEGACY_DEPTH_MAP_RULE,
+from catfree3d.models_spec.schema import (BACKBONE_INPUTS, BOX_ENCODINGS, DTYPES, GRAPH_NAMES, LEGACY_DEPTH_MAP_RULE,
                                           READABLE_FORMAT_VERSIONS, RESIZE_RULES, SYMBOL,
                                           TIME_PAIR_RULES, BoxParamSpec, ConfidenceSpec, DiffusionSpec, GraphSpec,
                                           ImageSpec, ParitySpec, RefineSpec, SamplingSpec, Spec, TensorSpec, TrainingRanges)
@@ -124,7 +124,7 @@ def parse_spec(data: Any, source: str = "spec.json", *, trained: bool = False) -
     if sorted(gr) != sorted(GRAPH_NAMES):
         r.fail("graphs", f"expected exactly {', '.join(GRAPH_NAMES)}, got {', '.join(sorted(gr)) or 'none'}")
     graphs = {name: _graph(r, gr[name], name) for name in GRAPH_NAMES}
-    _check_graphs(r, graphs, dims, len(prompt_fields), len(names))
+    _check_graphs(r, graphs, dims, len(prompt_fields), len(names), version)
 
     pa = r.section(data, "parity")
     parity = ParitySpec(*(r.number(pa, f"parity.{k}", positive=True)
@@ -251,8 +251,14 @@ def _graph(r: FieldReader, raw: Any, name: str) -> GraphSpec:
 
 
 def _check_graphs(r: FieldReader, graphs: dict[str, GraphSpec], dims: Mapping[str, int | None],
-                  n_prompt: int, n_params: int) -> None:
-    """Cross-field rules: distinct files, every fixed symbol declared, a tensor shared by two graphs agrees."""
+                  n_prompt: int, n_params: int, version: int) -> None:
+    """Cross-field rules: distinct files, every fixed symbol declared, a tensor shared by two graphs agrees, the
+    backbone's input is its format's (:data:`BACKBONE_INPUTS`)."""
+    image = graphs["backbone"].inputs[0]
+    dtype = "uint8" if version >= 5 else "float32"
+    if (image.dtype, image.shape) != (dtype, BACKBONE_INPUTS[dtype]):
+        r.fail("graphs.backbone", f"format {version}'s backbone input is {dtype} {list(BACKBONE_INPUTS[dtype])}, "
+                                  f"got {image.dtype} {list(image.shape)}")
     files = [g.file for g in graphs.values()]
     if len(set(files)) != len(files):
         r.fail("graphs", f"two graphs share a file: {files}")

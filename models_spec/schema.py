@@ -11,13 +11,15 @@ from typing import Mapping
 
 #: The spec format this code writes. Format 1 (the first bundles) is still read: its ``sampling.time_pairs`` was a
 #: prose sentence describing the one rule there was, read as ``"linspace_floor"``.
-SPEC_FORMAT_VERSION = 4
+SPEC_FORMAT_VERSION = 5
 #: Every spec format this code reads. Format 1: the paper's absolute box parameters and a metric prompt; format 2
 #: adds the named time-pair rule, the tap channels as fixed dims, the scale-equivariant ``relative`` box encoding,
 #: the ``surface`` prompt, the pixel-budget letterbox (``image.input_pixels``) and the bundle's ``training_ranges``;
 #: format 3 adds the named resize rule ``image.resize`` (formats 1 and 2 resize by the ``"area"`` rule); format 4
-#: adds the optional fitted ``confidence`` calibration (without it, and in older formats, confidence = exp(-mu)).
-READABLE_FORMAT_VERSIONS = (1, 2, 3, 4)
+#: adds the optional fitted ``confidence`` calibration (without it, and in older formats, confidence = exp(-mu));
+#: format 5 moves the normalisation into the backbone graph, whose input becomes the letterboxed uint8 image
+#: (:data:`BACKBONE_INPUTS`; ``catfree3d upgrade-bundle`` rewrites an older bundle so).
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
 #: Named letterbox resize rules (``image.resize``; catfree3d.runtime.preprocess implements them). ``area``:
 #: cv2.INTER_AREA when shrinking, INTER_LINEAR when growing; ``linear``: INTER_LINEAR always (as YOLO-family
 #: letterboxes do), much faster than INTER_AREA at non-integer shrink factors.
@@ -33,7 +35,10 @@ TEMPLATE_PATH = Path(__file__).with_name("spec.json")
 #: The three graphs of a bundle, in pipeline order.
 GRAPH_NAMES = ("backbone", "prompt_encoder", "denoise_step")
 #: Element types a graph tensor may have (numpy names).
-DTYPES = ("float32",)
+DTYPES = ("float32", "uint8")
+#: The backbone graph's input (dtype, shape) by spec format: from format 5 the letterboxed RGB image as it is
+#: (uint8, NHWC), normalised inside the graph; before, ``(rgb - normalize_mean) / normalize_std`` (float32, NCHW).
+BACKBONE_INPUTS = {"uint8": (1, "H", "W", 3), "float32": (1, 3, "H", "W")}
 #: A shape symbol: a name, optionally divided by a positive integer (``H/8``).
 SYMBOL = re.compile(r"^(?P<name>[A-Z][A-Za-z0-9_]*)(?:/(?P<div>[1-9][0-9]*))?$")
 
@@ -111,7 +116,8 @@ class GraphSpec:
 @dataclass(frozen=True)
 class ImageSpec:
     """Backbone input preprocessing: resize keeping the aspect ratio, pad bottom/right with ``pad_value`` to
-    multiples of ``stride``, then ``(rgb - normalize_mean) / normalize_std``.
+    multiples of ``stride``, then ``(rgb - normalize_mean) / normalize_std``: inside the backbone graph from spec
+    format 5 (its input is the padded uint8 image), by the runtime before it in older formats.
 
     Resize: with ``input_pixels`` None the long side becomes ``input_long_side`` px (format 1); otherwise the
     image gets about ``input_pixels`` pixels (a pixel budget: a 3.3:1 frame keeps 1.8x more rows than with a fixed
@@ -257,6 +263,12 @@ class Spec:
     confidence: ConfidenceSpec | None = None
     format_version: int = SPEC_FORMAT_VERSION
     depth_map_rule: DepthMapRule = LEGACY_DEPTH_MAP_RULE
+
+    @property
+    def uint8_backbone(self) -> bool:
+        """True when the backbone graph takes the letterboxed uint8 image (1, H, W, 3) and normalises it itself
+        (spec format 5); False for the normalised float32 (1, 3, H, W) of older formats."""
+        return self.graphs["backbone"].inputs[0].dtype == "uint8"
 
     def sizes(self, **dynamic: int) -> dict[str, int]:
         """Symbol sizes for :meth:`TensorSpec.resolve`: the fixed ``dims`` plus the given dynamic ones."""

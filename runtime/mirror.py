@@ -5,28 +5,29 @@ cx to W - 1 - cx. A box's corner set maps to its mirror image when R -> diag(-1,
 rule: one object axis flips too, so R stays a proper rotation); the dimensions [w, h, l] stay as they are. Every
 map here is its own inverse. Training mirrors its images with these maps (``catfree3d.export.batches``), and the
 sampler's mirrored view (:mod:`catfree3d.runtime.sampler`, ``sampling.mirror`` in the spec) predicts in the
-mirrored image and maps the boxes back. The mirrored image's backbone input is the letterboxed input's content
+mirrored image and maps the boxes back. The mirrored image's letterboxed input is the letterboxed image's content
 mirrored in place (:func:`mirror_input`): resizing and mirroring commute under the pixel-centre convention, and no
 full-size copy of the image is made.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 _FLIP_CAMERA = np.diag([-1.0, 1.0, 1.0])
 _FLIP_OBJECT = np.diag([1.0, 1.0, -1.0])
 
 
-def mirror_input(tensor: np.ndarray, resized_size: tuple[int, int]) -> np.ndarray:
-    """The backbone input (1, 3, H_in, W_in) of the mirrored image from that of the image, whose letterboxed
-    content fills the top-left ``resized_size`` (w, h) px (padding below and to the right): the content mirrored
-    in place, the padding kept; a new C-contiguous array."""
+def mirror_input(padded: np.ndarray, resized_size: tuple[int, int]) -> np.ndarray:
+    """The letterboxed image (H_in, W_in, C) of the mirrored image from that of the image, whose content fills the
+    top-left ``resized_size`` (w, h) px (padding below and to the right): the content mirrored in place, the
+    padding kept; a new C-contiguous array of the same dtype."""
     w, h = resized_size
-    out = np.empty_like(tensor, order="C")
-    out[..., :h, :w] = tensor[..., :h, w - 1::-1]
-    out[..., :h, w:] = tensor[..., :h, w:]
-    out[..., h:, :] = tensor[..., h:, :]
+    out = np.empty_like(padded, order="C")
+    out[:h, :w] = cv2.flip(padded[:h, :w], 1)  # far faster than numpy's reversed slice of (h, w, 3) uint8
+    out[:h, w:] = padded[:h, w:]
+    out[h:] = padded[h:]
     return out
 
 

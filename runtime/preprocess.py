@@ -5,7 +5,9 @@ The image is resized keeping its aspect ratio by the spec's named rule ``image.r
 ``image.input_pixels`` pixels with the long side at most ``image.input_long_side`` (the pixel budget of format-2
 specs: a wide frame keeps more rows at the same cost), or, without ``input_pixels``, so that its long side becomes
 ``image.input_long_side``. It is then padded at the bottom and right with ``image.pad_value`` to multiples
-of ``image.stride``, then normalised to ``(rgb - mean) / std`` as a (1, 3, H, W) float32 tensor (spec ``image``).
+of ``image.stride``. That padded uint8 image is the backbone input of a spec-format-5 bundle, which normalises it
+inside its graph; older bundles take it normalised here to ``(rgb - mean) / std`` as a (1, 3, H, W) float32
+tensor (spec ``image``). :func:`backbone_input` makes either.
 
 Pixel centres sit at integer coordinates in both frames, so a point x of the original image lands at
 ``(x + 0.5) * sx - 0.5`` in the backbone input, with ``sx = resized width / original width`` (the mapping
@@ -20,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from catfree3d.models_spec import ImageSpec
+from catfree3d.models_spec import ImageSpec, Spec
 from catfree3d.runtime.errors import InputError
 
 
@@ -115,7 +117,8 @@ def letterbox(image_rgb: np.ndarray, image_spec: ImageSpec) -> tuple[np.ndarray,
 
 
 def normalize(image_u8: np.ndarray, image_spec: ImageSpec) -> np.ndarray:
-    """(H, W, 3) uint8 RGB -> the backbone input (1, 3, H, W) float32 ``(x - mean) / std``."""
+    """(H, W, 3) uint8 RGB -> (1, 3, H, W) float32 ``(x - mean) / std``: the backbone input of a bundle of spec
+    format 4 or older."""
     h, w = image_u8.shape[:2]
     x = np.empty((1, 3, h, w), dtype=np.float32)
     for c in range(3):  # plane by plane: ~5x faster than a strided transpose of the whole image
@@ -125,7 +128,18 @@ def normalize(image_u8: np.ndarray, image_spec: ImageSpec) -> np.ndarray:
     return x
 
 
-def preprocess(image_rgb: np.ndarray, image_spec: ImageSpec) -> tuple[np.ndarray, LetterboxTransform]:
-    """Letterbox and normalise: (H, W, 3) uint8 RGB -> (1, 3, H_in, W_in) float32 and the recorded transform."""
-    padded, tf = letterbox(image_rgb, image_spec)
-    return normalize(padded, image_spec), tf
+def backbone_input(padded: np.ndarray, spec: Spec, image_spec: ImageSpec | None = None) -> np.ndarray:
+    """The backbone graph's input from a letterboxed (H, W, 3) uint8 RGB image: the image itself as
+    (1, H, W, 3) uint8 when the graph normalises (:attr:`~catfree3d.models_spec.Spec.uint8_backbone`), else
+    :func:`normalize` by ``image_spec`` (default the spec's)."""
+    if spec.uint8_backbone:
+        return np.ascontiguousarray(padded)[None]
+    return normalize(padded, image_spec or spec.image)
+
+
+def preprocess(image_rgb: np.ndarray, spec: Spec,
+               image_spec: ImageSpec | None = None) -> tuple[np.ndarray, LetterboxTransform]:
+    """Letterbox (``image_spec``, default the spec's) an (H, W, 3) uint8 RGB image into the backbone input
+    (:func:`backbone_input`) -> that input and the recorded transform."""
+    padded, tf = letterbox(image_rgb, image_spec or spec.image)
+    return backbone_input(padded, spec, image_spec), tf

@@ -9,7 +9,7 @@ checkpoint's torch modules: training validation, the export's parity check, the 
 inputs and seed, two engines differ only by their graphs' arithmetic.
 
 Every stage runs inside ``clock(name)`` (a context-manager factory; the default does nothing), so a benchmark
-times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox + normalise), ``backbone``,
+times exactly what a prediction runs. Stage names: ``preprocess`` (letterbox, mirror, backbone inputs), ``backbone``,
 ``prompt_vectors`` (prompt vectors + boxes mapped into the letterboxed frame), ``prompt_encoder``, ``ddim``
 (noise and the DDIM arithmetic of every step), ``denoise_1`` ... ``denoise_S`` (one per step), ``selection``
 (min-mu proposal) and ``decode`` (camera-frame boxes and corners; the chosen box of a projected or exact 2D box
@@ -53,7 +53,7 @@ from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.errors import InputError
 from catfree3d.runtime.geometry import box_corners
 from catfree3d.runtime.mirror import mirror_K, mirror_boxes, mirror_input, mirror_poses
-from catfree3d.runtime.preprocess import LetterboxTransform, check_image, preprocess
+from catfree3d.runtime.preprocess import LetterboxTransform, backbone_input, check_image, letterbox
 from catfree3d.runtime.prompts import make_prompt
 from catfree3d.runtime.confidence import confidences
 from catfree3d.runtime.spread import proposal_spread
@@ -78,7 +78,8 @@ class Engine(Protocol):
     """
 
     def encode_image(self, image: np.ndarray) -> tuple[Any, ...]:
-        """Backbone outputs (spec order) of the letterboxed, normalised image (1, 3, H, W) float32."""
+        """Backbone outputs (spec order) of the backbone input (:func:`catfree3d.runtime.preprocess.backbone_input`:
+        the letterboxed image (1, H, W, 3) uint8, or normalised (1, 3, H, W) float32 for a spec-format-4 bundle)."""
         ...
 
     def encode_prompts(self, features: tuple[Any, ...], boxes: np.ndarray, prompt: np.ndarray) -> tuple[Any, Any]:
@@ -241,12 +242,16 @@ class Sampler:
 
     def encode_image(self, image_rgb: np.ndarray, clock: Clock = no_clock,
                      image_spec: ImageSpec | None = None) -> ImageFeatures:
-        """Letterbox, normalise (``image_spec``, default the spec's) and run the backbone on an (H, W, 3) uint8
-        RGB image, and on its mirror image too with the mirrored view (its input mirrored from the image's,
-        :func:`catfree3d.runtime.mirror.mirror_input`)."""
+        """Letterbox (``image_spec``, default the spec's) an (H, W, 3) uint8 RGB image into the backbone input
+        (:func:`catfree3d.runtime.preprocess.backbone_input`) and run the backbone on it, and on its mirror image
+        too with the mirrored view (letterboxed by mirroring the image's, :func:`catfree3d.runtime.mirror.
+        mirror_input`)."""
         with clock("preprocess"):  # both inputs before the backbone runs, while the first is still in cache
-            tensor, transform = preprocess(image_rgb, image_spec or self.spec.image)
-            flipped = mirror_input(tensor, transform.resized_size) if self.mirror else None
+            padded, transform = letterbox(image_rgb, image_spec or self.spec.image)
+            tensor = backbone_input(padded, self.spec, image_spec)
+            flipped = None
+            if self.mirror:
+                flipped = backbone_input(mirror_input(padded, transform.resized_size), self.spec, image_spec)
         with clock("backbone"):
             feats = tuple(self.engine.encode_image(tensor))
         mirrored = None

@@ -14,7 +14,7 @@ from catfree3d.models_spec import GraphSpec, TensorSpec
 from catfree3d.runtime.errors import BundleError, InputError
 
 #: numpy dtype names of the spec -> onnxruntime type strings.
-_ORT_TYPES = {"float32": "tensor(float)"}
+_ORT_TYPES = {"float32": "tensor(float)", "uint8": "tensor(uint8)"}
 #: onnxruntime log severity: 4 = fatal only (its errors surface as one-line BundleErrors instead).
 ORT_LOG_SEVERITY = 4
 

@@ -60,13 +60,13 @@ def test_timed_run_equals_pipeline_predict_and_times_every_stage(tiny, steps):
 
 def test_torch_engine_runs_the_same_pipeline(tiny):
     from catfree3d.export.checkpoint import load_checkpoint
-    from catfree3d.export.torch_engine import TorchEngine
+    from catfree3d.export.torch_engine import torch_sampler
 
     bundle = Bundle.load(tiny[0])
     scene = make_scene(96, 3, seed=1)
     args = (scene.image, scene.boxes, scene.depths, scene.K)
     ort_out = Sampler(OrtEngine(bundle), bundle.spec).predict(*args, samples=5, steps=2, clock=StageClock())
-    torch_out = Sampler(TorchEngine(load_checkpoint(tiny[1])[0]), bundle.spec).predict(*args, samples=5, steps=2)
+    torch_out = torch_sampler(load_checkpoint(tiny[1])[0], bundle.spec).predict(*args, samples=5, steps=2)
     np.testing.assert_allclose(torch_out.corners, ort_out.corners, atol=bundle.spec.parity.corners_m)
 
 
@@ -84,7 +84,7 @@ def test_backbone_macs_match_the_documented_count_and_scale_with_area(tiny):
     from catfree3d.export.bench.compute import graph_macs
 
     path = Bundle.load(tiny[0]).graph_files["backbone"]
-    full, quarter = graph_macs(path, (1, 3, 512, 512)), graph_macs(path, (1, 3, 256, 256))
+    full, quarter = graph_macs(path, (1, 512, 512, 3)), graph_macs(path, (1, 256, 256, 3))
     assert full["total"] == pytest.approx(1.90e9, rel=0.01)  # docs/BENCH.md: 1.90 GMAC at 512^2
     assert full["Conv"] == full["total"] and quarter["total"] * 4 == full["total"]
 

@@ -111,6 +111,6 @@ def test_the_shipped_bundle_has_a_fitted_confidence():
     from catfree3d.runtime.bundle import default_bundle_path, read_spec
 
     spec = read_spec(default_bundle_path())
-    assert spec.format_version == 4 and spec.confidence is not None
+    assert spec.format_version == 5 and spec.uint8_backbone and spec.confidence is not None
     assert spec.confidence.fit_objects >= 500 and spec.confidence.spread_weight > 0
     assert spec.confidence.box_height_weight > 0 and spec.confidence.log_box_height_range is not None

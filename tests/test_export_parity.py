@@ -102,14 +102,13 @@ def _scene(size, n, seed):
     ((160, 120), 2, 10, 3, 0.8),    # stochastic DDIM
 ])
 def test_runtime_matches_torch_sampler_on_the_same_noise(exported, size, n, samples, steps, eta):
-    from catfree3d.export.torch_engine import TorchEngine
-    from catfree3d.runtime.sampler import Sampler
+    from catfree3d.export.torch_engine import torch_sampler
 
     _, _, model, pipe = exported
     spec = pipe.spec
     image, boxes, depths, K = _scene(size, n, seed=n * 10 + steps)
     got = pipe.predict(image, boxes, depths, K, samples=samples, steps=steps, seed=5, eta=eta, return_proposals=True)
-    ref = Sampler(TorchEngine(model), spec).predict(image, boxes, depths, K, samples=samples, steps=steps, seed=5,
+    ref = torch_sampler(model, spec).predict(image, boxes, depths, K, samples=samples, steps=steps, seed=5,
                                                      eta=eta, return_proposals=True)
     assert np.max(np.abs(got.corners - ref.corners)) <= spec.parity.corners_m
     assert np.max(np.abs(got.confidence - ref.confidence)) <= spec.parity.confidence_abs

@@ -48,20 +48,21 @@ def test_the_mirrored_input_is_the_mirror_images_input(size: tuple[int, int]) ->
     """Letterboxing then mirroring the content in place gives the letterboxed mirror image (resizing commutes with
     the mirror; cv2's fixed-point interpolation may differ by one grey level) and keeps the padding."""
     from catfree3d.models_spec import load_spec
-    from catfree3d.runtime.preprocess import preprocess
+    from catfree3d.runtime.preprocess import letterbox
 
     spec = load_spec().image
     image = cv2.GaussianBlur(np.random.default_rng(1).integers(0, 256, (size[1], size[0], 3), dtype=np.uint8),
                              (0, 0), 2.0)
-    tensor, tf = preprocess(image, spec)
-    direct, tf_m = preprocess(np.ascontiguousarray(image[:, ::-1]), spec)
-    flipped = mirror_input(tensor, tf.resized_size)
-    assert tf_m == tf and flipped.shape == tensor.shape and flipped.flags.c_contiguous
-    assert np.abs(flipped - direct).max() <= 1.5 / spec.normalize_std
+    padded, tf = letterbox(image, spec)
+    direct, tf_m = letterbox(np.ascontiguousarray(image[:, ::-1]), spec)
+    flipped = mirror_input(padded, tf.resized_size)
+    assert tf_m == tf and flipped.shape == padded.shape and flipped.dtype == np.uint8 and flipped.flags.c_contiguous
+    assert np.abs(flipped.astype(int) - direct).max() <= 1
     w, h = tf.resized_size
-    np.testing.assert_array_equal(flipped[..., h:, :], tensor[..., h:, :])
-    np.testing.assert_array_equal(flipped[..., w:], tensor[..., w:])
-    np.testing.assert_array_equal(mirror_input(flipped, tf.resized_size), tensor)
+    np.testing.assert_array_equal(flipped[h:], padded[h:])
+    np.testing.assert_array_equal(flipped[:, w:], padded[:, w:])
+    np.testing.assert_array_equal(flipped[:h, :w], padded[:h, w - 1::-1])
+    np.testing.assert_array_equal(mirror_input(flipped, tf.resized_size), padded)
 
 
 @pytest.fixture(scope="module")

@@ -193,15 +193,15 @@ def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
 
 def test_torch_engine_in_the_sampler_runs_the_denoiser_and_the_ddim_loop(tiny_model: CatFree3D) -> None:
     from catfree3d.export.contract import filled_spec
-    from catfree3d.export.torch_engine import TorchEngine
-    from catfree3d.runtime.sampler import Conditions, Sampler, select_min_mu
+    from catfree3d.export.torch_engine import torch_sampler
+    from catfree3d.runtime.sampler import Conditions, select_min_mu
 
     n, p, steps, eta = 2, 4, 3, 0.5
     spec, _ = filled_spec(tiny_model)
     rng = np.random.default_rng(0)
     x_T, noise = rng.standard_normal((n, p, 12)), [rng.standard_normal((n, p, 12)) for _ in range(steps)]
     cond, prompt = torch.randn(n, 32), torch.rand(n, len(spec.prompt_fields)) + 0.2
-    out = Sampler(TorchEngine(tiny_model), spec).sample(Conditions(cond, prompt), samples=p, steps=steps, eta=eta,
+    out = torch_sampler(tiny_model, spec).sample(Conditions(cond, prompt), samples=p, steps=steps, eta=eta,
                                                         seed=np.random.default_rng(0))
     from catfree3d.runtime.ddim import time_pairs
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from catfree3d.errors import BundleError, InputError
-from catfree3d.models_spec import load_spec
+from catfree3d.models_spec import load_spec, parse_spec, template_dict
 from catfree3d.runtime.bundle import Bundle, default_bundle_path, sha256_file
 from catfree3d.runtime.ddim import ddim_step, draw_noise, time_pairs
 from catfree3d.runtime.geometry import project_points
@@ -27,6 +27,10 @@ from catfree3d.runtime.preprocess import LetterboxTransform, letterbox, preproce
 from catfree3d.runtime.sessions import resolve_providers, shared_thread_pool
 
 SPEC = load_spec()
+#: The template as spec format 4 had it: the backbone takes the normalised float32 (1, 3, H, W) image.
+LEGACY_SPEC = parse_spec({**template_dict(), "format_version": 4, "graphs": {
+    **template_dict()["graphs"], "backbone": {**template_dict()["graphs"]["backbone"], "inputs": [
+        {"name": "image", "dtype": "float32", "shape": [1, 3, "H", "W"]}]}}})
 K0 = np.array([[500.0, 0.0, 319.5], [0.0, 480.0, 241.0], [0.0, 0.0, 1.0]])
 
 
@@ -44,9 +48,12 @@ def test_letterbox_shape_and_padding(size):
     assert max(w, h) == im.input_long_side or abs(w * h / im.input_pixels - 1) < 2.5 * (w + h) / (w * h)
     assert max(w, h) <= im.input_long_side and abs(w / h - W / H) <= (W / H) / min(w, h)
     assert np.all(padded[:h, :w] == 200) and np.all(padded[h:] == 0) and np.all(padded[:, w:] == 0)
-    tensor, _ = preprocess(image, SPEC.image)
+    tensor, _ = preprocess(image, SPEC)  # spec format 5: the backbone graph normalises the letterboxed image
+    assert tensor.dtype == np.uint8 and tensor.flags.c_contiguous
+    np.testing.assert_array_equal(tensor, padded[None])
+    tensor, _ = preprocess(image, LEGACY_SPEC)  # format 4: normalised here, planes first
     assert tensor.shape == (1, 3) + padded.shape[:2] and tensor.dtype == np.float32
-    assert np.isclose(tensor[0, 0, 0, 0], (200 - 127) / 128)
+    assert np.isclose(tensor[0, 0, 0, 0], (200 - 127) / 128) and tensor[0, 2, -1, -1] == (int(padded[-1, -1, 2]) - 127) / 128
 
 
 def test_pixel_budget_keeps_the_cost_of_a_square_image_and_gives_wide_frames_more_rows():
@@ -85,9 +92,9 @@ def test_letterbox_moves_content_where_the_transform_says():
 
 def test_bad_images_are_input_errors():
     with pytest.raises(InputError, match="uint8"):
-        preprocess(np.zeros((10, 10, 3), dtype=np.float32), SPEC.image)
+        preprocess(np.zeros((10, 10, 3), dtype=np.float32), SPEC)
     with pytest.raises(InputError, match=r"shape \(H, W, 3\)"):
-        preprocess(np.zeros((10, 10), dtype=np.uint8), SPEC.image)
+        preprocess(np.zeros((10, 10), dtype=np.uint8), SPEC)
 
 
 # --- DDIM ----------------------------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ def test_template_loads_with_the_documented_contract():
     assert spec.graphs["denoise_step"].output_names == ("x0", "mu")
     assert spec.graphs["prompt_encoder"].input_names == ("feat8", "feat16", "feat32", "boxes", "prompt")
     assert len(spec.prompt_fields) == 14 and len(spec.box_params.names) == 12
-    assert spec.format_version == 4 and spec.image.resize == "linear" and spec.box_params.encoding == "relative" and spec.training_ranges is None
+    assert spec.format_version == 5 and spec.uint8_backbone and spec.image.resize == "linear" and spec.box_params.encoding == "relative" and spec.training_ranges is None
     assert spec.confidence is None  # the exporter fits it
     assert spec.sampling.samples == 10 and spec.sampling.steps == 1 and spec.sampling.selection == "min_mu"
     assert spec.sampling.time_pairs == "linspace_floor"
@@ -85,7 +85,8 @@ def test_fitted_confidence_section_is_read():
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        ("format_version", 5, r"format_version: this catfree3d reads formats 1, 2, 3, 4, the file has 5"),
+        ("format_version", 6, r"format_version: this catfree3d reads formats 1, 2, 3, 4, 5, the file has 6"),
+        ("format_version", 4, r"graphs.backbone: format 4.s backbone input is float32 \[1, 3, .H., .W.\], got uint8"),
         ("confidence", dict(_CONFIDENCE, mu_weight=0.0), r"confidence.mu_weight: must be > 0"),
         ("confidence", dict(_CONFIDENCE, spread_weight=-0.1), r"confidence.spread_weight: must be >= 0"),
         ("confidence", dict(_CONFIDENCE, log_spread_default=0.0),

@@ -209,7 +209,7 @@ def test_init_from_a_checkpoint_with_fewer_prompt_fields_widens_them_with_zeros(
 
 def test_init_from_the_default_bundle_reproduces_its_graphs() -> None:
     """The weights read back from the shipped bundle's ONNX graphs give the graphs' outputs in torch."""
-    from catfree3d.export.graphs import EXAMPLE_SIZES, WRAPPERS, example_inputs, scene_inputs
+    from catfree3d.export.graphs import EXAMPLE_SIZES, example_inputs, graph_module, scene_inputs
     from catfree3d.export.model import CatFree3D, ModelConfig
     from catfree3d.export.warm_start import TRAINED_GRAPHS, initial_weights
     import catfree3d
@@ -227,7 +227,7 @@ def test_init_from_the_default_bundle_reproduces_its_graphs() -> None:
         session = create_session(bundle.graph_bytes[name], ["CPUExecutionProvider"])
         want = session.run(None, {k: v.numpy() for k, v in inputs.items()})
         with torch.no_grad():
-            got = WRAPPERS[name](net)(*inputs.values())
+            got = graph_module(name, net, bundle.spec)(*inputs.values())
         got = got if isinstance(got, tuple) else (got,)
         for w, g in zip(want, got):
             np.testing.assert_allclose(g.numpy(), w, atol=1e-4)

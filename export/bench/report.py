@@ -156,7 +156,7 @@ def to_markdown(report: dict[str, Any]) -> str:
               f"{HEADLINE['steps']} step):", "", "| criterion | target | measured | met |", "|---|---|---|---|"]
     for row in report["acceptance"]:
         value = "not run" if row["measured"] is None else (
-            f"{row['measured']:.0%}" if "share" in row["criterion"] else f"{row['measured']:.2f}")
+            f"{row['measured']:.1%}" if "share" in row["criterion"] else f"{row['measured']:.2f}")
         met = "-" if row["met"] is None else ("yes" if row["met"] else "no")
         lines.append(f"| {row['criterion']} | {row['target']} | {value} | {met} |")
     return "\n".join(lines) + "\n"

@@ -140,7 +140,7 @@ def cold_start(bundle: Path, image_size: int, objects: int, threads: int, mirror
     return {**summary, "runs": runs, "threads": threads, "image_size": image_size, "objects": objects}
 
 
-def backbone_input(bundle: Bundle, image_size: int) -> tuple[int, int]:
+def backbone_input_size(bundle: Bundle, image_size: int) -> tuple[int, int]:
     """(W, H) px of the backbone input for a square ``image_size`` image under the bundle's letterbox."""
     return LetterboxTransform.for_spec(image_size, image_size, bundle.spec.image).input_size
 
@@ -196,10 +196,11 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
     cold = cold_start(Path(options.bundle).resolve(), options.image_size, headline[0], max(options.threads), mirror,
                       refine)
 
-    size = backbone_input(bundle, options.image_size)
+    size = backbone_input_size(bundle, options.image_size)
     from catfree3d.export.bench.compute import graph_macs
 
-    macs = graph_macs(bundle.graph_files["backbone"], (1, 3, size[1], size[0]))
+    image = bundle.spec.graphs["backbone"].inputs[0]
+    macs = graph_macs(bundle.graph_files["backbone"], image.resolve(bundle.spec.sizes(H=size[1], W=size[0])))
     compute = []
     for worker in workers:
         backbone_ms = statistics.median(run["engines"]["onnxruntime"]["stages"]["backbone"]["median_ms"]
@@ -215,7 +216,7 @@ def run_bench(options: BenchOptions, progress: Callable[[str, int, int], None] =
         peak = max(scaling_worker["matmul_peak_gflops"]["numpy"], scaling_worker["matmul_peak_gflops"]["onnxruntime"])
         for point in scaling_worker["scaling"]["input_size"]:
             side = point["input_long_side"]
-            count = graph_macs(bundle.graph_files["backbone"], (1, 3, side, side))["total"]
+            count = graph_macs(bundle.graph_files["backbone"], image.resolve(bundle.spec.sizes(H=side, W=side)))["total"]
             backbone_ms = point["stages"]["backbone"]["median_ms"]
             achieved = 2 * views * count / (backbone_ms / 1e3) / 1e9
             by_size.append({"input": [side, side], "macs": count, "backbone_ms": backbone_ms,

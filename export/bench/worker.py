@@ -142,11 +142,11 @@ def run_worker(config: dict[str, Any], progress: Callable[[int, int], None] = la
         import torch
 
         from catfree3d.export.checkpoint import load_checkpoint
-        from catfree3d.export.torch_engine import TorchEngine
+        from catfree3d.export.torch_engine import torch_sampler
 
         torch.set_num_threads(threads)
         model = load_checkpoint(config["ckpt"])[0] if config["ckpt"] else torch_model(bundle)
-        engines["torch"] = Sampler(TorchEngine(model), spec, **modes)
+        engines["torch"] = torch_sampler(model, spec, **modes)
     pipeline = Pipeline(bundle, config["providers"], threads, **modes)
 
     grid = [(n, s) for n in config["objects"] for s in config["steps"]]

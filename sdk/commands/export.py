@@ -1,6 +1,6 @@
 """`catfree3d export`: a training checkpoint -> a runtime bundle (three ONNX graphs, spec, manifest);
 `catfree3d fit-confidence`: a bundle's confidence fitted anew on held-out data; `catfree3d soup`: fine-tunes'
-weights averaged into one checkpoint."""
+weights averaged into one checkpoint; `catfree3d upgrade-bundle`: a format-4 bundle rewritten as format 5."""
 
 from __future__ import annotations
 
@@ -70,6 +70,19 @@ def register(app: typer.Typer) -> None:
         with progress_bar("fit-confidence") as bar:
             fitted = refit_bundle(bundle, out, data, images, progress=lambda message: bar.update(message))
         typer.echo(json.dumps(fitted, indent=2))
+
+    @app.command("upgrade-bundle")
+    def upgrade_bundle_command(
+        bundle: Annotated[Path, typer.Argument(help="Bundle folder of spec format 4 (catfree3d 0.1 exports).")],
+        out: Annotated[Path, typer.Option("--out", help="Bundle folder to write; may be BUNDLE itself (replaced "
+                                                        "only once every check passed).")],
+    ) -> None:
+        """Rewrite a spec-format-4 bundle as format 5: its backbone graphs take the letterboxed uint8 image and
+        normalise it themselves (the same features bit for bit, less numpy work per prediction); prints the
+        manifest's upgrade record as JSON on stdout."""
+        from catfree3d.export.bundle_upgrade import upgrade_bundle
+
+        typer.echo(json.dumps(upgrade_bundle(bundle, out), indent=2))
 
     @app.command("soup")
     def soup_command(
