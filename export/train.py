@@ -31,7 +31,7 @@ from catfree3d.atomic import write_text_atomic
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
 from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners, make_batch, training_ranges
-from catfree3d.export.checkpoint import write_checkpoint
+from catfree3d.export.checkpoint import read_checkpoint, write_checkpoint
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.contract import contract_depth_map_rule, contract_record
 from catfree3d.export.curves import plot_curves
@@ -181,7 +181,9 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     if ckpt_path.exists():
         if not resume:
             raise InputError(f"{ckpt_path}: a run already exists there; pass --resume or choose another --out")
-        checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        checkpoint = read_checkpoint(ckpt_path)
+        if not isinstance(checkpoint, dict) or "train_config" not in checkpoint:
+            raise InputError(f"{ckpt_path}: not a catfree3d training checkpoint (no train_config); cannot resume it")
         if checkpoint.get("soup"):
             raise InputError(f"{ckpt_path}: a weight average (catfree3d soup) has no run to resume; start a new run "
                              "from it with init_from")

@@ -20,6 +20,7 @@ import torch
 from onnx import numpy_helper
 
 from catfree3d.errors import InputError
+from catfree3d.export.checkpoint import read_checkpoint
 from catfree3d.export.graphs import EXAMPLE_SIZES, example_inputs, export_graph, graph_module, scene_inputs
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.runtime.bundle import Bundle
@@ -75,7 +76,9 @@ def _trained(name: str) -> bool:
 
 
 def _from_checkpoint(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
-    checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+    checkpoint = read_checkpoint(path)
+    if not isinstance(checkpoint, dict) or "model" not in checkpoint:
+        raise InputError(f"{path}: init_from: not a catfree3d checkpoint (no model weights)")
     saved = checkpoint.get("config")
     _check_config(str(path), saved, mcfg, new_fields_ok=True)
     weights = {k: v for k, v in checkpoint["model"].items() if _trained(k)}

@@ -97,6 +97,22 @@ def test_existing_run_needs_resume(tiny_data: dict[str, Path], tmp_path: Path) -
         train(_config(tiny_data, tmp_path / "r", steps=2, val=None))
 
 
+def test_a_damaged_checkpoint_is_one_line_not_a_traceback(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    """Resuming over, or starting from, a file torch cannot read or a checkpoint without its parts names the file."""
+    from catfree3d.errors import InputError
+
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "last.pt").write_bytes(b"half a checkpoint")
+    with pytest.raises(InputError, match=r"last.pt: not a catfree3d checkpoint \("):
+        train(_config(tiny_data, tmp_path / "r", steps=2, val=None), resume=True)
+    torch.save({"weights": 1}, tmp_path / "r" / "last.pt")
+    with pytest.raises(InputError, match=r"no train_config\); cannot resume it"):
+        train(_config(tiny_data, tmp_path / "r", steps=2, val=None), resume=True)
+    with pytest.raises(InputError, match="init_from: not a catfree3d checkpoint"):
+        train(_config(tiny_data, tmp_path / "s", steps=1, val=None, init_from=str(tmp_path / "r" / "last.pt")))
+    assert (tmp_path / "r" / "last.pt").is_file()  # never replaced
+
+
 def _cli_args(tiny_data: dict[str, Path], out: Path, config: Path, steps: int) -> list[str]:
     return ["--data", str(tiny_data["train"]), "--out", str(out), "--config", str(config), "--steps", str(steps),
             "--threads", "1"]
