@@ -7,7 +7,11 @@ predicted twice, as eval does (GT 2D boxes, seed 0): with the GT centre depth, a
 A third box is the second one slid along the viewing ray of its centre until the centre's camera z is the GT
 one: the rotation, the dimensions and the centre's projection stay the model's. Its IoU3D against the first two
 splits the gap in two: the part the centre's depth costs (what a better ``dz`` would win back), and the rest (the
-other prompt changing the rotation and the dimensions).
+other prompt changing the rotation and the dimensions). A fourth box tries a geometric fit in place of ``dz``: the
+second one slid along its centre's ray until its own front face, read by the depth-map rule (a 12 x 12 grid of rays
+over the box's central region, a ray that misses the box counting as farther than any hit), lies at the map's
+depth. The last line gives, for the GT boxes, that rendered front face over the map's depth (median, 10th and 90th
+percentiles): a box is a bounding volume, so its front face lies in front of the surface a sensor sees.
 
 Printed (Markdown): per category the objects, IoU3D (%) of the three boxes, and the median error of the
 predicted centre depth, |z - z_GT| in metres and as a fraction of z_GT; then the averages over categories (the
@@ -19,6 +23,7 @@ paper's average, all and per group).
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +34,13 @@ from catfree3d.evaluation.evaluate import load_eval_data
 from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
 from catfree3d.evaluation.report import md_table
 from catfree3d.metrics import iou_3d
+from catfree3d.models_spec import DepthMapRule
 
-#: The three boxes of each object: centre-depth prompt, surface-depth prompt, that box at the GT centre depth.
-BOXES = ("gt depth", "map depth", "map depth, centre at GT z")
+#: The boxes of each object: centre-depth prompt, surface-depth prompt, that box at the GT centre depth, and at the
+#: depth where its front face meets the map's.
+BOXES = ("gt depth", "map depth", "map depth, centre at GT z", "map depth, front face fitted")
+#: Rays per side of the grid over a box's central region that :func:`front_face` casts.
+GRID = 12
 HEADERS = ["category", "group", "objects", *(f"IoU3D (%), {b}" for b in BOXES), "median abs z error (m)",
            "median abs z error / z"]
 
@@ -41,6 +50,51 @@ def at_depth(corners: np.ndarray, depth: np.ndarray) -> np.ndarray:
     camera z is ``depth`` (N,) m: the same shape and rotation, the centre's projection unchanged."""
     centre = corners.mean(axis=1, keepdims=True)
     return corners - centre + centre * (depth / centre[:, 0, 2])[:, None, None]
+
+
+def front_face(corners: np.ndarray, boxes: np.ndarray, K: np.ndarray, rule: DepthMapRule) -> np.ndarray:
+    """The depth-map rule read off the boxes themselves: for corners (N, 8, 3) camera frame, m (the corner order of
+    :func:`catfree3d.runtime.geometry.box_corners`) and their 2D boxes (N, 4) xyxy px, the rule's percentile of the
+    depth (m) at which :data:`GRID` x :data:`GRID` rays through the box's central ``rule.region`` first meet the 3D
+    box; a miss counts as farther than any hit (inf where the percentile falls on one)."""
+    n = len(corners)
+    center = corners.mean(axis=1)
+    edges = np.stack([corners[:, 1] - corners[:, 0], corners[:, 3] - corners[:, 0], corners[:, 4] - corners[:, 0]], 1)
+    half = np.linalg.norm(edges, axis=-1) / 2  # (N, 3) along the box's own x, y, z
+    axes = edges / np.maximum(2 * half[..., None], 1e-12)  # (N, 3, 3) rows: unit axes
+    g = (np.arange(GRID) + 0.5) / GRID - 0.5
+    size = (boxes[:, 2:] - boxes[:, :2]) * rule.region
+    mid = (boxes[:, :2] + boxes[:, 2:]) / 2
+    u = mid[:, 0, None, None] + size[:, 0, None, None] * g[None, None, :]
+    v = mid[:, 1, None, None] + size[:, 1, None, None] * g[None, :, None]
+    pix = np.stack(np.broadcast_arrays(u, v, np.ones_like(u)), -1).reshape(n, -1, 3)
+    rays = pix @ np.linalg.inv(K).T  # z = 1: a hit's ray parameter is its depth
+    origin = np.einsum("nij,nj->ni", axes, -center)  # the camera in the box frame
+    direction = np.einsum("nij,ngj->ngi", axes, rays)
+    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a ray in a face's plane: 0 / 0, a miss
+        t1 = (-half[:, None] - origin[:, None]) / direction
+        t2 = (half[:, None] - origin[:, None]) / direction
+        near, far = np.nanmax(np.minimum(t1, t2), -1), np.nanmin(np.maximum(t1, t2), -1)
+    depth = np.sort(np.where(far >= np.maximum(near, 0), near, np.inf), axis=-1)
+    pos = rule.percentile / 100 * (depth.shape[1] - 1)
+    lo, hi = depth[:, int(np.floor(pos))], depth[:, int(np.ceil(pos))]
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(hi), lo + (hi - lo) * (pos - np.floor(pos)), np.inf)
+
+
+def fit_front_face(corners: np.ndarray, measured: np.ndarray, boxes: np.ndarray, K: np.ndarray,
+                   rule: DepthMapRule, rounds: int = 3) -> np.ndarray:
+    """Corners (N, 8, 3) slid along their centre's ray (by at most x2 or /2 a round) until :func:`front_face`
+    equals the map's depth ``measured`` (N,) m; a box whose front face the rule cannot read stays."""
+    out = corners.copy()
+    for _ in range(rounds):
+        face = front_face(out, boxes, K, rule)
+        z = out.mean(axis=1)[:, 2]
+        ok = np.isfinite(face)
+        target = np.where(ok, np.clip(z + measured - np.where(ok, face, 0.0), 0.5 * z, 2.0 * z), z)
+        out = at_depth(out, target)
+    return out
 
 
 def measure(data: Omni3DDataset, limit: int, bundle: Path | None,
@@ -59,14 +113,18 @@ def measure(data: Omni3DDataset, limit: int, bundle: Path | None,
         keep = np.isfinite(measured)
         if not keep.any():
             continue
-        none = np.zeros(len(ctx.boxes), dtype=bool)
-        centre = method.predict(ctx, ctx.boxes, ctx.depths, none, none, seed=0).corners
-        surface = method.predict(ctx, ctx.boxes, np.where(keep, measured, ctx.depths), keep, none, seed=0).corners
+        none, tight = np.zeros(len(ctx.boxes), dtype=bool), np.full(len(ctx.boxes), "tight")
+        centre = method.predict(ctx, ctx.boxes, ctx.depths, none, tight, seed=0).corners
+        surface = method.predict(ctx, ctx.boxes, np.where(keep, measured, ctx.depths), keep, tight, seed=0).corners
         moved = at_depth(surface, ctx.depths)
+        K, rule = np.asarray(ctx.record.K, dtype=np.float64), pipeline.spec.depth_map_rule
+        fitted = fit_front_face(surface, measured, ctx.boxes, K, rule)
+        gt_face = front_face(ctx.gt_corners, ctx.boxes, K, rule) / measured
         errors = np.abs(surface.mean(axis=1)[:, 2] - ctx.depths)
         for k in np.flatnonzero(keep):
-            row = out.setdefault(ctx.objects[k].category, {"iou": [], "z_err": [], "z": []})
-            row["iou"].append([float(iou_3d(b[k], ctx.gt_corners[k])) for b in (centre, surface, moved)])
+            row = out.setdefault(ctx.objects[k].category, {"iou": [], "z_err": [], "z": [], "gt_face": []})
+            row["iou"].append([float(iou_3d(b[k], ctx.gt_corners[k])) for b in (centre, surface, moved, fitted)])
+            row["gt_face"].append(float(gt_face[k]))
             row["z_err"].append(float(errors[k]))
             row["z"].append(float(ctx.depths[k]))
     return out
@@ -95,6 +153,12 @@ def main() -> None:
     print()
     print(md_table(["categories", "count", *(f"IoU3D (%), {b}" for b in BOXES)],
                    [[k, len(v), *(f"{x:.1f}" for x in np.mean(v, axis=0))] for k, v in means.items() if k != "-"]))
+    faces = np.concatenate([r["gt_face"] for r in per_cat.values()])
+    faces = faces[np.isfinite(faces)]
+    print()
+    print(f"GT boxes' front face (the rule read off the box) / the map's depth, {faces.size} objects: median "
+          f"{np.median(faces):.3f}, 10th / 90th percentile {np.percentile(faces, 10):.3f} / "
+          f"{np.percentile(faces, 90):.3f}")
 
 
 if __name__ == "__main__":
