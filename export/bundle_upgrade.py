@@ -27,6 +27,7 @@ from catfree3d.atomic import replace_dir, staging_dir
 from catfree3d.export.parity import ParityError
 from catfree3d.models_spec import (
     SPEC_FORMAT_VERSION,
+    UPGRADABLE_FORMAT,
     ImageSpec,
     parse_spec,
     template_dict,
@@ -37,8 +38,6 @@ from catfree3d.runtime.preprocess import normalize
 from catfree3d.runtime.sessions import create_session
 from onnx import TensorProto, helper, numpy_helper
 
-#: The spec format this command upgrades from.
-FROM_FORMAT = 4
 #: Backbone input sizes (H, W) of the bit-identity check (multiples of the stride: a square and a wide frame).
 CHECK_SIZES = ((96, 96), (64, 160))
 #: The graph metadata key that records the spec format (stamped by the exporter).
@@ -98,9 +97,9 @@ def upgrade_bundle(bundle: str | Path, out: str | Path) -> dict[str, Any]:
     ``upgraded`` record. InputError for a bundle of another format or an ``out`` that is something else."""
     source, out = Path(bundle), Path(out)
     loaded = Bundle.load(source)
-    if loaded.spec.format_version != FROM_FORMAT:
+    if loaded.spec.format_version != UPGRADABLE_FORMAT:
         raise InputError(f"{source}: spec format {loaded.spec.format_version}; this command upgrades format "
-                         f"{FROM_FORMAT} bundles to {SPEC_FORMAT_VERSION} (export older checkpoints anew)")
+                         f"{UPGRADABLE_FORMAT} bundles to {SPEC_FORMAT_VERSION} (export older checkpoints anew)")
     if out.resolve() != source.resolve() and out.exists() and not (out.is_dir() and not any(out.iterdir())):
         raise InputError(f"{out}: exists and is not this bundle or an empty folder; refusing to replace it")
     template = template_dict()
@@ -122,7 +121,7 @@ def upgrade_bundle(bundle: str | Path, out: str | Path) -> dict[str, Any]:
             _check_identical(old, new, file, spec.image, names)
             (staging / file).write_bytes(new)
         (staging / SPEC_NAME).write_text(spec.to_json(), encoding="utf-8")
-        record = {"from_spec_format": FROM_FORMAT, "to_spec_format": SPEC_FORMAT_VERSION, "graphs": files,
+        record = {"from_spec_format": UPGRADABLE_FORMAT, "to_spec_format": SPEC_FORMAT_VERSION, "graphs": files,
                   "catfree3d_version": catfree3d.__version__,
                   "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                   "check": f"features bit-identical at {', '.join(f'{h}x{w}' for h, w in CHECK_SIZES)}"}

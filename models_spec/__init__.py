@@ -31,6 +31,7 @@ from catfree3d.models_spec.schema import (
     SPEC_FORMAT_VERSION,
     TEMPLATE_PATH,
     TIME_PAIR_RULES,
+    UPGRADABLE_FORMAT,
     BoxParamSpec,
     ConfidenceSpec,
     DepthMapRule,
@@ -46,7 +47,7 @@ from catfree3d.models_spec.schema import (
 )
 
 __all__ = ["DTYPES", "GRAPH_NAMES", "LEGACY_DEPTH_MAP_RULE", "READABLE_FORMAT_VERSIONS", "RESIZE_RULES",
-           "SPEC_FORMAT_VERSION", "TEMPLATE_PATH",
+           "SPEC_FORMAT_VERSION", "TEMPLATE_PATH", "UPGRADABLE_FORMAT",
            "TIME_PAIR_RULES", "BOX_ENCODINGS", "BoxParamSpec", "ConfidenceSpec", "DepthMapRule",
            "DiffusionSpec", "GraphSpec",
            "ImageSpec", "ParitySpec", "RefineSpec", "SamplingSpec", "Spec", "SpecError", "TensorSpec", "TrainingRanges", "load_spec",

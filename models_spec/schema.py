@@ -20,6 +20,8 @@ SPEC_FORMAT_VERSION = 5
 #: format 5 moves the normalisation into the backbone graph, whose input becomes the letterboxed uint8 image
 #: (:data:`BACKBONE_INPUTS`; ``catfree3d upgrade-bundle`` rewrites an older bundle so).
 READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
+#: The spec format ``catfree3d upgrade-bundle`` rewrites as :data:`SPEC_FORMAT_VERSION` (older ones export anew).
+UPGRADABLE_FORMAT = 4
 #: Named letterbox resize rules (``image.resize``; catfree3d.runtime.preprocess implements them). ``area``:
 #: cv2.INTER_AREA when shrinking, INTER_LINEAR when growing; ``linear``: INTER_LINEAR always (as YOLO-family
 #: letterboxes do), much faster than INTER_AREA at non-integer shrink factors.

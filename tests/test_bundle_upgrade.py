@@ -85,9 +85,15 @@ def test_an_upgraded_bundle_predicts_exactly_what_the_old_one_did(legacy: Path, 
 def test_upgrading_in_place_and_refusals(legacy: Path, tmp_path: Path, cli) -> None:
     folder = tmp_path / "bundle"
     shutil.copytree(legacy, folder)
+    code, stdout, _ = cli("doctor", "--bundle", folder)  # a format-4 bundle runs: a warning that names the fix
+    line = next(x for x in stdout.splitlines() if " bundle " in x)
+    assert code == 0 and line.split()[0] == "warn" and "spec format 4" in line and "upgrade-bundle" in line
     code, _, stderr = cli("upgrade-bundle", folder, "--out", folder)
     assert code == 0, stderr
     assert Bundle.load(folder).spec.uint8_backbone
+    code, stdout, _ = cli("doctor", "--bundle", folder)
+    line = next(x for x in stdout.splitlines() if " bundle " in x)
+    assert code == 0 and line.split()[0] == "ok" and "spec format 5" in line
 
     code, _, stderr = cli("upgrade-bundle", folder, "--out", tmp_path / "again")
     assert code == 2 and stderr.count("\n") == 1 and "spec format 5" in stderr

@@ -8,7 +8,9 @@ Checks, in order (each ``ok``, ``warn`` or ``FAIL``; the exit code is 1 when any
   share the ``onnxruntime`` module, so two of them shadow each other and which one runs is an accident);
 - ``providers``: the execution providers this onnxruntime build offers;
 - ``bundle``: the bundle's manifest, every file's size and sha256, its spec and graph headers
-  (:meth:`catfree3d.runtime.bundle.Bundle.load`), with ``--variant`` the variant's graphs;
+  (:meth:`catfree3d.runtime.bundle.Bundle.load`), with ``--variant`` the variant's graphs; ``warn`` for a spec
+  format older than this catfree3d writes (it runs, but ``catfree3d upgrade-bundle`` makes a format-4 bundle's
+  preprocessing cheaper);
 - ``self-test``: a :class:`catfree3d.Detector3D` on the requested providers predicts two boxes on a synthetic
   512 x 384 image; the boxes must be finite with the given depths, and the providers that ran are reported with
   the median latency of 3 predictions after a warm-up.
@@ -100,6 +102,7 @@ def diagnose(bundle: Path | None, variant: str | None, providers: list[str] | No
         add("providers", "FAIL", f"import onnxruntime failed: {exc}")
         return checks
     from catfree3d.errors import BundleError, InputError
+    from catfree3d.models_spec import SPEC_FORMAT_VERSION, UPGRADABLE_FORMAT
     from catfree3d.runtime.bundle import Bundle, default_bundle_path
 
     path = default_bundle_path() if bundle is None else bundle
@@ -109,8 +112,16 @@ def diagnose(bundle: Path | None, variant: str | None, providers: list[str] | No
         add("bundle", "FAIL", f"{path.name}: {exc}")
         return checks
     variants = ", ".join(loaded.manifest.get("variants") or {}) or "none"
-    add("bundle", "ok", f"{path.name}: {len(loaded.manifest['files'])} files match their sha256, spec and graph "
-                        f"headers valid; checkpoint {loaded.checkpoint_sha256[:12]}; variants: {variants}")
+    detail = (f"{path.name}: {len(loaded.manifest['files'])} files match their sha256, spec and graph headers "
+              f"valid; spec format {loaded.spec.format_version}; checkpoint {loaded.checkpoint_sha256[:12]}; "
+              f"variants: {variants}")
+    if loaded.spec.format_version < SPEC_FORMAT_VERSION:
+        how = (f"`catfree3d upgrade-bundle {path} --out NEW`" if loaded.spec.format_version == UPGRADABLE_FORMAT
+               else "export its checkpoint anew")
+        add("bundle", "warn", f"{detail}; its backbone takes a normalised float image, one float copy per view "
+                              f"more than format {SPEC_FORMAT_VERSION}: {how}")
+    else:
+        add("bundle", "ok", detail)
     try:
         status, detail = _self_test(bundle, variant, providers)
     except (BundleError, InputError) as exc:
