@@ -35,8 +35,12 @@ def quantize_backbone(fp32_path: Path, folder: Path, spec: Spec, images: list[np
     """Static QDQ int8 backbone (per-channel int8 weights, uint8 activations, MinMax calibration on ``images``).
 
     The last :data:`INT8_HOLDOUT` images are held out to compare features with fp32 (mean cosine per output;
-    ParityError below :data:`INT8_MIN_COSINE`). Writes :data:`INT8_BACKBONE` into ``folder``; returns the
-    manifest's variant record.
+    ParityError below :data:`INT8_MIN_COSINE`). The calibration feeds the backbone input the runtime makes
+    (:func:`catfree3d.runtime.preprocess.preprocess`: the letterboxed uint8 image for a format-5 spec), and the
+    quantiser leaves the graph's normalisation nodes in float. Call it before the process opens its first catfree3d
+    session (the export does): onnxruntime's quantiser makes sessions with threads of their own, which a process
+    running the shared thread pool refuses. Writes :data:`INT8_BACKBONE` into ``folder``; returns the manifest's
+    variant record.
     """
     from onnxruntime.quantization import (
         CalibrationDataReader,

@@ -130,6 +130,28 @@ def test_check_fails_loudly_on_a_model_that_differs_from_its_graphs(exported):
         check_graphs(changed, bundle, pipe.spec)
 
 
+def test_the_int8_variant_takes_the_uint8_image_and_predicts_like_fp32(exported, tmp_path):
+    """`catfree3d export --int8` calibrates and checks the static-QDQ backbone on the uint8 input the graph
+    normalises itself, and the int8 pipeline's boxes stay near fp32's. (A subprocess, as a user runs it:
+    onnxruntime's quantizer makes sessions with threads of their own, which a process that already runs the shared
+    pool refuses.)"""
+    from catfree3d.runtime.bundle import Bundle
+    from catfree3d.runtime.pipeline import Pipeline
+
+    result = _cli("synth", "--out", str(tmp_path / "calib"), "--images", "6", "--size", "96", "--seed", "5")
+    assert result.returncode == 0, result.stderr
+    result = _cli("export", "--ckpt", str(exported[1]), "--out", str(tmp_path / "b"), "--int8", "--calib",
+                  str(tmp_path / "calib" / "train.json"), "--calib-images", "6")
+    assert result.returncode == 0, result.stderr
+    assert min(json.loads(result.stdout)["variants"]["int8"]["feature_cosine_vs_fp32"].values()) >= 0.9
+    int8 = Bundle.load(tmp_path / "b", variant="int8")
+    assert [(i.type, i.shape[3]) for i in int8.open_sessions()["backbone"].get_inputs()] == [("tensor(uint8)", 3)]
+    image, boxes, depths, K = _scene((128, 96), 2, seed=9)
+    fp32_box = Pipeline(tmp_path / "b").predict(image, boxes, depths, K, seed=1)
+    int8_box = Pipeline(int8).predict(image, boxes, depths, K, seed=1)
+    assert np.all(np.isfinite(int8_box.corners)) and np.max(np.abs(int8_box.center - fp32_box.center)) < 2.0
+
+
 def test_export_refuses_to_replace_a_folder_that_is_not_a_bundle(exported, tmp_path):
     from catfree3d.errors import InputError
     from catfree3d.export.bundle_writer import export_bundle
