@@ -111,7 +111,8 @@ def upgrade_bundle(bundle: str | Path, out: str | Path) -> dict[str, Any]:
     spec = parse_spec(data, source=SPEC_NAME, trained=True)
     names = (loaded.spec.graphs["backbone"].input_names[0], spec.graphs["backbone"].input_names[0])
     files = [loaded.spec.graphs["backbone"].file] + [v["graphs"]["backbone"]
-                                                     for v in loaded.manifest.get("variants", {}).values()]
+                                                     for v in (loaded.manifest.get("variants") or {}).values()
+                                                     if "backbone" in v.get("graphs", {})]
     staging = staging_dir(out)
     try:
         shutil.copytree(source, staging, dirs_exist_ok=True)
