@@ -16,14 +16,13 @@ bundle. Training-side exports (``catfree3d export``) write format 5 directly
 from __future__ import annotations
 
 import datetime as _dt
-import shutil
 from pathlib import Path
 from typing import Any
 
 import catfree3d
 import numpy as np
 import onnx
-from catfree3d.atomic import replace_dir, staging_dir
+from catfree3d.export.bundle_rewrite import rewritten_bundle
 from catfree3d.export.parity import ParityError
 from catfree3d.models_spec import (
     SPEC_FORMAT_VERSION,
@@ -100,8 +99,6 @@ def upgrade_bundle(bundle: str | Path, out: str | Path) -> dict[str, Any]:
     if loaded.spec.format_version != UPGRADABLE_FORMAT:
         raise InputError(f"{source}: spec format {loaded.spec.format_version}; this command upgrades format "
                          f"{UPGRADABLE_FORMAT} bundles to {SPEC_FORMAT_VERSION} (export older checkpoints anew)")
-    if out.resolve() != source.resolve() and out.exists() and not (out.is_dir() and not any(out.iterdir())):
-        raise InputError(f"{out}: exists and is not this bundle or an empty folder; refusing to replace it")
     template = template_dict()
     data = dict(loaded.spec.data, format_version=SPEC_FORMAT_VERSION)
     data["image"] = dict(data["image"], normalize=template["image"]["normalize"])
@@ -113,9 +110,7 @@ def upgrade_bundle(bundle: str | Path, out: str | Path) -> dict[str, Any]:
     files = [loaded.spec.graphs["backbone"].file] + [v["graphs"]["backbone"]
                                                      for v in (loaded.manifest.get("variants") or {}).values()
                                                      if "backbone" in v.get("graphs", {})]
-    staging = staging_dir(out)
-    try:
-        shutil.copytree(source, staging, dirs_exist_ok=True)
+    with rewritten_bundle(source, out) as staging:
         for file in files:
             old = (source / file).read_bytes()
             new = fold_normalisation(onnx.load_from_string(old), spec.image, names[1]).SerializeToString()
@@ -127,8 +122,4 @@ def upgrade_bundle(bundle: str | Path, out: str | Path) -> dict[str, Any]:
                   "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                   "check": f"features bit-identical at {', '.join(f'{h}x{w}' for h, w in CHECK_SIZES)}"}
         write_manifest(staging, dict(loaded.manifest, upgraded=record))
-        Bundle.load(staging)
-        replace_dir(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return record

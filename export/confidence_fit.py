@@ -19,15 +19,14 @@ needs torch.
 from __future__ import annotations
 
 import datetime as _dt
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from catfree3d.atomic import replace_dir, staging_dir
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.evaluation.context import ImageContext, sampler_seed
+from catfree3d.export.bundle_rewrite import rewritten_bundle
 from catfree3d.metrics import chamfer_l1, iou_3d
 from catfree3d.models_spec import Spec, parse_spec, template_dict
 from catfree3d.paths import display_path
@@ -133,17 +132,9 @@ def refit_bundle(bundle: str | Path, out: str | Path, data: str | Path, images: 
     records the fit and hashes the new spec. Returns the fitted section."""
     source, out, data = Path(bundle), Path(out), Path(data)
     loaded = Bundle.load(source)
-    if out.resolve() != source.resolve() and out.exists() and not (out.is_dir() and not any(out.iterdir())):
-        raise InputError(f"{out}: exists and is not this bundle or an empty folder; refusing to replace it")
-    staging = staging_dir(out)
-    try:
-        shutil.copytree(source, staging, dirs_exist_ok=True)
+    with rewritten_bundle(source, out) as staging:
         spec = fit_into_bundle(staging, loaded.spec, data, images, progress)
         write_manifest(staging, dict(loaded.manifest, confidence_fit=fit_record(data, images)))
-        Bundle.load(staging)
-        replace_dir(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return spec.data["confidence"]
 
 
