@@ -1,11 +1,14 @@
 """The refinement of tight 2D boxes (spec ``sampling.refine``) under other dead zones and weights: IoU3D with the GT
 boxes and with the paper's box noise, per setting, on the first images of a split.
 
-Each variant is ``CENTER_WEIGHT:CENTER_DEADZONE:CENTER_DEADZONE_PX:SIZE_DEADZONE`` (``none``: no refinement), run
-with the bundle's graphs and its fitted ``tight_over_projected``::
+Each variant is ``CENTER_WEIGHT:CENTER_DEADZONE:CENTER_DEADZONE_PX:SIZE_DEADZONE[:PASSES]`` (``none``: no
+refinement; PASSES, the number of refinement passes, default 1), run with the bundle's graphs and its fitted
+``tight_over_projected``::
 
     python benchmarks/box_refine.py --data data/synth/test.json --limit 100 \\
         --variants none,0.5:0.05:2:0.2,0.5:0:0:1000,0.5:0.05:0:0.2,1:0.05:2:0.2,0.5:0.05:2:0.1
+    python benchmarks/box_refine.py --data data/synth/test.json --limit 1000 \\
+        --variants 0.5:0.05:2:0.2,0.5:0.05:2:0.2:2
 """
 
 from __future__ import annotations
@@ -32,8 +35,8 @@ def variant_sampler(bundle: Bundle, engine: OrtEngine, variant: str) -> Sampler:
     fitted = bundle.spec.sampling.refine
     if fitted is None:
         raise SystemExit("the bundle's spec has no sampling.refine (no fitted tight_over_projected)")
-    weight, dead, dead_px, size = (float(v) for v in variant.split(":"))
-    refine = RefineSpec(weight, dead, dead_px, size, fitted.tight_over_projected)
+    weight, dead, dead_px, size, *passes = (float(v) for v in variant.split(":"))
+    refine = RefineSpec(weight, dead, dead_px, size, fitted.tight_over_projected, int(passes[0]) if passes else 1)
     spec = replace(bundle.spec, sampling=replace(bundle.spec.sampling, refine=refine))
     return Sampler(engine, spec, refine=True)
 
@@ -55,7 +58,7 @@ def main() -> None:
                 for v in variants for noise in (BoxNoise(), BoxNoise(0.05, 0.05))]
     results = run_settings(load_eval_data(args.data, None), settings, limit=args.limit)
     print(f"{args.data} (first {args.limit} images, {args.seeds} seed(s)): IoU3D % all, GT boxes / box noise 0.05, 0.05")
-    print("| variant (weight:dead zone:dead zone px:size dead zone) | GT boxes | box noise | drop |")
+    print("| variant (weight:dead zone:dead zone px:size dead zone[:passes]) | GT boxes | box noise | drop |")
     print("|---|---|---|---|")
     for v in variants:
         clean, noisy = (100 * summarize(pred, score(pred, with_giou=False), with_ap=False)["average"]["all"]["iou3d"]

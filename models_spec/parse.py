@@ -173,7 +173,8 @@ def _confidence(r: FieldReader, cf: dict) -> ConfidenceSpec:
 
 
 def _refine(r: FieldReader, rf: dict) -> RefineSpec:
-    """The ``sampling.refine`` section: a weight in (0, 1], non-negative dead zones, ratios in (0, 1.5]."""
+    """The ``sampling.refine`` section: a weight in (0, 1], non-negative dead zones, ratios in (0, 1.5] and the
+    number of refinement passes, 1-5 (optional; absent = 1, as every bundle before it refined)."""
     weight = r.number(rf, "sampling.refine.center_weight", positive=True)
     if weight > 1.0:
         r.fail("sampling.refine.center_weight", f"must be <= 1, got {weight}")
@@ -190,6 +191,7 @@ def _refine(r: FieldReader, rf: dict) -> RefineSpec:
         center_deadzone_px=r.number(rf, "sampling.refine.center_deadzone_px", minimum=0.0),
         size_deadzone=r.number(rf, "sampling.refine.size_deadzone", minimum=0.0),
         tight_over_projected=(ratio[0], ratio[1]),
+        passes=1 if rf.get("passes") is None else r.integer(rf, "sampling.refine.passes", minimum=1, maximum=5),
     )
 
 

@@ -210,13 +210,16 @@ class RefineSpec:
     model predicts for it, so the product is the tight box the model's box implies. The given box's centre then
     moves by ``center_weight`` of its offset from that box's centre beyond a dead zone of ``center_deadzone`` box
     widths / heights (at least ``center_deadzone_px`` px), and its width and height are clamped to within a factor
-    ``exp(size_deadzone)`` of that box's. A box inside both dead zones is left as it is."""
+    ``exp(size_deadzone)`` of that box's. A box inside both dead zones is left as it is. ``passes``: how many times
+    the step runs, each from the box the pass before left and the prediction made at it, for the boxes that moved
+    (the stages of Cascade R-CNN); the refinement stops early once no box moves."""
 
     center_weight: float
     center_deadzone: float
     center_deadzone_px: float
     size_deadzone: float
     tight_over_projected: tuple[float, float]
+    passes: int = 1
 
 
 @dataclass(frozen=True)

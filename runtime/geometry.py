@@ -196,6 +196,12 @@ def box_to_2d(
     [-0.5, W - 0.5] x [-0.5, H - 0.5] (``bbox2D_trunc``). Boxes wholly behind the near plane give NaN.
     """
     corners = np.asarray(corners, dtype=np.float64)
+    wh = np.asarray(image_size, dtype=np.float64)
+    lim_hi = np.concatenate([wh, wh], axis=-1) - 0.5
+    if np.all(corners[..., 2] >= near):  # no box crosses the near plane: its corners are all there is to project
+        uv = project_points(corners, np.asarray(K, dtype=np.float64)[..., None, :, :])
+        proj = np.concatenate([uv.min(axis=-2), uv.max(axis=-2)], axis=-1)
+        return proj, np.clip(proj, -0.5, lim_hi)
     a, b = corners[..., BOX_EDGES[:, 0], :], corners[..., BOX_EDGES[:, 1], :]  # (..., 12, 3)
     za, zb = a[..., 2], b[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -213,7 +219,5 @@ def box_to_2d(
     hi = np.where(valid[..., None], uv, -np.inf).max(axis=-2)
     proj = np.concatenate([lo, hi], axis=-1)
     proj = np.where(valid.any(axis=-1)[..., None], proj, np.nan)
-    wh = np.asarray(image_size, dtype=np.float64)
-    lim_hi = np.concatenate([wh, wh], axis=-1) - 0.5
     trunc = np.clip(proj, -0.5, lim_hi)
     return proj, trunc

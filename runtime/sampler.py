@@ -287,21 +287,30 @@ class Sampler:
                         surface: np.ndarray, box_kinds: np.ndarray, map_spread: np.ndarray | None,
                         clock: Clock) -> Conditions:
         """:meth:`encode_prompts` of inputs already checked: float64 boxes (N, 4), depths (N,), K (3, 3), surface
-        (N,) bool, box_kinds (N,) str."""
-        size = features.transform.original_size
-        mirrored = None
+        (N,) bool, box_kinds (N,) str. The prompt vectors of both views are made in one call (the mirrored view's
+        rows after the original's), then each view's go through the prompt encoder with its features."""
+        size, n = features.transform.original_size, len(boxes)
+        views = [(features, boxes, K)]
         if features.mirrored is not None:
-            mirrored = self._encode_checked(features.mirrored, mirror_boxes(boxes, size[0]), depths,
-                                            mirror_K(K, size[0]), surface, box_kinds, map_spread, clock)
+            views.append((features.mirrored, mirror_boxes(boxes, size[0]), mirror_K(K, size[0])))
+        v = len(views)
+        spread = None if map_spread is None else np.asarray(map_spread, dtype=np.float64)
         with clock("prompt_vectors"):
-            prompt = make_prompt(self.spec.prompt_fields, boxes, depths, K, size, surface, map_spread)
-            boxes_in = features.transform.boxes_to_input(boxes).astype(np.float32)
-        with clock("prompt_encoder"):
-            cond, prompt_native = self.engine.encode_prompts(features.feats, boxes_in, prompt)
-        prompts = ObjectPrompts(boxes, depths, surface, K, size, box_kinds, boxes_in,
-                                None if mirrored is None else mirrored.prompts,
-                                None if map_spread is None else np.asarray(map_spread, dtype=np.float64))
-        return Conditions(cond, prompt_native, prompts, mirrored)
+            all_boxes = np.concatenate([view[1] for view in views])
+            prompt = make_prompt(self.spec.prompt_fields, all_boxes, np.tile(depths, v),
+                                 np.concatenate([np.broadcast_to(view[2], (n, 3, 3)) for view in views]), size,
+                                 np.tile(surface, v), None if spread is None else np.tile(spread, (v, 1)))
+            boxes_in = features.transform.boxes_to_input(all_boxes).astype(np.float32)
+        conditions = None
+        for k in reversed(range(v)):  # the mirrored view's conditions nest in the original's
+            view_features, view_boxes, view_K = views[k]
+            rows = slice(k * n, (k + 1) * n)
+            with clock("prompt_encoder"):
+                cond, prompt_native = self.engine.encode_prompts(view_features.feats, boxes_in[rows], prompt[rows])
+            prompts = ObjectPrompts(view_boxes, depths, surface, view_K, size, box_kinds, boxes_in[rows],
+                                    None if conditions is None else conditions.prompts, spread)
+            conditions = Conditions(cond, prompt_native, prompts, conditions)
+        return conditions
 
     def sample(self, conditions: Conditions, samples: int | None = None, steps: int | None = None,
                seed: int | np.random.Generator = 0, eta: float | None = None, clock: Clock = no_clock,
@@ -447,18 +456,19 @@ class Sampler:
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
         prompts = conditions.prompts
         rule = self.spec.sampling.refine if self.refine else None
-        if rule is not None:
+        for _ in range(0 if rule is None else rule.passes):
             with clock("refine"):
                 refined, moved = refine_boxes(prompts.boxes, self._chosen_corners(drawn, prompts), prompts.K,
                                               prompts.image_size, rule)
                 rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
-            if rows.size:
-                spread = None if prompts.map_spread is None else prompts.map_spread[rows]
-                again = self._encode_checked(features, refined[rows], prompts.depths[rows], prompts.K,
-                                             prompts.surface[rows], prompts.box_kinds[rows], spread, clock)
-                redrawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,
-                                      batch_rows=(len(prompts.boxes), rows))
-                drawn, prompts = drawn.with_rows(rows, redrawn), prompts.with_rows(rows, again.prompts)
+            if not rows.size:
+                break
+            spread = None if prompts.map_spread is None else prompts.map_spread[rows]
+            again = self._encode_checked(features, refined[rows], prompts.depths[rows], prompts.K,
+                                         prompts.surface[rows], prompts.box_kinds[rows], spread, clock)
+            redrawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,
+                                  batch_rows=(len(prompts.boxes), rows))
+            drawn, prompts = drawn.with_rows(rows, redrawn), prompts.with_rows(rows, again.prompts)
         return self.decode(drawn, prompts, return_proposals, clock)
 
     def _chosen_corners(self, samples: Samples, prompts: ObjectPrompts) -> np.ndarray:
