@@ -87,10 +87,10 @@ def test_the_spec_section_is_optional_and_checked() -> None:
     assert load_spec().sampling.refine is not None
     del data["sampling"]["refine"]
     assert parse_spec(data).sampling.refine is None  # absent: no refinement (every earlier bundle)
-    assert load_spec().sampling.refine.passes == 2
-    once = template_dict()
-    del once["sampling"]["refine"]["passes"]
-    assert parse_spec(once).sampling.refine.passes == 1  # absent: one pass, as every bundle before it refined
+    assert load_spec().sampling.refine.passes == 1  # absent: one pass, as every bundle refines by default
+    twice = template_dict()
+    twice["sampling"]["refine"]["passes"] = 2
+    assert parse_spec(twice).sampling.refine.passes == 2
     for field, value in (("center_weight", 1.5), ("size_deadzone", -0.1), ("tight_over_projected", [0.9]),
                          ("passes", 0), ("passes", 6), ("passes", 1.5)):
         bad = template_dict()
@@ -151,26 +151,29 @@ def test_a_second_pass_refines_from_the_box_and_the_prediction_the_first_pass_le
 
     image, boxes, depths, K_img, _ = example
     shifted = boxes + np.concatenate([boxes[:, 2:] - boxes[:, :2]] * 2, axis=1) * [0.3, 0.1, 0.3, 0.1]
-    plain, twice = Detector3D(refine=False), Detector3D()
+    plain, once = Detector3D(refine=False), Detector3D()
+    twice = Detector3D(bundle=_bundle_refining(once, 2, tmp_path / "twice"))
     rule = twice.bundle.spec.sampling.refine
-    assert rule.passes == 2
+    assert once.bundle.spec.sampling.refine.passes == 1 and rule.passes == 2
     first = np.array([b.bbox3D_cam for b in plain.predict(image, shifted, depths, K_img)])
-    once, moved = refine_boxes(shifted, first, K_img, _image_size(image), rule)
+    moved_to, moved = refine_boxes(shifted, first, K_img, _image_size(image), rule)
     assert moved.all()
     # two passes from the shifted boxes = one pass from the boxes the first pass moved them to (same noise rows)
     a = twice.predict(image, shifted, depths, K_img)
-    b = Detector3D(bundle=_one_pass_bundle(twice, tmp_path / "once")).predict(image, once, depths, K_img)
+    b = once.predict(image, moved_to, depths, K_img)
     np.testing.assert_array_equal([x.bbox3D_cam for x in a], [x.bbox3D_cam for x in b])
     np.testing.assert_array_equal(a.confidence, b.confidence)
+    c = once.predict(image, shifted, depths, K_img)
+    assert not np.array_equal([x.bbox3D_cam for x in a], [x.bbox3D_cam for x in c])
 
 
-def _one_pass_bundle(detector, folder: Path) -> Path:
-    """A copy of the detector's bundle in ``folder`` whose spec refines once."""
+def _bundle_refining(detector, passes: int, folder: Path) -> Path:
+    """A copy of the detector's bundle in ``folder`` whose spec refines in ``passes`` passes."""
     from catfree3d.runtime.bundle import write_manifest
 
     shutil.copytree(detector.bundle.path, folder)
     spec = json.loads((folder / "spec.json").read_text())
-    spec["sampling"]["refine"]["passes"] = 1
+    spec["sampling"]["refine"]["passes"] = passes
     (folder / "spec.json").write_text(json.dumps(spec, indent=2))
     write_manifest(folder, detector.bundle.manifest)
     return folder
