@@ -212,7 +212,8 @@ def make_batch(
         [] for _ in range(13))
     noise = None
     if rng is not None and tcfg is not None and tcfg.box_noise_max > 0 and rng.random() < tcfg.box_noise_prob:
-        noise = BoxNoise(*(rng.uniform(0.0, tcfg.box_noise_max, size=2)))
+        sigmas = rng.uniform(0.0, tcfg.box_noise_max, size=2)
+        noise = BoxNoise(*sigmas, relative=tcfg.box_noise_relative > 0 and rng.random() < tcfg.box_noise_relative)
     bucket = None
     for b, (i, flipped, pick) in enumerate(zip(images, flips, picks)):
         bucket, row = cache.locate(i, flipped)

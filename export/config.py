@@ -27,7 +27,8 @@ class TrainConfig:
     ``lr_gamma`` at each fraction of ``steps`` in ``lr_drops`` (the paper: x0.1 at 55% and 75%).
     Augmentation (per image / per step, drawn from the step's generator): mirror with probability 0.5 when
     ``flip``; with probability ``box_noise_prob`` the paper's 2D-box noise (catfree3d.box_noise) with
-    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``; before that noise, each object's prompt box
+    sigma_scale, sigma_trans drawn uniformly up to ``box_noise_max``, on a share ``box_noise_relative`` of those
+    steps in units of each box instead (a detector's errors, ``BoxNoise(relative=True)``); before that noise, each object's prompt box
     is with probability ``proj_box_prob`` its projected 3D box clipped to the image (Omni3D's ``bbox2D_trunc``,
     the only 2D box of datasets labelled in 3D alone, such as nuScenes) instead of its tight box. Depth prompts (catfree3d.export.batches):
     each object draws its source with probabilities ``depth_sources`` = (GT centre depth times
@@ -85,6 +86,7 @@ class TrainConfig:
     flip: bool = True
     box_noise_prob: float = 0.5
     box_noise_max: float = 0.05
+    box_noise_relative: float = 0.0
     proj_box_prob: float = 0.0
     depth_noise: float = 0.02
     depth_sources: tuple[float, ...] = (0.4, 0.35, 0.25)
@@ -119,10 +121,9 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")
-        if not 0.0 <= self.proj_box_prob <= 1.0:
-            raise InputError(f"training option proj_box_prob must be in [0, 1], got {self.proj_box_prob}")
-        if not 0.0 <= self.map_context_drop <= 1.0:
-            raise InputError(f"training option map_context_drop must be in [0, 1], got {self.map_context_drop}")
+        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(f"training option {name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 < self.depth_map_percentile <= 100.0:
             raise InputError(f"training option depth_map_percentile must be in (0, 100], got "
                              f"{self.depth_map_percentile}")

@@ -11,6 +11,14 @@ divided by the image width W, y and h by the image height H (the units of the pr
 Scale noise is then an absolute std of ``sigma_scale`` image widths / heights, whatever the box size, and the
 translation std is ``sigma_trans * sqrt(w / W)`` image widths (variance proportional to the box size). A noisy
 width or height is clamped below at ``MIN_BOX_PX`` pixels (the equations allow negative sizes).
+
+A detector's errors grow with the box instead (its box overlaps the object by about the same IoU whatever the
+object's size), so ``BoxNoise(relative=True)`` draws them in units of each box::
+
+    w' = w exp(N(0, sigma_scale^2))       h' = h exp(N(0, sigma_scale^2))
+    x' = x + N(0, sigma_trans^2) w        y' = y + N(0, sigma_trans^2) h
+
+a change of image resolution then leaves the noisy boxes where they were relative to the object.
 """
 
 from __future__ import annotations
@@ -25,10 +33,12 @@ MIN_BOX_PX = 1.0
 
 @dataclass(frozen=True)
 class BoxNoise:
-    """Standard deviations of the paper's 2D-box noise (normalised image units, see the module docstring)."""
+    """Standard deviations of the paper's 2D-box noise (normalised image units), or with ``relative`` of the
+    detector-like noise in units of each box (see the module docstring)."""
 
     sigma_scale: float = 0.0
     sigma_trans: float = 0.0
+    relative: bool = False
 
     def __post_init__(self) -> None:
         if not (self.sigma_scale >= 0.0 and self.sigma_trans >= 0.0):
@@ -41,7 +51,7 @@ class BoxNoise:
 
     def label(self) -> str:
         """Short text ``scale=0.05,trans=0.00`` for tables and file names."""
-        return f"scale={self.sigma_scale:.2f},trans={self.sigma_trans:.2f}"
+        return f"scale={self.sigma_scale:.2f},trans={self.sigma_trans:.2f}" + (",relative" if self.relative else "")
 
 
 def perturb_boxes(
@@ -57,6 +67,11 @@ def perturb_boxes(
     z = rng.standard_normal((len(boxes), 4))
     if not noise.active:
         return boxes.copy()
+    if noise.relative:
+        centre, size = (boxes[:, :2] + boxes[:, 2:]) / 2.0, boxes[:, 2:] - boxes[:, :2]
+        new_size = np.maximum(size * np.exp(noise.sigma_scale * z[:, :2]), MIN_BOX_PX)
+        new_centre = centre + noise.sigma_trans * size * z[:, 2:]
+        return np.concatenate([new_centre - new_size / 2.0, new_centre + new_size / 2.0], axis=1)
     x = (boxes[:, 0] + boxes[:, 2]) / 2.0 / W
     y = (boxes[:, 1] + boxes[:, 3]) / 2.0 / H
     w = (boxes[:, 2] - boxes[:, 0]) / W

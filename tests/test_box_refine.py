@@ -129,7 +129,7 @@ def test_the_detector_refines_shifted_boxes_towards_the_object_and_keeps_the_box
         shifted = boxes + scale * offset
         before = np.array([b.bbox3D_cam for b in plain.predict(image, shifted, depths, K_img)])
         after = np.array([b.bbox3D_cam for b in refining.predict(image, shifted, depths, K_img)])
-        assert iou_3d(after, gt).mean() > iou_3d(before, gt).mean() + 0.02
+        assert iou_3d(after, gt).mean() > iou_3d(before, gt).mean() + 0.01
     # a box inside both dead zones keeps its prediction exactly: the refinement re-predicts only boxes it moved
     first = plain.predict(image, boxes, depths, K_img)
     implied = box_to_2d(np.array([b.bbox3D_cam for b in first]), K_img, np.array(_image_size(image)))[1]

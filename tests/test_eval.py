@@ -192,6 +192,25 @@ def test_box_noise_follows_the_papers_equations() -> None:
     assert abs(np.corrcoef(dw, dx)[0, 1]) < 0.02  # scale and translation noise are independent
 
 
+def test_relative_box_noise_scales_with_the_box_as_a_detectors_errors_do() -> None:
+    # w' = w exp(N(0, s^2)), x' = x + N(0, t^2) w: a box ten times as large gets ten times the pixel error, the same
+    # error relative to its size, and the image's size plays no part (unlike the paper's image-unit noise)
+    n, s, t = 40000, 0.1, 0.05
+    small, large = np.array([[100.0, 100.0, 120.0, 110.0]]), np.array([[100.0, 100.0, 300.0, 200.0]])
+    noise = BoxNoise(s, t, relative=True)
+    a = perturb_boxes(np.repeat(small, n, axis=0), (W, H), noise, np.random.default_rng(0))
+    b = perturb_boxes(np.repeat(large, n, axis=0), (4 * W, 4 * H), noise, np.random.default_rng(0))
+    for box, noisy in ((small, a), (large, b)):
+        size, noisy_size = box[0, 2:] - box[0, :2], noisy[:, 2:] - noisy[:, :2]
+        shift = ((noisy[:, :2] + noisy[:, 2:]) - (box[0, :2] + box[0, 2:])) / 2 / size
+        assert np.log(noisy_size / size).std(axis=0) == pytest.approx([s, s], rel=0.02)
+        assert shift.std(axis=0) == pytest.approx([t, t], rel=0.02)
+    np.testing.assert_allclose((b - large) / 10.0, a - small, atol=1e-9)
+    paper = perturb_boxes(np.repeat(large, 10, axis=0), (W, H), BoxNoise(s, t), np.random.default_rng(0))
+    assert not np.allclose(paper, b[:10])
+    assert BoxNoise(s, t, relative=True).label().endswith(",relative")
+
+
 def test_box_noise_is_off_at_zero_and_keeps_boxes_valid() -> None:
     box = np.array([[100.0, 100.0, 104.0, 104.0]])
     rng = np.random.default_rng(1)

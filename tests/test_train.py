@@ -358,6 +358,32 @@ def test_containment_term_counts_only_shortfalls_of_exact_boxes(tiny_data: dict[
     assert len(rows) == 6 and all(np.isfinite(r["short"]) and r["short"] >= 0 for r in rows)
 
 
+def test_box_noise_relative_draws_the_training_noise_in_units_of_each_box(tiny_data: dict[str, Path]) -> None:
+    """box_noise_relative 1: every noisy step's box noise is a detector's (relative to each box), so each prompt
+    box keeps its size within the noise's spread whatever the box's size; the option is a probability."""
+    from catfree3d.export.batches import ObjectTable, make_batch
+    from catfree3d.export.model import ModelConfig
+    from catfree3d.export.features import build_cache
+
+    dataset = load_omni3d(tiny_data["train"])
+    table = ObjectTable.from_dataset(dataset, DepthMapRule())
+    cache = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch")
+    images = [i for i, objs in enumerate(table.objects) if len(objs)][:2]
+    picks = [table.objects[i] for i in images]
+    gt = np.concatenate([table.boxes[p] for p in picks])
+    for seed in range(5):
+        tcfg = TrainConfig(box_noise_prob=1.0, box_noise_max=0.08, box_noise_relative=1.0, proj_box_prob=0.0,
+                           depth_sources=(1.0, 0.0, 0.0))
+        batch = make_batch(table, cache, images, [False] * len(images), picks, ModelConfig(**TINY_MODEL),
+                           np.random.default_rng(seed), tcfg)
+        boxes = batch.boxes.numpy().astype(np.float64)
+        assert not np.allclose(boxes, gt, atol=1e-3)
+        ratio = (boxes[:, 2:] - boxes[:, :2]) / (gt[:, 2:] - gt[:, :2])
+        assert np.all(np.abs(np.log(ratio)) < 5 * 0.08)
+    with pytest.raises(InputError, match="box_noise_relative"):
+        TrainConfig(box_noise_relative=1.5)
+
+
 def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Path]) -> None:
     """proj_box_prob 1 swaps every prompt box for the projected 3D box clipped to the image (what a nuScenes-style
     annotation gives); 0 keeps the tight boxes; the box parameters are encoded against the box actually given."""

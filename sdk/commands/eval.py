@@ -46,6 +46,9 @@ def eval_command(
         None, "--refine/--no-refine", help="Move tight 2D boxes onto the object the first prediction saw and predict "
         "again (default: the bundle spec's sampling.refine)."),
     box_noise: str = typer.Option("0,0", "--box-noise", help="2D-box noise SIGMA_SCALE,SIGMA_TRANS (paper eq.)."),
+    box_noise_relative: bool = typer.Option(
+        False, "--box-noise-relative", help="Draw --box-noise in units of each box, as a detector errs (w' = w "
+        "exp(N(0, SIGMA_SCALE^2)), x' = x + N(0, SIGMA_TRANS^2) w), not in image units as the paper's."),
     depth_source: str = typer.Option(
         "gt", "--depth-source",
         help="gt | noisy (GT depth x exp(N(0, s^2))) | map (visible-surface depth from the split's depth maps)."),
@@ -96,7 +99,8 @@ def eval_command(
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {suite!r}")
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
                "--mirror / --no-mirror": mirror is not None, "--refine / --no-refine": refine is not None,
-               "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--depth-source": depth_source != "gt",
+               "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--box-noise-relative": box_noise_relative,
+               "--depth-source": depth_source != "gt",
                "--prompt-boxes": prompt_boxes != "gt", "--box-kind": box_kind != "auto",
                "--variant": variant is not None,
                "--input-pixels": input_pixels is not None, "--input-long-side": input_long_side is not None,
@@ -115,7 +119,7 @@ def eval_command(
     else:
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
-            mirror=mirror, refine=refine, box_noise=BoxNoise(sigma_scale, sigma_trans), depth_source=depth_source, depth_noise=depth_noise,
+            mirror=mirror, refine=refine, box_noise=BoxNoise(sigma_scale, sigma_trans, box_noise_relative), depth_source=depth_source, depth_noise=depth_noise,
             prompt_boxes=prompt_boxes, box_kind=box_kind, limit=limit, image_root=image_root, threads=threads,
             input_pixels=input_pixels, input_long_side=input_long_side, predictions=predictions,
         )

@@ -99,6 +99,7 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
     noise = summary["box_noise"]
     box_noise = (
         f"; box noise sigma_scale={noise['sigma_scale']:.2f}, sigma_trans={noise['sigma_trans']:.2f}"
+        + (" (relative to each box)" if noise.get("relative") else " (image units)")
         if noise["sigma_scale"] > 0 or noise["sigma_trans"] > 0 else ""
     )
     depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
