@@ -10,16 +10,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
+from catfree3d.box_noise import MIN_BOX_PX, BoxNoise, perturb_boxes
 from catfree3d.data import load_omni3d
 from catfree3d.errors import InputError
-from catfree3d.evaluation.evaluate import EvalConfig, run_eval
-from catfree3d.evaluation.methods import BlindCubeMethod, GroundTruthMethod, UnprojectionMethod
-from catfree3d.box_noise import MIN_BOX_PX, BoxNoise, perturb_boxes
 from catfree3d.evaluation.context import ImageContext
-from catfree3d.models_spec import DepthMapRule
+from catfree3d.evaluation.evaluate import EvalConfig, run_eval
+from catfree3d.evaluation.methods import (
+    BlindCubeMethod,
+    GroundTruthMethod,
+    UnprojectionMethod,
+)
 from catfree3d.evaluation.runner import Setting, run_settings
 from catfree3d.evaluation.scores import average_precision, score, summarize
+from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.geometry import box_corners, box_to_2d
 
 W, H = 640, 480
@@ -268,10 +271,26 @@ def test_cli_reports_bad_input_in_one_line(tiny_set: Path, tmp_path: Path) -> No
     assert res.stderr.strip().startswith("error: --box-noise") and len(res.stderr.strip().splitlines()) == 1
 
 
-def test_cli_gt_run_prints_a_json_summary(tiny_set: Path, tmp_path: Path) -> None:
+def test_cli_box_noise_relative_draws_detector_like_noise_and_says_so(tiny_set: Path, tmp_path: Path) -> None:
+    from catfree3d.cli import app
     from typer.testing import CliRunner
 
+    results = {}
+    for name, extra in (("paper", []), ("relative", ["--box-noise-relative"])):
+        res = CliRunner().invoke(app, ["eval", "--data", str(tiny_set), "--method", "unprojection", "--seeds", "2",
+                                       "--box-noise", "0.1,0.1", *extra, "--out", str(tmp_path / name)])
+        assert res.exit_code == 0, res.output
+        results[name] = json.loads(res.stdout)["average"]["all"]["iou3d"]
+        report = (tmp_path / name / "report.md").read_text()
+        assert ("(relative to each box)" in report) == (name == "relative")
+    assert results["paper"] != results["relative"]
+    res = CliRunner().invoke(app, ["eval", "--suite", "paper", "--data", str(tiny_set), "--box-noise-relative"])
+    assert isinstance(res.exception, InputError) and "--box-noise-relative" in str(res.exception)
+
+
+def test_cli_gt_run_prints_a_json_summary(tiny_set: Path, tmp_path: Path) -> None:
     from catfree3d.cli import app
+    from typer.testing import CliRunner
 
     res = CliRunner().invoke(app, ["eval", "--data", str(tiny_set), "--method", "unprojection", "--seeds", "2",
                                    "--limit", "2", "--out", str(tmp_path / "o")])
@@ -380,9 +399,8 @@ def test_noisy_depth_is_a_relative_log_normal_error() -> None:
 
 
 def test_suite_refuses_options_it_would_ignore(tiny_set: Path, tmp_path: Path) -> None:
-    from typer.testing import CliRunner
-
     from catfree3d.cli import app
+    from typer.testing import CliRunner
 
     res = CliRunner().invoke(app, ["eval", "--suite", "paper", "--data", str(tiny_set), "--steps", "3"])
     assert isinstance(res.exception, InputError) and "--steps" in str(res.exception)

@@ -12,15 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
-
 from catfree3d.cli import app
 from catfree3d.data import load_omni3d
+from catfree3d.errors import InputError
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.features import build_cache
-from catfree3d.errors import InputError
 from catfree3d.export.train import train
 from catfree3d.models_spec import DepthMapRule
+from typer.testing import CliRunner
 
 TINY_MODEL = {"d_model": 32, "stages": 2, "roi_channels": 8, "attn_dim": 16}
 CLI = [str(Path(sys.executable).with_name("catfree3d")), "train"]
@@ -225,10 +224,15 @@ def test_init_from_a_checkpoint_with_fewer_prompt_fields_widens_them_with_zeros(
 
 def test_init_from_the_default_bundle_reproduces_its_graphs() -> None:
     """The weights read back from the shipped bundle's ONNX graphs give the graphs' outputs in torch."""
-    from catfree3d.export.graphs import EXAMPLE_SIZES, example_inputs, graph_module, scene_inputs
+    import catfree3d
+    from catfree3d.export.graphs import (
+        EXAMPLE_SIZES,
+        example_inputs,
+        graph_module,
+        scene_inputs,
+    )
     from catfree3d.export.model import CatFree3D, ModelConfig
     from catfree3d.export.warm_start import TRAINED_GRAPHS, initial_weights
-    import catfree3d
     from catfree3d.runtime.bundle import Bundle, create_session
 
     bundle = Bundle.load(Path(catfree3d.__file__).parent / "models" / "default")
@@ -362,8 +366,8 @@ def test_box_noise_relative_draws_the_training_noise_in_units_of_each_box(tiny_d
     """box_noise_relative 1: every noisy step's box noise is a detector's (relative to each box), so each prompt
     box keeps its size within the noise's spread whatever the box's size; the option is a probability."""
     from catfree3d.export.batches import ObjectTable, make_batch
-    from catfree3d.export.model import ModelConfig
     from catfree3d.export.features import build_cache
+    from catfree3d.export.model import ModelConfig
 
     dataset = load_omni3d(tiny_data["train"])
     table = ObjectTable.from_dataset(dataset, DepthMapRule())
@@ -388,8 +392,8 @@ def test_proj_box_prob_prompts_with_the_projected_boxes(tiny_data: dict[str, Pat
     """proj_box_prob 1 swaps every prompt box for the projected 3D box clipped to the image (what a nuScenes-style
     annotation gives); 0 keeps the tight boxes; the box parameters are encoded against the box actually given."""
     from catfree3d.export.batches import ObjectTable, make_batch
-    from catfree3d.export.model import ModelConfig
     from catfree3d.export.features import build_cache
+    from catfree3d.export.model import ModelConfig
 
     dataset = load_omni3d(tiny_data["train"])
     table = ObjectTable.from_dataset(dataset, DepthMapRule())
