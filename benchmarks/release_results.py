@@ -6,7 +6,7 @@ split by source dataset as in ``benchmarks/real_photos.py``). Methods: the bundl
 (``--regress-bundle``), the Unprojection baseline and the blind camera-aligned cube. Settings: GT centre depth,
 surface depth from the split's depth maps (``--depth-source map``), the GT 2D boxes told exact (``--box-kind
 exact``), the paper's 2D-box noise 0.05, 0.05, each of the first and the last also without the refinement of tight
-boxes (``--no-refine``), and on
+boxes (``--no-refine``), a detector's noise 0.1, 0.1 in units of each box (``--box-noise-relative``), and on
 streets the projected 3D boxes as 2D prompts (``--prompt-boxes projected``, what data labelled in 3D alone gives).
 Writes ``results.json`` and ``RESULTS.md`` (Markdown tables) to ``--out``; every evaluation's own report stays in
 its sub-folder.
@@ -39,6 +39,8 @@ SETTINGS = {
                 ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
                 ("model, box noise 0.05, 0.05, no refinement", "model_boxnoise_norefine",
                  {"box_noise": BoxNoise(0.05, 0.05), "refine": False}),
+                ("model, detector-like box noise 0.1, 0.1 (relative to each box)", "model_relnoise",
+                 {"box_noise": BoxNoise(0.1, 0.1, relative=True)}),
                 ("regression, same data and budget", "regression", {"bundle": "regress"}),
                 ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
                 ("blind cube", "blind", {"method": "cube"}),
@@ -56,6 +58,8 @@ SETTINGS = {
                ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
                ("model, box noise 0.05, 0.05, no refinement", "model_boxnoise_norefine",
                 {"box_noise": BoxNoise(0.05, 0.05), "refine": False}),
+               ("model, detector-like box noise 0.1, 0.1 (relative to each box)", "model_relnoise",
+                {"box_noise": BoxNoise(0.1, 0.1, relative=True)}),
                ("regression, same data and budget", "regression", {"bundle": "regress"}),
                ("unprojection (GT depth extent)", "unprojection", {"method": "unprojection"}),
                ("blind cube", "blind", {"method": "cube"})],
