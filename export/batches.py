@@ -213,6 +213,7 @@ def make_batch(
     noise = None
     if rng is not None and tcfg is not None and tcfg.box_noise_max > 0 and rng.random() < tcfg.box_noise_prob:
         sigmas = rng.uniform(0.0, tcfg.box_noise_max, size=2)
+        # the share is tested only when set, so configs without it keep their random draws
         noise = BoxNoise(*sigmas, relative=tcfg.box_noise_relative > 0 and rng.random() < tcfg.box_noise_relative)
     bucket = None
     for b, (i, flipped, pick) in enumerate(zip(images, flips, picks)):

@@ -26,17 +26,20 @@ def checkpoint_record(path: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
             "training_ranges": checkpoint.get("training_ranges"), "soup": checkpoint.get("soup")}
 
 
-def read_checkpoint(path: Path) -> Any:
+def read_checkpoint(path: Path, needs: tuple[str, ...] = (), missing: str = "") -> Any:
     """The object a checkpoint file holds (``torch.load``); InputError for a missing file or one torch cannot
-    read."""
+    read, and ``"{path}: {missing}"`` when it is not a dict holding every key of ``needs``."""
     if not path.is_file():
         raise InputError(f"{path}: checkpoint not found")
     try:
         # weights_only=False: a catfree3d checkpoint also stores optimiser and RNG state (numpy arrays); only
         # load checkpoints you trained or trust.
-        return torch.load(path, map_location="cpu", weights_only=False)
+        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
         raise InputError(f"{path}: not a catfree3d checkpoint ({type(exc).__name__}: {exc})") from None
+    if needs and not (isinstance(checkpoint, dict) and all(key in checkpoint for key in needs)):
+        raise InputError(f"{path}: {missing}")
+    return checkpoint
 
 
 def write_checkpoint(path: Path, state: dict[str, Any]) -> None:

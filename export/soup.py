@@ -29,10 +29,7 @@ _SHARED = ("config", "alphas_cumprod")
 
 
 def _load(path: Path) -> dict[str, Any]:
-    checkpoint = read_checkpoint(path)
-    if not isinstance(checkpoint, dict) or not all(k in checkpoint for k in ("model", *_SHARED)):
-        raise InputError(f"{path}: not a catfree3d checkpoint (no model weights and config)")
-    return checkpoint
+    return read_checkpoint(path, ("model", *_SHARED), "not a catfree3d checkpoint (no model weights and config)")
 
 
 def _normal_contract(contract: dict[str, Any] | None) -> dict[str, Any] | None:

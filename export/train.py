@@ -181,9 +181,8 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     if ckpt_path.exists():
         if not resume:
             raise InputError(f"{ckpt_path}: a run already exists there; pass --resume or choose another --out")
-        checkpoint = read_checkpoint(ckpt_path)
-        if not isinstance(checkpoint, dict) or "train_config" not in checkpoint:
-            raise InputError(f"{ckpt_path}: not a catfree3d training checkpoint (no train_config); cannot resume it")
+        checkpoint = read_checkpoint(ckpt_path, ("train_config",),
+                                     "not a catfree3d training checkpoint (no train_config); cannot resume it")
         if checkpoint.get("soup"):
             raise InputError(f"{ckpt_path}: a weight average (catfree3d soup) has no run to resume; start a new run "
                              "from it with init_from")

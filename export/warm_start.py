@@ -76,9 +76,7 @@ def _trained(name: str) -> bool:
 
 
 def _from_checkpoint(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
-    checkpoint = read_checkpoint(path)
-    if not isinstance(checkpoint, dict) or "model" not in checkpoint:
-        raise InputError(f"{path}: init_from: not a catfree3d checkpoint (no model weights)")
+    checkpoint = read_checkpoint(path, ("model",), "init_from: not a catfree3d checkpoint (no model weights)")
     saved = checkpoint.get("config")
     _check_config(str(path), saved, mcfg, new_fields_ok=True)
     weights = {k: v for k, v in checkpoint["model"].items() if _trained(k)}

@@ -152,7 +152,8 @@ def test_a_second_pass_refines_from_the_box_and_the_prediction_the_first_pass_le
     image, boxes, depths, K_img, _ = example
     shifted = boxes + np.concatenate([boxes[:, 2:] - boxes[:, :2]] * 2, axis=1) * [0.3, 0.1, 0.3, 0.1]
     plain, once = Detector3D(refine=False), Detector3D()
-    twice = Detector3D(bundle=_bundle_refining(once, 2, tmp_path / "twice"))
+    twice = Detector3D(bundle=_edited_bundle(tmp_path / "twice",
+                                             lambda spec: spec["sampling"]["refine"].update(passes=2)))
     rule = twice.bundle.spec.sampling.refine
     assert once.bundle.spec.sampling.refine.passes == 1 and rule.passes == 2
     first = np.array([b.bbox3D_cam for b in plain.predict(image, shifted, depths, K_img)])
@@ -167,15 +168,16 @@ def test_a_second_pass_refines_from_the_box_and_the_prediction_the_first_pass_le
     assert not np.array_equal([x.bbox3D_cam for x in a], [x.bbox3D_cam for x in c])
 
 
-def _bundle_refining(detector, passes: int, folder: Path) -> Path:
-    """A copy of the detector's bundle in ``folder`` whose spec refines in ``passes`` passes."""
-    from catfree3d.runtime.bundle import write_manifest
+def _edited_bundle(folder: Path, edit) -> Path:
+    """A copy of the default bundle in ``folder`` whose spec ``edit`` (a function of the spec dict) changed, with
+    its manifest rehashed."""
+    from catfree3d.runtime.bundle import Bundle, default_bundle_path, write_manifest
 
-    shutil.copytree(detector.bundle.path, folder)
+    shutil.copytree(default_bundle_path(), folder)
     spec = json.loads((folder / "spec.json").read_text())
-    spec["sampling"]["refine"]["passes"] = passes
+    edit(spec)
     (folder / "spec.json").write_text(json.dumps(spec, indent=2))
-    write_manifest(folder, detector.bundle.manifest)
+    write_manifest(folder, Bundle.load(default_bundle_path()).manifest)
     return folder
 
 
@@ -198,17 +200,11 @@ def _cli(*args: str | Path) -> subprocess.CompletedProcess:
 
 
 def test_predict_says_whether_it_refined_and_refuses_refine_for_a_bundle_without_it(tmp_path: Path) -> None:
-    from catfree3d.runtime.bundle import Bundle, default_bundle_path, write_manifest
-
     example = ["predict", "examples/scene.jpg", "--boxes", "examples/boxes.json", "--K", "examples/K.json"]
     on, off = _cli(*example), _cli(*example, "--no-refine")
     assert on.returncode == 0 and off.returncode == 0, on.stderr + off.stderr
     assert json.loads(on.stdout)["refine"] is True and json.loads(off.stdout)["refine"] is False
-    bundle = Path(shutil.copytree(default_bundle_path(), tmp_path / "old"))
-    spec = json.loads((bundle / "spec.json").read_text())
-    del spec["sampling"]["refine"]
-    (bundle / "spec.json").write_text(json.dumps(spec, indent=2))
-    write_manifest(bundle, Bundle.load(default_bundle_path()).manifest)
+    bundle = _edited_bundle(tmp_path / "old", lambda spec: spec["sampling"].pop("refine"))
     old = _cli(*example, "--bundle", bundle)
     assert old.returncode == 0, old.stderr
     assert json.loads(old.stdout)["refine"] is False
