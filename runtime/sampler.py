@@ -456,33 +456,38 @@ class Sampler:
         drawn = self.sample(conditions, samples=samples, steps=steps, seed=seed, eta=eta, clock=clock)
         prompts = conditions.prompts
         rule = self.spec.sampling.refine if self.refine else None
+        rows = np.flatnonzero(prompts.box_kinds == "tight")  # the objects a pass may move
         for _ in range(0 if rule is None else rule.passes):
+            if not rows.size:
+                break
             with clock("refine"):
-                refined, moved = refine_boxes(prompts.boxes, self._chosen_corners(drawn, prompts), prompts.K,
-                                              prompts.image_size, rule)
-                rows = np.flatnonzero(moved & (prompts.box_kinds == "tight"))
+                refined, moved = refine_boxes(prompts.boxes[rows], self._chosen_corners(drawn, prompts, rows),
+                                              prompts.K, prompts.image_size, rule)
+                # an object that did not move keeps its box and its prediction, so no later pass can move it
+                rows, refined = rows[moved], refined[moved]
             if not rows.size:
                 break
             spread = None if prompts.map_spread is None else prompts.map_spread[rows]
-            again = self._encode_checked(features, refined[rows], prompts.depths[rows], prompts.K,
+            again = self._encode_checked(features, refined, prompts.depths[rows], prompts.K,
                                          prompts.surface[rows], prompts.box_kinds[rows], spread, clock)
             redrawn = self.sample(again, samples=samples, steps=steps, seed=replay, eta=eta, clock=clock,
                                   batch_rows=(len(prompts.boxes), rows))
             drawn, prompts = drawn.with_rows(rows, redrawn), prompts.with_rows(rows, again.prompts)
         return self.decode(drawn, prompts, return_proposals, clock)
 
-    def _chosen_corners(self, samples: Samples, prompts: ObjectPrompts) -> np.ndarray:
-        """Corners (N, 8, 3) m (camera frame) of each object's min-mu proposal, as :meth:`decode` would give it
-        for a tight box, decoding only that proposal (in its view's frame)."""
+    def _chosen_corners(self, samples: Samples, prompts: ObjectPrompts, rows: np.ndarray) -> np.ndarray:
+        """Corners (M, 8, 3) m (camera frame) of the min-mu proposal of each of the objects ``rows`` (M,) int, as
+        :meth:`decode` would give it for a tight box, decoding only that proposal (in its view's frame)."""
         mirrored = samples.mirrored is not None and prompts.mirrored is not None
-        mu = np.concatenate([samples.mu, samples.mirrored.mu], axis=1) if mirrored else samples.mu
-        best, rows, p = min_mu_index(mu), np.arange(mu.shape[0]), samples.params.shape[1]
-        params, frame = samples.params[rows, np.minimum(best, p - 1)], list(prompts.frame())
-        frame[3] = np.broadcast_to(frame[3], (len(rows), 3, 3))
+        mu = np.concatenate([samples.mu[rows], samples.mirrored.mu[rows]], axis=1) if mirrored else samples.mu[rows]
+        best, p = min_mu_index(mu), samples.params.shape[1]
+        params = samples.params[rows, np.minimum(best, p - 1)]
+        boxes, depths, surface, K, size = prompts.frame()
+        frame = [boxes[rows], depths[rows], surface[rows], np.broadcast_to(K, (len(rows), 3, 3)), size]
         in_mirror = best >= p
         if in_mirror.any():
             params = np.where(in_mirror[:, None], samples.mirrored.params[rows, np.maximum(best - p, 0)], params)
-            frame[0] = np.where(in_mirror[:, None], prompts.mirrored.boxes, frame[0])
+            frame[0] = np.where(in_mirror[:, None], prompts.mirrored.boxes[rows], frame[0])
             frame[3] = np.where(in_mirror[:, None, None], prompts.mirrored.K, frame[3])
         center, dims, R = (a[:, 0] for a in box_params.decode(self.spec.box_params, params[:, None], *frame))
         mc, mR = mirror_poses(center, R)

@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -166,6 +167,31 @@ def test_a_second_pass_refines_from_the_box_and_the_prediction_the_first_pass_le
     np.testing.assert_array_equal(a.confidence, b.confidence)
     c = once.predict(image, shifted, depths, K_img)
     assert not np.array_equal([x.bbox3D_cam for x in a], [x.bbox3D_cam for x in c])
+
+
+def test_a_later_pass_looks_only_at_the_boxes_the_pass_before_moved(example, tmp_path: Path, monkeypatch) -> None:
+    from catfree3d import Detector3D
+    from catfree3d.runtime import sampler
+
+    image, boxes, depths, K_img, _ = example
+    shifted = boxes.copy()
+    shifted[::2] += np.concatenate([boxes[::2, 2:] - boxes[::2, :2]] * 2, axis=1) * [0.3, 0.1, 0.3, 0.1]
+    thrice = Detector3D(bundle=_edited_bundle(tmp_path / "thrice",
+                                              lambda spec: spec["sampling"]["refine"].update(passes=3)))
+    before = thrice.predict(image, shifted, depths, K_img)
+    calls: list[tuple[int, int]] = []
+
+    def counted(*args, **kwargs):
+        refined, moved = refine_boxes(*args, **kwargs)
+        calls.append((len(moved), int(moved.sum())))
+        return refined, moved
+
+    monkeypatch.setattr(sampler, "refine_boxes", counted)
+    after = thrice.predict(image, shifted, depths, K_img)
+    np.testing.assert_array_equal([x.bbox3D_cam for x in after], [x.bbox3D_cam for x in before])
+    assert calls[0] == (len(boxes), calls[0][1]) and 0 < calls[0][1] < len(boxes)
+    for (_, moved), (looked_at, _) in pairwise(calls):
+        assert looked_at == moved  # each pass after the first sees only the boxes the one before moved
 
 
 def _edited_bundle(folder: Path, edit) -> Path:
