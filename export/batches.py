@@ -53,8 +53,9 @@ class ObjectTable:
     (N,4) px its projected 3D box clipped to the image, ``tight`` (N,) bool whether the GT box is the annotation's
     ``bbox2D_tight`` (else the projection), center (N,3), dims (N,3), R (N,3,3), centre depth (N,) m,
     ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
-    box (NaN where none), ``spread`` / ``spread_proj`` (N, 4) the spread of those boxes' depths (the prompt's
-    ``dq`` fields; NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3), size (I,2) (W, H) px.
+    box (NaN where none), ``spread`` / ``spread_proj`` (N, SPREAD_WIDTH) the spread of those boxes' depths (the
+    prompt's ``dq`` and ``dn`` fields; NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3),
+    size (I,2) (W, H) px.
     """
 
     image: np.ndarray
@@ -78,9 +79,9 @@ class ObjectTable:
     def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
                      surface_cache: Path | None = None) -> ObjectTable:
         """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's) and spreads read from
-        its depth maps, or from ``surface_cache``
-        (.npy of (2, N, 5): depth and spread in the GT and in the projected boxes) when that file exists (it is
-        written after the first read: decoding thousands of maps takes a minute)."""
+        its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and spread in the GT and
+        in the projected boxes) when that file exists (it is written after the first read: decoding thousands of
+        maps takes a minute)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "tight", "boxes_proj", "center", "dims", "R",
                                                  "depth", "group")}
         objects = []
@@ -173,7 +174,7 @@ def batch_corners(batch: Batch, x0: torch.Tensor, mcfg: ModelConfig) -> torch.Te
 
 def prompt_depths(table: ObjectTable, pick: np.ndarray, proj: np.ndarray, rng: np.random.Generator | None,
                   tcfg: TrainConfig | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(depth (n,) m, surface (n,) bool, spread (n, 4)) prompts of objects ``pick``: GT centre depths without
+    """(depth (n,) m, surface (n,) bool, spread (n, SPREAD_WIDTH)) prompts of objects ``pick``: GT centre depths without
     ``rng``; else each object draws its source with probabilities ``tcfg.depth_sources`` = (centre, surface, noisy
     surface), the surface depth and its spread read in the box it is prompted with (the projected one where
     ``proj`` (n,) bool). A surface depth comes without its spread (NaN, as a single LiDAR or sensor reading) with

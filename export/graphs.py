@@ -25,7 +25,7 @@ from torch.export import Dim
 
 from catfree3d.export.model import Backbone, CatFree3D
 from catfree3d.models_spec import GraphSpec, ImageSpec, Spec
-from catfree3d.runtime.prompts import make_prompt
+from catfree3d.runtime.prompts import SPREAD_WIDTH, make_prompt
 
 #: ONNX opset of every graph (GridSample needs >= 16, the dynamo exporter >= 18).
 OPSET = 18
@@ -100,7 +100,7 @@ def scene_inputs(spec: Spec, sizes: dict[str, int], seed: int) -> dict[str, torc
     boxes = np.concatenate([xy, xy + wh], axis=1)
     K = np.array([[1.1 * W, 0.0, W / 2], [0.0, 1.1 * W, H / 2], [0.0, 0.0, 1.0]])
     surface = rng.random(n) < 0.5
-    spread = np.where((surface & (rng.random(n) < 0.7))[:, None], np.sort(rng.normal(0.0, 0.5, (n, 4)), axis=1),
+    spread = np.where((surface & (rng.random(n) < 0.7))[:, None], rng.normal(0.0, 0.5, (n, SPREAD_WIDTH)),
                       np.nan)  # most surface depths with a depth-map spread
     prompt = make_prompt(spec.prompt_fields, boxes, rng.uniform(1.0, 10.0, n), K, (W, H), surface, spread)
     image = graphs["backbone"].inputs[0]

@@ -21,6 +21,7 @@ from catfree3d.models_spec import Spec
 from catfree3d.runtime.bundle import Bundle
 from catfree3d.runtime.sessions import create_session
 from catfree3d.runtime.pipeline import Pipeline
+from catfree3d.runtime.prompts import SPREAD_WIDTH
 from catfree3d.runtime.sampler import Sampler
 
 #: Graph checks: a non-square image with 1 and 5 objects; 1 proposal, 37 proposals.
@@ -106,7 +107,7 @@ def compare_samplers(reference: Sampler, candidate: Sampler, image: np.ndarray, 
     every proposal's corners (m) and confidence. Every other object's depth is a surface depth where the bundle
     takes them, with a depth-map spread."""
     surface = (np.arange(len(boxes)) % 2 == 1) & ("surface" in candidate.spec.prompt_fields)
-    spread = np.where(surface[:, None], np.linspace(-0.8, 0.4, 4), np.nan)
+    spread = np.where(surface[:, None], np.linspace(-0.8, 0.4, SPREAD_WIDTH), np.nan)
     a, b = (s.predict(image, boxes, depths, K, samples=samples, steps=steps, seed=seed, eta=eta,
                       return_proposals=True, surface=surface, map_spread=spread).proposals
             for s in (reference, candidate))

@@ -42,6 +42,7 @@ from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
 from catfree3d.export.warm_start import initial_weights
 from catfree3d.models_spec import DepthMapRule
+from catfree3d.runtime.prompts import SPREAD_WIDTH
 
 CHECKPOINT = "last.pt"
 
@@ -124,7 +125,8 @@ def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Calla
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
-    depths = cache_root / f"{cache_key(dataset, False)}-depths-p{rule.percentile:g}-r{rule.region:g}.npy"
+    name = f"{cache_key(dataset, False)}-depths-p{rule.percentile:g}-r{rule.region:g}-w{SPREAD_WIDTH}.npy"
+    depths = cache_root / name
     table = ObjectTable.from_dataset(dataset, rule, depths)
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: "
         f"{rule.describe()}); feature cache ...")

@@ -109,8 +109,9 @@ class ObjectPrompts:
     original image's ``K`` (3, 3) and ``image_size`` (W, H) px, ``box_kinds`` (N,) str (what each 2D box is,
     :data:`catfree3d.runtime.box_fit.BOX_KINDS`: the chosen box is fitted to a projected or exact one) and
     ``boxes_in`` (N, 4), the boxes xyxy in the backbone input's px (the confidence weighs their height);
-    ``mirrored`` the same objects in the mirrored image (None without the mirrored view); ``map_spread`` (N, 4) the
-    depth-map spreads they were prompted with (None: none given; a second prompt pass reuses them)."""
+    ``mirrored`` the same objects in the mirrored image (None without the mirrored view); ``map_spread`` (N,
+    SPREAD_WIDTH) the depth-map spreads they were prompted with (None: none given; a second prompt pass reuses
+    them)."""
 
     boxes: np.ndarray
     depths: np.ndarray
@@ -270,10 +271,11 @@ class Sampler:
         spec format 1 has no surface prompt and refuses surface depths. ``box_kinds`` (N,) str: what each box is
         (:data:`catfree3d.runtime.box_fit.BOX_KINDS`; None: all are tight); the network does not see it, the
         decoding fits the chosen box to projected and exact boxes.
-        ``map_spread`` (N, 4): the spread of each box's depth-map depths around its surface depth
-        (:func:`catfree3d.runtime.prompts.depth_spread`; NaN rows, or None, where the depth map is not known); a
-        bundle whose prompt has no ``dq`` fields ignores it. The mirrored view gets the same spreads: they are
-        taken over the whole box, which mirroring keeps.
+        ``map_spread`` (N, SPREAD_WIDTH): the spread of each box's depth-map depths around its surface depth
+        (:func:`catfree3d.runtime.prompts.box_depth_context`; NaN rows, or None, where the depth map is not
+        known); a bundle whose prompt has no ``dq`` or ``dn`` fields ignores it. The mirrored view gets the same
+        spreads: the quantiles are taken over the whole box, which mirroring keeps, and the near-depth cells pool
+        the two sides, which mirroring swaps.
         """
         boxes, depths, K = check_objects(boxes, depths, K)
         surface = _flags("surface", surface, len(boxes))
@@ -514,7 +516,7 @@ class Sampler:
 
         ``depths`` (N,) m are the objects' depths: of the box centre, or of the visible surface where ``surface``
         (N,) bool says so; ``K`` (3, 3) the image's intrinsics; ``box_kinds`` (N,) str says what each 2D box
-        is and ``map_spread`` (N, 4) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
+        is and ``map_spread`` (N, SPREAD_WIDTH) their depth-map spreads (:meth:`encode_prompts`). ``samples``,
         ``steps``, ``eta`` default to the spec's sampling section; ``image_spec`` to the spec's letterbox.
         """
         image_rgb = check_image(image_rgb)

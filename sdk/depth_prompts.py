@@ -14,7 +14,7 @@ from catfree3d.data import ImageRecord
 from catfree3d.errors import InputError
 from catfree3d.inputs import load_depth_map, map_depths
 from catfree3d.models_spec import DepthMapRule
-from catfree3d.runtime.prompts import SPREAD_PERCENTILES
+from catfree3d.runtime.prompts import SPREAD_WIDTH
 
 
 def record_depth_map(record: ImageRecord) -> np.ndarray | None:
@@ -27,11 +27,11 @@ def record_depth_map(record: ImageRecord) -> np.ndarray | None:
 
 def surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray,
                    rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray]:
-    """Per-box surface depth (N,) m by the depth-map ``rule`` and the spread of the box's depths around it (N, 4)
-    (the prompt's ``dq`` fields); NaN where the rule's region of the box holds no valid depth (or there is no
-    map). ``boxes`` (N, 4) xyxy px of the map's image."""
+    """Per-box surface depth (N,) m by the depth-map ``rule`` and the spread of the box's depths around it (N,
+    SPREAD_WIDTH) (the prompt's ``dq`` and ``dn`` fields); NaN where the rule's region of the box holds no valid
+    depth (or there is no map). ``boxes`` (N, 4) xyxy px of the map's image."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    out, spread = np.full(len(boxes), np.nan), np.full((len(boxes), len(SPREAD_PERCENTILES)), np.nan)
+    out, spread = np.full(len(boxes), np.nan), np.full((len(boxes), SPREAD_WIDTH), np.nan)
     if depth_map is None:
         return out, spread
     for k, box in enumerate(boxes):

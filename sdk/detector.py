@@ -39,7 +39,7 @@ from catfree3d.inputs import (
 )
 from catfree3d.runtime.box_fit import BOX_KINDS
 from catfree3d.runtime.geometry import box_to_2d
-from catfree3d.runtime.prompts import SPREAD_PERCENTILES
+from catfree3d.runtime.prompts import SPREAD_WIDTH
 
 if TYPE_CHECKING:
     from catfree3d.boxes import Boxes3D
@@ -72,7 +72,7 @@ def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
             raise InputError(f"depth: expected one depth per box ({len(z)}), got shape {given.shape}")
         z = np.broadcast_to(given, z.shape).copy()
     from_map = np.isnan(z)
-    spread = np.full((len(xyxy), len(SPREAD_PERCENTILES)), np.nan)
+    spread = np.full((len(xyxy), SPREAD_WIDTH), np.nan)
     z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, size, depth_scale), xyxy[from_map],
                                                "depth_map", np.flatnonzero(from_map).tolist(), rule=rule)
     return check_depths(z, len(xyxy), "depth"), spread, from_map

@@ -64,7 +64,7 @@ import numpy as np
 from catfree3d.errors import InputError
 from catfree3d.gt_prompts import prompt_box_2d
 from catfree3d.models_spec import DepthMapRule
-from catfree3d.runtime.prompts import SPREAD_PERCENTILES, depth_spread
+from catfree3d.runtime.prompts import SPREAD_WIDTH, box_depth_context
 
 #: Horizontal field of view (degrees) assumed when no intrinsics are given (a common phone / webcam lens).
 DEFAULT_FOV_DEG = 60.0
@@ -926,12 +926,13 @@ def map_depths(
     depth_map: np.ndarray, boxes: np.ndarray, source: str = "depth map", indices: Sequence[int] | None = None, *,
     rule: DepthMapRule,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`depths_from_map`'s depths (N,) m and the spread of each whole box's depths around them (N, 4): the
-    prompt's ``dq`` fields (:func:`catfree3d.runtime.prompts.depth_spread`)."""
+    """:func:`depths_from_map`'s depths (N,) m and the spread of each whole box's depths around them (N,
+    SPREAD_WIDTH): the prompt's ``dq`` and ``dn`` fields (:func:`catfree3d.runtime.prompts.box_depth_context`)."""
     out = depths_from_map(depth_map, boxes, source, indices, rule=rule)
-    spread = np.empty((len(boxes), len(SPREAD_PERCENTILES)), dtype=np.float64)
+    spread = np.empty((len(boxes), SPREAD_WIDTH), dtype=np.float64)
     for k, box in enumerate(boxes):
-        spread[k] = depth_spread(_valid_depths(depth_map, box, 1.0), out[k])  # the whole box holds its centre
+        c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), 1.0)
+        spread[k] = box_depth_context(depth_map[r0:r1, c0:c1], out[k])  # the whole box holds its centre
     return out, spread
 
 

@@ -42,20 +42,23 @@ def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> 
 TINY = {"d_model": 32, "attn_dim": 16, "attn_heads": 2, "stages": 2, "roi_channels": 8, "fourier_bands": 2}
 
 
-def build_tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def build_tiny_bundle(tmp_path_factory: pytest.TempPathFactory,
+                      extra_fields: tuple[str, ...] = ()) -> tuple[Path, Path]:
     """(bundle folder, checkpoint file) of a tiny random-weight model, exported with ``catfree3d export``'s function
-    once per test session into the session's temp folder (skips without torch)."""
+    once per test session into the session's temp folder (skips without torch); ``extra_fields`` are prompt
+    fields appended to the template's (a bundle trained with optional fields)."""
     torch = pytest.importorskip("torch")
     pytest.importorskip("onnx")
     from catfree3d.export.model import CatFree3D, ModelConfig
     from catfree3d.export.onnx_export import export_checkpoint
 
-    root = tmp_path_factory.getbasetemp() / "tiny_catfree3d"
+    root = tmp_path_factory.getbasetemp() / "_".join(("tiny_catfree3d", *extra_fields))
     bundle, ckpt = root / "bundle", root / "last.pt"
     if not (bundle / "manifest.json").is_file():
         root.mkdir(exist_ok=True)
         torch.manual_seed(0)
-        model = CatFree3D(ModelConfig(**TINY))
+        config = ModelConfig(**TINY)
+        model = CatFree3D(ModelConfig(**TINY, prompt_fields=[*config.prompt_fields, *extra_fields]))
         with torch.no_grad():  # random confidences spread over a useful range
             model.denoiser.mu_head[-1].bias.fill_(1.0)
         torch.save({"model": model.state_dict(), "config": model.config.to_dict(),

@@ -18,6 +18,7 @@ from catfree3d.atomic import write_text_atomic
 from catfree3d.errors import InputError
 from catfree3d.inputs import default_intrinsics, depth_region
 from catfree3d.models_spec import DepthMapRule
+from catfree3d.runtime.prompts import BAND_CELLS
 
 
 REPO = Path(__file__).resolve().parents[1]
@@ -201,6 +202,30 @@ def test_depth_map_prompts_carry_the_spread_of_each_region(scene: Path, tiny_bun
     python = catfree3d.detector.Detector3D(tiny_bundle).predict(scene / "im.png", boxes, K=K,
                                                                  depth_map=scene / "deep.png")
     assert [b.to_dict() for b in python] == out["deep"]
+
+
+def test_a_bundle_with_near_depth_cells_reads_where_the_near_surface_lies(scene: Path, tmp_path_factory, cli) -> None:
+    """A bundle trained with the dn fields (catfree3d.runtime.prompts.BAND_CELLS) tells a near object in the top
+    of a box's side thirds from the same depths in its bottom (the same surface depth and dq quantiles: the
+    cells alone differ), and the same object on the other side is the same prompt (the sides are pooled)."""
+    from conftest import build_tiny_bundle
+
+    bundle = build_tiny_bundle(tmp_path_factory, tuple(f"dn_{c}" for c in BAND_CELLS))[0]
+    box = [40, 48, 129, 167]  # 90 x 120 px: the side thirds are 30 columns, the rows 40
+    (scene / "one.json").write_text(json.dumps([box]))
+    out = {}
+    for name, rows, cols in (("top left", (48, 88), (40, 70)), ("bottom left", (128, 168), (40, 70)),
+                             ("top right", (48, 88), (100, 130))):
+        mm = np.full((H, W), 6000, np.uint16)
+        mm[rows[0]:rows[1], cols[0]:cols[1]] = 2000  # a near object outside the box's central region
+        cv2.imwrite(str(scene / "map.png"), mm)
+        code, stdout, _ = cli("predict", scene / "im.png", "--boxes", scene / "one.json", "--depth-map",
+                              scene / "map.png", "--K", scene / "K.json", "--bundle", bundle, "--no-mirror")
+        assert code == 0
+        out[name] = json.loads(stdout)["boxes"][0]
+    assert out["top left"]["depth"] == out["bottom left"]["depth"] == 6.0  # the central region shows the wall
+    assert out["top left"]["center_cam"] != out["bottom left"]["center_cam"]
+    assert out["top left"] == out["top right"]
 
 
 def test_all_proposals(scene: Path, tiny_bundle: Path, cli) -> None:

@@ -27,6 +27,7 @@ from catfree3d.inputs import (
 )
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.geometry import box_corners, box_to_2d
+from catfree3d.runtime.prompts import BAND_CELLS, SPREAD_PERCENTILES, SPREAD_WIDTH
 
 K_OK = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
 #: The depth-map rule of a bundle without the fields: the median of the central 50% x 50%.
@@ -341,7 +342,11 @@ def test_box_depth_percentile_reads_the_near_quarter_of_an_open_object() -> None
     assert depths_from_map(depth, box, rule=MEDIAN).tolist() == [8.0]
     assert depths_from_map(depth, box, rule=DepthMapRule(percentile=25)).tolist() == [2.0]
     z, spread = map_depths(depth, box, rule=DepthMapRule(percentile=25))
-    assert z.tolist() == [2.0] and spread.shape == (1, 4)
+    assert z.tolist() == [2.0] and spread.shape == (1, SPREAD_WIDTH)
+    # the near-depth cells: the post in every row's centre third, only the wall in the side thirds
+    near = dict(zip(BAND_CELLS, spread[0, len(SPREAD_PERCENTILES):]))
+    assert [near[f"{row}_c"] for row in ("top", "mid", "bot")] == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose([near[f"{row}_s"] for row in ("top", "mid", "bot")], np.log(8.0 / 2.0))
 
 
 def test_box_depth_over_the_whole_box_reads_an_object_off_its_centre() -> None:

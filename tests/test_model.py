@@ -18,7 +18,7 @@ from catfree3d.models_spec import load_spec
 from catfree3d.runtime import box_params
 from catfree3d.runtime.ddim import ddim_step
 from catfree3d.runtime.geometry import box_corners, project_points
-from catfree3d.runtime.prompts import SPREAD_CLIP, depth_spread, make_prompt
+from catfree3d.runtime.prompts import SPREAD_CLIP, SPREAD_WIDTH, box_depth_context, depth_spread, make_prompt
 
 K = np.array([[420.0, 0.0, 300.0], [0.0, 410.0, 190.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 400)
@@ -68,15 +68,19 @@ def test_depth_map_spread_fields_are_ratios_and_zero_without_a_map() -> None:
     fields = spec().prompt_fields
     dq = [fields.index(f) for f in ("dq10", "dq25", "dq50", "dq75")]
     box = np.array([2.0, 2.1, 2.2, 9.0, 9.5, 10.0, 10.0, 10.5])  # a thin object before the far wall of the centre
-    spread = np.stack([depth_spread(box, 10.0), depth_spread(box * 5.0, 50.0), np.full(4, np.nan)])
+    patch = box.reshape(2, 4)  # the same depths as a box's map: the near object in the top row
+    spread = np.stack([box_depth_context(patch, 10.0), box_depth_context(patch * 5.0, 50.0),
+                       np.full(SPREAD_WIDTH, np.nan)])
     np.testing.assert_allclose(spread[0], spread[1])  # a scale error of the whole map changes nothing
+    np.testing.assert_allclose(spread[0, :4], depth_spread(box, 10.0))
     assert spread[0][0] < -1.0 < spread[0][2] < 0.0  # the near object shows as a low dq10
+    np.testing.assert_array_equal(spread[0, 4:], box_depth_context(patch[:, ::-1], 10.0)[4:])  # mirror-blind
     prompt = make_prompt(fields, boxes, z, K, SIZE, np.array([True, True, False]), spread)
-    np.testing.assert_allclose(prompt[:2][:, dq], spread[:2], rtol=1e-6)
+    np.testing.assert_allclose(prompt[:2][:, dq], spread[:2, :4], rtol=1e-6)
     np.testing.assert_array_equal(prompt[:, fields.index("map")], [1.0, 1.0, 0.0])
     np.testing.assert_array_equal(prompt[2, dq], 0.0)
     assert np.array_equal(make_prompt(fields, boxes, z, K, SIZE), make_prompt(fields, boxes, z, K, SIZE, None,
-                                                                              np.full((3, 4), np.nan)))
+                                                                              np.full((3, SPREAD_WIDTH), np.nan)))
     assert abs(depth_spread(np.array([1.0, 1.0, 1000.0]), 1000.0)).max() <= SPREAD_CLIP
 
 

@@ -14,11 +14,14 @@ import pytest
 import torch
 from catfree3d.cli import app
 from catfree3d.data import load_omni3d
+from catfree3d.depth_prompts import record_depth_map
 from catfree3d.errors import InputError
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.features import build_cache
 from catfree3d.export.train import train
+from catfree3d.inputs import map_depths
 from catfree3d.models_spec import DepthMapRule
+from catfree3d.runtime.prompts import SPREAD_WIDTH
 from typer.testing import CliRunner
 
 TINY_MODEL = {"d_model": 32, "stages": 2, "roi_channels": 8, "attn_dim": 16}
@@ -66,7 +69,7 @@ def test_smoke_loss_falls_and_run_files_are_written(tiny_data: dict[str, Path], 
     assert ckpt["step"] == 60 and len(ckpt["alphas_cumprod"]) == ckpt["config"]["T"]
     # the surface prompts were read by the default depth-map rule, which the checkpoint's contract records
     assert ckpt["contract"]["depth_map_percentile"] == 25 and ckpt["contract"]["depth_map_region"] == 0.5
-    assert list(tiny_data["cache"].glob("train-*-depths-p25-r0.5.npy"))
+    assert list(tiny_data["cache"].glob(f"train-*-depths-p25-r0.5-w{SPREAD_WIDTH}.npy"))
 
 
 def test_surface_prompts_follow_the_depth_map_rule(tiny_data: dict[str, Path]) -> None:
@@ -81,6 +84,13 @@ def test_surface_prompts_follow_the_depth_map_rule(tiny_data: dict[str, Path]) -
     assert both.sum() > 10 and np.all(near.surface[both] <= median.surface[both])
     assert np.any(near.surface[both] < median.surface[both])
     assert np.any(np.isfinite(whole.surface) & (whole.surface != near.surface))
+    # each surface depth comes with its box's dq quantiles and near-depth cells, read as the runtime reads them
+    assert near.spread.shape == (len(near.surface), SPREAD_WIDTH)
+    np.testing.assert_array_equal(np.isfinite(near.spread).all(axis=1), np.isfinite(near.surface))
+    k = int(np.flatnonzero(np.isfinite(near.surface))[0])
+    z, spread = map_depths(record_depth_map(dataset.images[int(near.image[k])]), near.boxes[k][None],
+                           rule=DepthMapRule(percentile=25))
+    assert z[0] == near.surface[k] and np.array_equal(spread[0], near.spread[k])
 
 
 def test_regress_objective_trains(tiny_data: dict[str, Path], tmp_path: Path) -> None:
