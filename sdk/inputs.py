@@ -33,8 +33,9 @@ Limits (the README's input table lists them): every one is checked before the al
 hostile file cannot make the process allocate gigabytes: file bytes (``MAX_JSON_BYTES``, ``MAX_IMAGE_BYTES``,
 ``MAX_DEPTH_MAP_BYTES``; only regular files are read), JSON nesting (``MAX_JSON_DEPTH``), image pixels from the
 header before decoding (``MAX_IMAGE_PIXELS``), ``.npy`` shapes and depth-map sizes from their headers, boxes per
-image (``MAX_BOXES``), proposals and DDIM steps (``MAX_SAMPLES``, ``MAX_STEPS``) and boxes x proposals
-(``MAX_PROPOSALS``). Plausibility: depths lie in ``DEPTH_RANGE_M``, focal lengths in ``FOCAL_RANGE`` times the
+image (``MAX_BOXES``) and how far they reach past it (``BOX_REACH``), proposals and DDIM steps (``MAX_SAMPLES``,
+``MAX_STEPS``) and boxes x proposals (``MAX_PROPOSALS``).
+Plausibility: depths lie in ``DEPTH_RANGE_M``, focal lengths in ``FOCAL_RANGE`` times the
 image's long side, the principal point within ``PRINCIPAL_RANGE`` times the image's width / height; JSON booleans,
 strings and complex numbers are never read as numbers.
 
@@ -84,6 +85,10 @@ MAX_BOXES = 1000
 MAX_SAMPLES = 256
 MAX_STEPS = 50
 MAX_PROPOSALS = 20_000
+#: How far a box may reach past the image, in image widths (x) and heights (y): a projected 3D box of a near object
+#: can be several images wide, while a box thousands of images wide carries nothing a network can read and
+#: overflows float32 in the backbone input's pixels.
+BOX_REACH = 100
 #: Accepted depths, metres (open interval).
 DEPTH_RANGE_M = (1e-3, 1e4)
 #: Accepted focal lengths fx, fy as multiples of the image's long side (about 179 deg down to 0.6 deg of view).
@@ -391,8 +396,8 @@ def box_array(boxes: object, source: str, layout: str = "") -> np.ndarray:
 def check_boxes(boxes: object, image_size: tuple[int, int], source: str = "boxes") -> np.ndarray:
     """Validate 2D boxes against an image of ``image_size`` = (W, H) pixels; returns (N, 4) float64 xyxy.
 
-    At most ``MAX_BOXES`` boxes; each must have 4 finite real numbers, x2 > x1, y2 > y1 and overlap the image
-    [-0.5, W-0.5] x [-0.5, H-0.5].
+    At most ``MAX_BOXES`` boxes; each must have 4 finite real numbers, x2 > x1, y2 > y1, overlap the image
+    [-0.5, W-0.5] x [-0.5, H-0.5] and reach at most ``BOX_REACH`` image widths / heights past it.
     """
     arr = box_array(boxes, source, "as [x1, y1, x2, y2]")
     width, height = image_size
@@ -407,6 +412,9 @@ def check_boxes(boxes: object, image_size: tuple[int, int], source: str = "boxes
             raise InputError(
                 f"{source}: box {i}: {arr[i].tolist()} lies entirely outside the {width}x{height} image"
             )
+        if min(x1 / width, y1 / height) < -BOX_REACH or max(x2 / width, y2 / height) > BOX_REACH + 1:
+            raise InputError(f"{source}: box {i}: {arr[i].tolist()} reaches more than {BOX_REACH} image widths or "
+                             f"heights past the {width}x{height} image")
     return arr
 
 

@@ -18,8 +18,9 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: from the bundle of checkpoint 5b12053c (sdk/models/default: the mean of the previous default and two of its
-#: fine-tunes with detector-like box noise, both views, tight boxes refined), numpy 2.4.6, onnxruntime 1.32.0, opencv 5.1.0, on an AVX-512 x86 CPU.
+#: from the bundle of checkpoint 91777631 (sdk/models/default: the mean of the default before the previous one and
+#: its 6,000-step fine-tune with the dn prompt fields, both views, tight boxes refined), numpy 2.4.6, onnxruntime
+#: 1.32.0, opencv 5.1.0, on an AVX-512 x86 CPU.
 PINNED = REPO / "tests" / "fixtures" / "default_prediction.json"
 TOLERANCE = 1e-4
 

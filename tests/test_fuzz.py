@@ -170,6 +170,9 @@ SUPPRESS = [HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthChe
 # a cut point's z to 0 (geometry.box_to_2d)
 @example(boxes=[[-1.2057803518541429e+19, -29102465617.0, 0.0, 0.0]], K=[[1.0, 0.0, 0.0], [0, 1.0, 0.0], [0, 0, 1]],
          dmap=None, depth="1.0")
+# found by a test run: a box 5e37 px wide overflowed float32 in the backbone input's pixels (inputs.BOX_REACH)
+@example(boxes=[[-4.916043077630464e+37, 0.0, 0.0, 1.0]], K=[[1.0, 0.0, 0.0], [0, 1.0, 0.0], [0, 0, 1]],
+         dmap=None, depth="1.0")
 def test_fuzz_predict(scene, cached_detector, monkeypatch, capsys, boxes, K, dmap, depth) -> None:
     check_run(scene, cached_detector, monkeypatch, capsys, boxes, K, dmap, depth)
 

@@ -96,8 +96,8 @@ def test_list_images_files_folders_and_globs(tmp_path: Path) -> None:
 
 
 def test_check_boxes_accepts_valid_and_partly_outside() -> None:
-    out = check_boxes([[10, 20, 30, 40], [-50, -50, 5, 5]], (64, 48))
-    assert out.dtype == np.float64 and out.shape == (2, 4)
+    out = check_boxes([[10, 20, 30, 40], [-50, -50, 5, 5], [-6400, 0, 64 * 101, 48 * 101]], (64, 48))
+    assert out.dtype == np.float64 and out.shape == (3, 4)  # up to BOX_REACH image sizes past the image
     assert check_boxes([], (64, 48)).shape == (0, 4)
 
 
@@ -112,6 +112,9 @@ def test_check_boxes_accepts_valid_and_partly_outside() -> None:
         ([[0, 0, 5, float("nan")]], r"box 0: coordinates must be finite"),
         ([[0, 0, 5, 5], [70, 0, 80, 10]], r"box 1: .* entirely outside the 64x48 image"),
         ([[-20, -20, -1, -1]], r"box 0: .* entirely outside"),
+        ([[-6401, 0, 5, 5]], r"box 0: .* reaches more than 100 image widths or heights past the 64x48 image"),
+        ([[0, 0, 5, 48 * 101 + 1]], r"box 0: .* reaches more than 100"),
+        ([[-4.9e37, 0.0, 0.0, 1.0]], r"box 0: .* reaches more than 100"),  # overflowed float32 (fuzz)
         ([["a", 0, 1, 1]], r"boxes\.json: expected a number, got \"a\""),
     ],
 )
