@@ -939,13 +939,17 @@ def map_depths(
     out = depths_from_map(depth_map, boxes, source, indices, rule=rule)
     spread = np.empty((len(boxes), SPREAD_WIDTH), dtype=np.float64)
     for k, box in enumerate(boxes):
-        c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), 1.0)
-        spread[k] = box_depth_context(depth_map[r0:r1, c0:c1], out[k])  # the whole box holds its centre
+        spread[k] = box_depth_context(_region_patch(depth_map, box, 1.0), out[k])  # the whole box holds its centre
     return out, spread
+
+
+def _region_patch(depth_map: np.ndarray, box: np.ndarray, fraction: float) -> np.ndarray:
+    """The (h, w) view of ``depth_map`` (H, W) m over the region of ``box`` (:func:`depth_region`)."""
+    c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), fraction)
+    return depth_map[r0:r1, c0:c1]
 
 
 def _valid_depths(depth_map: np.ndarray, box: np.ndarray, fraction: float) -> np.ndarray:
     """The valid depths (M,) m of ``depth_map`` (H, W) in the region of ``box`` (:func:`depth_region`)."""
-    c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), fraction)
-    values = depth_map[r0:r1, c0:c1]
+    values = _region_patch(depth_map, box, fraction)
     return values[np.isfinite(values)]
