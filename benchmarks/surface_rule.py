@@ -5,9 +5,16 @@ For the first ``--limit`` images of a split with depth maps, each evaluated obje
 ``--depth-map`` rule's: the central 50% x 50% of its GT 2D box) and its whole GT 2D box give a depth per
 percentile. Printed: the offset e = (centre depth - rule depth) / largest box dimension, its median, the share of
 objects with |e| > 0.5 and > 1 (gross errors, e.g. background seen through a table), and its spread p90 - p10;
-then the share of gross errors per category. The model's prompt takes the central median as the depth and the
+then the share of gross errors per category. The shipped bundle's prompt takes the central p25 as the depth and the
 whole box's percentiles around it as the ``dq`` fields (:mod:`catfree3d.runtime.prompts`), so it can tell which
 one to believe.
+
+The ``mask`` rules read the same percentiles over the object's own visible pixels instead, as a segmenting
+detector's mask (YOLO's or Mask R-CNN's segmentation head) would give them: the pixels of the GT 2D box whose
+depth-map point (back-projected through K) lies inside the GT 3D box grown by ``MASK_MARGIN`` (a fraction of each
+side, plus ``MASK_SLACK`` m for the map's quantisation and the render's edges). An object without such a pixel
+(hidden behind others) takes the central region's percentile instead, as a caller without a mask for it would
+(for ``mask p25``, the shipped rule); the count is printed.
 
     python benchmarks/surface_rule.py --data data/outdoor/test.json --limit 250
 """
@@ -19,14 +26,32 @@ from pathlib import Path
 
 import numpy as np
 
-from catfree3d.data import load_omni3d
+from catfree3d.data import Object3D, load_omni3d
 from catfree3d.depth_prompts import record_depth_map
 from catfree3d.gt_prompts import gt_box_2d
 from catfree3d.inputs import depth_region
+from catfree3d.runtime.geometry import unproject
 
-#: (rule name, region fraction of the box, percentile).
-RULES = (("median (the rule)", 0.5, 50), ("p40", 0.5, 40), ("p25", 0.5, 25), ("p10", 0.5, 10),
-         ("whole box p25", 1.0, 25), ("whole box p10", 1.0, 10))
+#: (rule name, region: a fraction of the box or "mask" for the object's visible pixels, percentile).
+RULES = (("median", 0.5, 50), ("p40", 0.5, 40), ("p25 (the shipped rule)", 0.5, 25), ("p10", 0.5, 10),
+         ("whole box p25", 1.0, 25), ("whole box p10", 1.0, 10),
+         ("mask p50", "mask", 50), ("mask p25", "mask", 25), ("mask p10", "mask", 10))
+#: The GT 3D box grows by this fraction of each side, and by MASK_SLACK metres, to hold the object's visible pixels.
+MASK_MARGIN = 0.05
+MASK_SLACK = 0.02
+
+
+def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray, obj: Object3D) -> np.ndarray:
+    """The depths (n,) m of the box's pixels whose back-projected point lies inside the object's GT 3D box (grown by
+    MASK_MARGIN and MASK_SLACK): the object's own visible pixels. ``depth_box`` (h, w) m is the map cut to the
+    box (NaN = no depth), its pixel (0, 0) at image column, row ``origin``; ``K`` (3, 3) the intrinsics."""
+    rows, cols = np.nonzero(np.isfinite(depth_box))
+    z = depth_box[rows, cols]
+    uv = np.stack([cols + origin[0], rows + origin[1]], axis=1).astype(np.float64)
+    local = (unproject(uv, z, K) - obj.center_cam) @ obj.R_cam  # object frame: l on x, h on y, w on z
+    w, h, l = obj.dimensions
+    half = np.array([l, h, w]) * (1.0 + MASK_MARGIN) / 2.0 + MASK_SLACK
+    return z[np.all(np.abs(local) <= half, axis=1)]
 
 
 def main() -> None:
@@ -36,6 +61,7 @@ def main() -> None:
     args = parser.parse_args()
     offsets: dict[str, list[float]] = {name: [] for name, _, _ in RULES}
     categories: list[str] = []
+    no_mask = 0
     for rec in load_omni3d(args.data).images[: args.limit]:
         depth = record_depth_map(rec)
         if depth is None:
@@ -51,6 +77,10 @@ def main() -> None:
                 regions[fraction] = values[np.isfinite(values)]
             if not regions[0.5].size:
                 continue
+            regions["mask"] = visible_depths(depth[r0:r1, c0:c1], (c0, r0), rec.K, obj)
+            if not regions["mask"].size:
+                no_mask += 1
+                regions["mask"] = regions[0.5]
             categories.append(obj.category)
             for name, fraction, q in RULES:
                 offsets[name].append((obj.depth - np.percentile(regions[fraction], q)) / max(obj.dimensions))
@@ -59,6 +89,7 @@ def main() -> None:
         e_arr = np.array(e)
         print(f"| {name} | {len(e_arr)} | {np.median(e_arr):+.3f} | {100 * np.mean(np.abs(e_arr) > 0.5):.1f}% | "
               f"{100 * np.mean(np.abs(e_arr) > 1):.1f}% | {np.percentile(e_arr, 90) - np.percentile(e_arr, 10):.3f} |")
+    print(f"\nThe mask rules: {no_mask} of {len(categories)} objects have no visible pixel and take the central region's.")
     names = [name for name, _, _ in RULES]
     print("\n| category | objects | " + " | ".join(f"{n}: abs offset > 1" for n in names) + " |")
     print("|---|---|" + "---|" * len(names))
