@@ -11,8 +11,8 @@ one to believe.
 
 The ``mask`` rules read the same percentiles over the object's own visible pixels instead, as a segmenting
 detector's mask (YOLO's or Mask R-CNN's segmentation head) would give them: the pixels of the GT 2D box whose
-depth-map point (back-projected through K) lies inside the GT 3D box grown by ``MASK_MARGIN`` (a fraction of each
-side, plus ``MASK_SLACK`` m for the map's quantisation and the render's edges). An object without such a pixel
+depth-map point (back-projected through K) lies inside the GT 3D box, grown a little
+(:func:`catfree3d.depth_prompts.visible_depths`). An object without such a pixel
 (hidden behind others) takes the central region's percentile instead, as a caller without a mask for it would
 (for ``mask p25``, the shipped rule); the count is printed.
 
@@ -26,32 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from catfree3d.data import Object3D, load_omni3d
-from catfree3d.depth_prompts import record_depth_map
+from catfree3d.data import load_omni3d
+from catfree3d.depth_prompts import record_depth_map, visible_depths
 from catfree3d.gt_prompts import gt_box_2d
 from catfree3d.inputs import depth_region
-from catfree3d.runtime.geometry import unproject
 
 #: (rule name, region: a fraction of the box or "mask" for the object's visible pixels, percentile).
 RULES = (("median", 0.5, 50), ("p40", 0.5, 40), ("p25 (the shipped rule)", 0.5, 25), ("p10", 0.5, 10),
          ("whole box p25", 1.0, 25), ("whole box p10", 1.0, 10),
          ("mask p50", "mask", 50), ("mask p25", "mask", 25), ("mask p10", "mask", 10))
-#: The GT 3D box grows by this fraction of each side, and by MASK_SLACK metres, to hold the object's visible pixels.
-MASK_MARGIN = 0.05
-MASK_SLACK = 0.02
-
-
-def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray, obj: Object3D) -> np.ndarray:
-    """The depths (n,) m of the box's pixels whose back-projected point lies inside the object's GT 3D box (grown by
-    MASK_MARGIN and MASK_SLACK): the object's own visible pixels. ``depth_box`` (h, w) m is the map cut to the
-    box (NaN = no depth), its pixel (0, 0) at image column, row ``origin``; ``K`` (3, 3) the intrinsics."""
-    rows, cols = np.nonzero(np.isfinite(depth_box))
-    z = depth_box[rows, cols]
-    uv = np.stack([cols + origin[0], rows + origin[1]], axis=1).astype(np.float64)
-    local = (unproject(uv, z, K) - obj.center_cam) @ obj.R_cam  # object frame: l on x, h on y, w on z
-    w, h, l = obj.dimensions
-    half = np.array([l, h, w]) * (1.0 + MASK_MARGIN) / 2.0 + MASK_SLACK
-    return z[np.all(np.abs(local) <= half, axis=1)]
 
 
 def main() -> None:

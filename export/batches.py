@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from catfree3d.data import Omni3DDataset
-from catfree3d.depth_prompts import record_depth_map, surface_depths
+from catfree3d.depth_prompts import masked_surface_depths, record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.box_noise import BoxNoise, perturb_boxes
 from catfree3d.gt_prompts import gt_box_2d, projected_box_2d
@@ -77,11 +77,12 @@ class ObjectTable:
 
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
-                     surface_cache: Path | None = None) -> ObjectTable:
-        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's) and spreads read from
-        its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and spread in the GT and
-        in the projected boxes) when that file exists (it is written after the first read: decoding thousands of
-        maps takes a minute)."""
+                     surface_cache: Path | None = None, mask_reads: bool = False) -> ObjectTable:
+        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``mask_reads``
+        over each object's ideal mask where it has visible pixels, :func:`catfree3d.depth_prompts.masked_surface_depths`)
+        and spreads read from its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and
+        spread in the GT and in the projected boxes) when that file exists (it is written after the first read:
+        decoding thousands of maps takes a minute)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "tight", "boxes_proj", "center", "dims", "R",
                                                  "depth", "group")}
         objects = []
@@ -111,8 +112,14 @@ class ObjectTable:
             per_image = []
             for rec, objs in zip(dataset.images, objects):
                 depth_map = record_depth_map(rec)
-                per_image.append([np.column_stack(surface_depths(depth_map, arr[k][objs], rule))
-                                  for k in ("boxes", "boxes_proj")])
+                kept = [obj for obj in rec.objects if not obj.ignore]  # the table's objects of this image
+                reads = []
+                for key in ("boxes", "boxes_proj"):
+                    boxes = arr[key][objs]
+                    reads.append(np.column_stack(
+                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept) if mask_reads
+                        else surface_depths(depth_map, boxes, rule)))
+                per_image.append(reads)
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])
             if surface_cache is not None:
                 surface_cache.parent.mkdir(parents=True, exist_ok=True)

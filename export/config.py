@@ -38,7 +38,11 @@ class TrainConfig:
     maps by the depth-map rule: the ``depth_map_percentile`` (0-100) of the valid depths in the box's central
     ``depth_map_region`` x ``depth_map_region`` (a side fraction; 1: the whole box); the checkpoint's contract
     records it and the export writes it into the bundle's spec (``prompt.depth_map_percentile`` and
-    ``prompt.depth_map_region``), so the runtime reads maps as training did. ``photometric``: cache
+    ``prompt.depth_map_region``), so the runtime reads maps as training did. ``mask_reads``: read every surface
+    depth over the object's ideal mask instead where it has visible pixels
+    (catfree3d.depth_prompts.masked_surface_depths: the depth a segmenting detector's mask would give; an
+    experiment's option, which a bundle's spec does not record: evaluate such a run with ``eval --masks ideal``).
+    ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
@@ -94,6 +98,7 @@ class TrainConfig:
     map_context_drop: float = 0.3
     depth_map_percentile: float = 25.0
     depth_map_region: float = 0.5
+    mask_reads: bool = False
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500

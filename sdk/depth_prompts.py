@@ -4,17 +4,31 @@ The rule is the one ``catfree3d predict --depth-map`` applies (:func:`catfree3d.
 bundle's :class:`~catfree3d.models_spec.DepthMapRule`, a percentile of the valid depths (finite, > 0) over the
 pixels of a central region of the 2D box. It measures the visible surface, which lies in front of the box centre;
 models of spec format 2 take it as a ``surface`` prompt.
+
+An object's own visible pixels say more than its box does: an open or thin object (a chair, a street lamp) shows
+the background through its box's central region. For synthetic data, where the GT 3D box is known,
+:func:`masked_surface_depths` reads the depth over an ideal segmentation mask instead (what a segmenting
+detector's mask gives a user): the box's pixels whose depth-map point lies inside the GT 3D box.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from catfree3d.data import ImageRecord
+from catfree3d.data import ImageRecord, Object3D
 from catfree3d.errors import InputError
-from catfree3d.inputs import load_depth_map, map_depths
+from catfree3d.inputs import depth_region, load_depth_map, map_depths
 from catfree3d.models_spec import DepthMapRule
-from catfree3d.runtime.prompts import SPREAD_WIDTH
+from catfree3d.runtime.geometry import unproject
+from catfree3d.runtime.prompts import SPREAD_WIDTH, box_depth_context
+
+#: The GT 3D box grows by this fraction of each side, and by MASK_SLACK metres (the map's quantisation, the render's
+#: edges), to hold the object's visible pixels.
+MASK_MARGIN = 0.05
+MASK_SLACK = 0.02
+#: The percentile of a mask's depths that a masked read takes: over the object's own pixels the median lies
+#: closest to the centre (benchmarks/surface_rule.py).
+MASK_PERCENTILE = 50.0
 
 
 def record_depth_map(record: ImageRecord) -> np.ndarray | None:
@@ -40,4 +54,36 @@ def surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray,
             out[k], spread[k] = z[0], s[0]
         except InputError:
             pass
+    return out, spread
+
+
+def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray, obj: Object3D) -> np.ndarray:
+    """The depths (n,) m of the pixels of ``depth_box`` whose back-projected point lies inside ``obj``'s GT 3D box
+    grown by MASK_MARGIN and MASK_SLACK: the object's own visible pixels there. ``depth_box`` (h, w) m is a cut of
+    a depth map (NaN = no depth) whose pixel (0, 0) is the image's column, row ``origin``; ``K`` (3, 3)."""
+    rows, cols = np.nonzero(np.isfinite(depth_box))
+    z = depth_box[rows, cols]
+    uv = np.stack([cols + origin[0], rows + origin[1]], axis=1).astype(np.float64)
+    local = (unproject(uv, z, K) - obj.center_cam) @ obj.R_cam  # object frame: l on x, h on y, w on z
+    w, h, l = obj.dimensions
+    half = np.array([l, h, w]) * (1.0 + MASK_MARGIN) / 2.0 + MASK_SLACK
+    return z[np.all(np.abs(local) <= half, axis=1)]
+
+
+def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule: DepthMapRule, K: np.ndarray,
+                          objects: list[Object3D]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`surface_depths`, but read over each object's ideal mask: where box k (N, 4) xyxy px holds a visible
+    pixel of ``objects[k]`` (:func:`visible_depths`), the depth is the MASK_PERCENTILE of those pixels' depths and
+    the spread is the whole box's around it; elsewhere the ``rule``'s read, as for a caller without that mask."""
+    out, spread = surface_depths(depth_map, boxes, rule)
+    if depth_map is None:
+        return out, spread
+    size = (depth_map.shape[1], depth_map.shape[0])
+    for k, (box, obj) in enumerate(zip(np.asarray(boxes, dtype=np.float64).reshape(-1, 4), objects)):
+        c0, c1, r0, r1 = depth_region(box, size, 1.0)
+        patch = depth_map[r0:r1, c0:c1]
+        values = visible_depths(patch, (c0, r0), K, obj)
+        if values.size:
+            out[k] = float(np.percentile(values, MASK_PERCENTILE))
+            spread[k] = box_depth_context(patch, out[k])
     return out, spread

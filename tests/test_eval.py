@@ -147,6 +147,24 @@ def test_depth_source_map_prompts_with_the_visible_surface(synth_set: Path) -> N
     assert not np.array_equal(depths[surface], ctx.depths[surface])
 
 
+def test_depth_source_map_masked_reads_each_objects_own_pixels(synth_set: Path, tmp_path: Path) -> None:
+    """--depth-source map-masked reads each object's depth over its ideal mask (its pixels inside its GT 3D box):
+    every such depth lies within the GT box's reach of the centre, which the box rule's reads do not all do (the
+    background seen through an open object); the report says which read prompted."""
+    ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
+    rule = DepthMapRule()
+    _, box_read, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule)
+    ctx.masked_reads = True
+    _, masked, masked_surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map-masked",
+                                            depth_map_rule=rule)
+    np.testing.assert_array_equal(masked_surface, surface)
+    reach = np.linalg.norm([o.dimensions for o in ctx.objects], axis=1) / 2 * 1.05 + 0.05
+    assert np.all(np.abs(masked - ctx.depths)[surface] <= reach[surface])
+    assert not np.array_equal(masked, box_read)
+    run_eval(EvalConfig(data=synth_set, out=tmp_path / "m", method="unprojection", seeds=1, depth_source="map-masked"))
+    assert "over each object's ideal mask" in (tmp_path / "m" / "report.md").read_text()
+
+
 def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_path: Path) -> None:
     """--prompt-boxes projected prompts with the projected 3D box clipped to the image, also where a tight box
     exists (object 1), and the report says so; a wrong value is a one-line error."""

@@ -14,7 +14,7 @@ import pytest
 import torch
 from catfree3d.cli import app
 from catfree3d.data import load_omni3d
-from catfree3d.depth_prompts import record_depth_map
+from catfree3d.depth_prompts import masked_surface_depths, record_depth_map
 from catfree3d.errors import InputError
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.features import build_cache
@@ -91,6 +91,27 @@ def test_surface_prompts_follow_the_depth_map_rule(tiny_data: dict[str, Path]) -
     z, spread = map_depths(record_depth_map(dataset.images[int(near.image[k])]), near.boxes[k][None],
                            rule=DepthMapRule(percentile=25))
     assert z[0] == near.surface[k] and np.array_equal(spread[0], near.spread[k])
+
+
+def test_mask_reads_read_each_objects_own_pixels(tiny_data: dict[str, Path]) -> None:
+    """With mask_reads the training table's surface depths are read over each object's ideal mask, as eval
+    --depth-source map-masked reads them: within the GT box's reach of the centre depth, and not the box rule's."""
+    from catfree3d.export.batches import ObjectTable
+
+    dataset = load_omni3d(tiny_data["train"])
+    rule = DepthMapRule()
+    plain, masked = (ObjectTable.from_dataset(dataset, rule, mask_reads=m) for m in (False, True))
+    ok = np.isfinite(masked.surface)
+    reach = np.linalg.norm(masked.dims, axis=1) / 2 * 1.05 + 0.05
+    assert ok.sum() > 10 and np.all(np.abs(masked.surface - masked.depth)[ok] <= reach[ok])
+    assert np.any(masked.surface[ok] != plain.surface[ok])
+    assert masked.spread.shape == plain.spread.shape
+    k = int(np.flatnonzero(ok)[0])
+    record = dataset.images[int(masked.image[k])]
+    kept = [obj for obj in record.objects if not obj.ignore]
+    row = k - int(masked.objects[int(masked.image[k])][0])
+    z, spread = masked_surface_depths(record_depth_map(record), masked.boxes[k][None], rule, record.K, [kept[row]])
+    assert z[0] == masked.surface[k] and np.array_equal(spread[0], masked.spread[k])
 
 
 def test_regress_objective_trains(tiny_data: dict[str, Path], tmp_path: Path) -> None:

@@ -51,7 +51,9 @@ def eval_command(
         "exp(N(0, SIGMA_SCALE^2)), x' = x + N(0, SIGMA_TRANS^2) w), not in image units as the paper's."),
     depth_source: str = typer.Option(
         "gt", "--depth-source",
-        help="gt | noisy (GT depth x exp(N(0, s^2))) | map (visible-surface depth from the split's depth maps)."),
+        help="gt | noisy (GT depth x exp(N(0, s^2))) | map (visible-surface depth from the split's depth maps) | "
+        "map-masked (the same read over each object's ideal mask: its pixels inside the GT 3D box, as a segmenting "
+        "detector's mask gives them)."),
     prompt_boxes: str = typer.Option(
         "gt", "--prompt-boxes", help="gt (bbox2D_tight, else the projection) | projected (every object's 3D box "
         "projected and clipped, the only 2D box of data labelled in 3D alone, e.g. nuScenes)."),

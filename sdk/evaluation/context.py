@@ -22,7 +22,7 @@ import numpy as np
 
 from catfree3d.box_noise import BoxNoise, perturb_boxes, perturb_depths
 from catfree3d.data import ImageRecord, Object3D
-from catfree3d.depth_prompts import record_depth_map, surface_depths
+from catfree3d.depth_prompts import masked_surface_depths, record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.gt_prompts import gt_box_2d, gt_corners, projected_box_2d
 from catfree3d.models_spec import DepthMapRule
@@ -37,7 +37,8 @@ class ImageContext:
     ``boxes`` (N, 4) xyxy pixels and ``depths`` (N,) metres are the clean GT prompts, ``boxes_proj`` (N, 4) px the
     projected 3D boxes clipped to the image (the 2D box of data labelled in 3D alone), ``gt_corners`` (N, 8, 3)
     the GT boxes (camera frame, m). ``cache`` holds per-image work that methods share across settings and seeds
-    (the model's image features), so the image is encoded once however many settings run.
+    (the model's image features), so the image is encoded once however many settings run. ``masked_reads``: read
+    depth maps over each object's ideal mask (``--depth-source map-masked``; set per setting by the runner).
     """
 
     record: ImageRecord
@@ -48,6 +49,7 @@ class ImageContext:
     depths: np.ndarray
     gt_corners: np.ndarray
     cache: dict = field(default_factory=dict)
+    masked_reads: bool = False
     _image: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @classmethod
@@ -84,14 +86,15 @@ class ImageContext:
         ``box_noise``. ``depth_source`` "gt": the GT centre depth times
         exp(N(0, depth_noise^2)) (``surface`` False); "map": the visible-surface depth of each (noisy) box read from
         the image's depth map by the ``--depth-map`` rule ``depth_map_rule`` (the bundle's, required with "map";
-        ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth. The generator is always advanced by the same draws (box noise
+        ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth;
+        "map-masked": the same, read as :meth:`map_depths` reads with :attr:`masked_reads`. The generator is always advanced by the same draws (box noise
         first, then depth), so two settings given generators in the same state see the same noise.
         """
         clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
         boxes = perturb_boxes(clean, (self.record.width, self.record.height), box_noise, rng)
         depths = perturb_depths(self.depths, depth_noise, rng)
         surface = np.zeros(len(depths), dtype=bool)
-        if depth_source == "map":
+        if depth_source in ("map", "map-masked"):
             if depth_map_rule is None:
                 raise ValueError('depth_source "map" needs the depth-map rule of the bundle under test')
             measured = self.map_depths(boxes, depth_map_rule)[0]
@@ -101,16 +104,18 @@ class ImageContext:
 
     def map_depths(self, boxes: np.ndarray, rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray]:
         """Surface depths (N,) m and the spreads of the boxes' depths around them (N, 4) of boxes (N, 4) px by the
-        depth-map ``rule`` (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none) on the image's depth map
-        (read once); InputError when the image has none."""
+        depth-map ``rule`` (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none; with :attr:`masked_reads`
+        over each object's ideal mask where it shows, :func:`catfree3d.depth_prompts.masked_surface_depths`) on the
+        image's depth map (read once); InputError when the image has none."""
         if "depth_map" not in self.cache:
             self.cache["depth_map"] = record_depth_map(self.record)
             if self.cache["depth_map"] is None:
                 raise InputError(f"{self.record.file_path}: image {self.record.id}: --depth-source map needs "
                                  "a depth map (depth_path) for every image")
-        key = ("map_depths", rule, np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
+        key = ("map_depths", rule, self.masked_reads, np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
         if key not in self.cache:
-            self.cache[key] = surface_depths(self.cache["depth_map"], boxes, rule)
+            self.cache[key] = (masked_surface_depths(self.cache["depth_map"], boxes, rule, self.record.K, self.objects)
+                               if self.masked_reads else surface_depths(self.cache["depth_map"], boxes, rule))
         return self.cache[key]
 
     def box_kinds(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:

@@ -24,7 +24,7 @@ from catfree3d.evaluation.scores import score, summarize
 from catfree3d.models_spec import DepthMapRule, ImageSpec
 from catfree3d.runtime.box_fit import BOX_KINDS
 
-DEPTH_SOURCES = ("gt", "noisy", "map")
+DEPTH_SOURCES = ("gt", "noisy", "map", "map-masked")
 #: 2D prompt boxes: the GT rule (catfree3d.gt_prompts), or the projected 3D boxes clipped to the image.
 PROMPT_BOXES = ("gt", "projected")
 #: What the method is told the prompt boxes are (catfree3d.runtime.box_fit.BOX_KINDS), or "auto"
@@ -159,10 +159,10 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     dataset = load_eval_data(config.data, config.image_root)
     method, method_line = build_method(config)
     depth_noise = config.depth_noise if config.depth_source == "noisy" else 0.0
-    rule = depth_map_rule(method, config.bundle) if config.depth_source == "map" else None
+    from_map = config.depth_source in ("map", "map-masked")
+    rule = depth_map_rule(method, config.bundle) if from_map else None
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
-                      "map" if config.depth_source == "map" else "gt", config.prompt_boxes, config.box_kind,
-                      rule)
+                      config.depth_source if from_map else "gt", config.prompt_boxes, config.box_kind, rule)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start

@@ -24,7 +24,8 @@ from catfree3d.models_spec import DepthMapRule
 class Setting:
     """One evaluated configuration: ``method`` run with each of ``seeds`` on prompts corrupted by ``box_noise``
     and a relative depth noise ``depth_noise`` (0: GT depth), with depths from ``depth_source`` ("gt": GT centre
-    depths, "map": surface depths from the data's depth maps) and 2D boxes from ``prompt_boxes`` ("gt": the GT
+    depths, "map": surface depths from the data's depth maps, "map-masked": those read over each object's ideal
+    mask, ImageContext.masked_reads) and 2D boxes from ``prompt_boxes`` ("gt": the GT
     rule, "projected": the projected 3D boxes; see ImageContext.prompts), told to the method as ``box_kind``
     ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" / "exact" for all; see
     ImageContext.box_kinds). ``depth_map_rule``: the depth-map rule of "map" depths (the bundle's
@@ -146,6 +147,7 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     corners, confidence, surfaces = [], [], []
     start = time.perf_counter()
     box_kinds = ctx.box_kinds(setting.prompt_boxes, setting.box_kind)
+    ctx.masked_reads = setting.depth_source == "map-masked"
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
                                              setting.depth_source, setting.prompt_boxes, setting.depth_map_rule)
