@@ -41,7 +41,7 @@ class TrainConfig:
     ``prompt.depth_map_region``), so the runtime reads maps as training did. ``mask_reads``: read every surface
     depth over the object's ideal mask instead where it has visible pixels
     (catfree3d.depth_prompts.masked_surface_depths: the depth a segmenting detector's mask would give; an
-    experiment's option, which a bundle's spec does not record: evaluate such a run with ``eval --masks ideal``).
+    experiment's option, which a bundle's spec does not record: evaluate such a run with ``eval --depth-source map-masked``).
     ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.

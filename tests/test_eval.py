@@ -154,7 +154,6 @@ def test_depth_source_map_masked_reads_each_objects_own_pixels(synth_set: Path, 
     ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
     rule = DepthMapRule()
     _, box_read, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule)
-    ctx.masked_reads = True
     _, masked, masked_surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map-masked",
                                             depth_map_rule=rule)
     np.testing.assert_array_equal(masked_surface, surface)

@@ -37,8 +37,8 @@ class ImageContext:
     ``boxes`` (N, 4) xyxy pixels and ``depths`` (N,) metres are the clean GT prompts, ``boxes_proj`` (N, 4) px the
     projected 3D boxes clipped to the image (the 2D box of data labelled in 3D alone), ``gt_corners`` (N, 8, 3)
     the GT boxes (camera frame, m). ``cache`` holds per-image work that methods share across settings and seeds
-    (the model's image features), so the image is encoded once however many settings run. ``masked_reads``: read
-    depth maps over each object's ideal mask (``--depth-source map-masked``; set per setting by the runner).
+    (the model's image features), so the image is encoded once however many settings run. ``masked_reads``: whether
+    :meth:`map_depths` reads over each object's ideal mask (set by :meth:`prompts`: ``--depth-source map-masked``).
     """
 
     record: ImageRecord
@@ -87,13 +87,15 @@ class ImageContext:
         exp(N(0, depth_noise^2)) (``surface`` False); "map": the visible-surface depth of each (noisy) box read from
         the image's depth map by the ``--depth-map`` rule ``depth_map_rule`` (the bundle's, required with "map";
         ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth;
-        "map-masked": the same, read as :meth:`map_depths` reads with :attr:`masked_reads`. The generator is always advanced by the same draws (box noise
+        "map-masked": the same read over each object's ideal mask (:attr:`masked_reads`, which this sets for the
+        method's own reads of the map). The generator is always advanced by the same draws (box noise
         first, then depth), so two settings given generators in the same state see the same noise.
         """
         clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
         boxes = perturb_boxes(clean, (self.record.width, self.record.height), box_noise, rng)
         depths = perturb_depths(self.depths, depth_noise, rng)
         surface = np.zeros(len(depths), dtype=bool)
+        self.masked_reads = depth_source == "map-masked"
         if depth_source in ("map", "map-masked"):
             if depth_map_rule is None:
                 raise ValueError('depth_source "map" needs the depth-map rule of the bundle under test')

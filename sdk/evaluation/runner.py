@@ -147,7 +147,6 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     corners, confidence, surfaces = [], [], []
     start = time.perf_counter()
     box_kinds = ctx.box_kinds(setting.prompt_boxes, setting.box_kind)
-    ctx.masked_reads = setting.depth_source == "map-masked"
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
                                              setting.depth_source, setting.prompt_boxes, setting.depth_map_rule)
