@@ -55,7 +55,8 @@ class ObjectTable:
     ``surface`` depth (N,) m by the depth-map rule in the GT 2D box and ``surface_proj`` (N,) m in the projected
     box (NaN where none), ``spread`` / ``spread_proj`` (N, SPREAD_WIDTH) the spread of those boxes' depths (the
     prompt's ``dq`` and ``dn`` fields; NaN where none), group. Per image: ``objects[i]`` (indices), K (I,3,3),
-    size (I,2) (W, H) px.
+    size (I,2) (W, H) px. ``mask_reads``: the same four arrays read over each object's ideal mask (a training run
+    that mixes mask reads in, ``mask_read_prob``; None otherwise).
     """
 
     image: np.ndarray
@@ -74,11 +75,12 @@ class ObjectTable:
     objects: list[np.ndarray]
     K: np.ndarray
     size: np.ndarray
+    mask_reads: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
-                     surface_cache: Path | None = None, mask_reads: bool = False) -> ObjectTable:
-        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``mask_reads``
+                     surface_cache: Path | None = None, masked: bool = False) -> ObjectTable:
+        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``masked``
         over each object's ideal mask where it has visible pixels, :func:`catfree3d.depth_prompts.masked_surface_depths`)
         and spreads read from its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and
         spread in the GT and in the projected boxes) when that file exists (it is written after the first read:
@@ -117,7 +119,7 @@ class ObjectTable:
                 for key in ("boxes", "boxes_proj"):
                     boxes = arr[key][objs]
                     reads.append(np.column_stack(
-                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept) if mask_reads
+                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept) if masked
                         else surface_depths(depth_map, boxes, rule)))
                 per_image.append(reads)
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])
@@ -184,21 +186,28 @@ def prompt_depths(table: ObjectTable, pick: np.ndarray, proj: np.ndarray, rng: n
     """(depth (n,) m, surface (n,) bool, spread (n, SPREAD_WIDTH)) prompts of objects ``pick``: GT centre depths without
     ``rng``; else each object draws its source with probabilities ``tcfg.depth_sources`` = (centre, surface, noisy
     surface), the surface depth and its spread read in the box it is prompted with (the projected one where
-    ``proj`` (n,) bool). A surface depth comes without its spread (NaN, as a single LiDAR or sensor reading) with
+    ``proj`` (n,) bool), over the object's mask instead with probability ``tcfg.mask_read_prob`` where the table
+    holds ``mask_reads``. A surface depth comes without its spread (NaN, as a single LiDAR or sensor reading) with
     probability ``tcfg.map_context_drop``; the noisy source scales the whole map, which leaves the spread as it is."""
     z, surf = table.depth[pick].copy(), np.zeros(len(pick), dtype=bool)
     spread = np.full((len(pick), table.spread.shape[1]), np.nan)
     if rng is None or tcfg is None:
         return z, surf, spread
     source = rng.choice(3, size=len(pick), p=np.asarray(tcfg.depth_sources) / np.sum(tcfg.depth_sources))
-    measured = np.where(proj, table.surface_proj[pick], table.surface[pick])
+    reads = tuple(r[pick] for r in (table.surface, table.surface_proj, table.spread, table.spread_proj))
+    if table.mask_reads is not None:  # each object's read: over its mask with probability tcfg.mask_read_prob
+        masked = rng.random(len(pick)) < tcfg.mask_read_prob
+        reads = tuple(np.where(masked.reshape(-1, *[1] * (r.ndim - 1)), m[pick], r)
+                      for m, r in zip(table.mask_reads, reads))
+    surface, surface_proj, spread_box, spread_proj = reads
+    measured = np.where(proj, surface_proj, surface)
     noise = rng.standard_normal(len(pick))
     sigma = rng.uniform(0.0, tcfg.noisy_depth_max, size=len(pick))
     surf = (source > 0) & np.isfinite(measured)
     z = np.where(surf, measured, z * np.exp(tcfg.depth_noise * noise))
     z = np.where(surf & (source == 2), z * np.exp(sigma * noise), z)
     with_map = surf & (rng.random(len(pick)) >= tcfg.map_context_drop)
-    spread[with_map] = np.where(proj[:, None], table.spread_proj[pick], table.spread[pick])[with_map]
+    spread[with_map] = np.where(proj[:, None], spread_proj, spread_box)[with_map]
     return z, surf, spread
 
 

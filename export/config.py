@@ -38,10 +38,11 @@ class TrainConfig:
     maps by the depth-map rule: the ``depth_map_percentile`` (0-100) of the valid depths in the box's central
     ``depth_map_region`` x ``depth_map_region`` (a side fraction; 1: the whole box); the checkpoint's contract
     records it and the export writes it into the bundle's spec (``prompt.depth_map_percentile`` and
-    ``prompt.depth_map_region``), so the runtime reads maps as training did. ``mask_reads``: read every surface
-    depth over the object's ideal mask instead where it has visible pixels
-    (catfree3d.depth_prompts.masked_surface_depths: the depth a segmenting detector's mask would give; an
-    experiment's option, which a bundle's spec does not record: evaluate such a run with ``eval --depth-source map-masked``).
+    ``prompt.depth_map_region``), so the runtime reads maps as training did. ``mask_read_prob``: read a surface
+    depth over the object's ideal mask instead, where it has visible pixels, with this probability per object and
+    step (1: always; catfree3d.depth_prompts.masked_surface_depths: the depth a segmenting detector's mask would
+    give; the prompt field ``masked`` says which read it is; an experiment's option: evaluate such a run with
+    ``eval --depth-source map-masked`` as well as ``map``).
     ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.
@@ -98,7 +99,7 @@ class TrainConfig:
     map_context_drop: float = 0.3
     depth_map_percentile: float = 25.0
     depth_map_region: float = 0.5
-    mask_reads: bool = False
+    mask_read_prob: float = 0.0
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
@@ -126,7 +127,7 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")
-        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative"):
+        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative", "mask_read_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"training option {name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 < self.depth_map_percentile <= 100.0:

@@ -58,8 +58,9 @@ BAND_CELLS = ("top_c", "top_s", "mid_c", "mid_s", "bot_c", "bot_s")
 #: The percentile of each cell's valid depths that its field gives: the cell's near end, the object where it
 #: shows in the cell at all, whatever lies behind it.
 BAND_PERCENTILE = 10
-#: Columns of a box's depth-map spread: the dq fields, then the dn fields.
-SPREAD_WIDTH = len(SPREAD_PERCENTILES) + len(BAND_CELLS)
+#: Columns of a box's depth-map spread: the dq fields, the dn fields, then the ``masked`` flag (1 where the surface
+#: depth was read over the object's mask instead of by the depth-map rule).
+SPREAD_WIDTH = len(SPREAD_PERCENTILES) + len(BAND_CELLS) + 1
 
 
 def depth_spread(values: np.ndarray, surface: float) -> np.ndarray:
@@ -70,11 +71,12 @@ def depth_spread(values: np.ndarray, surface: float) -> np.ndarray:
     return np.clip(np.log(q / surface), -SPREAD_CLIP, SPREAD_CLIP)
 
 
-def box_depth_context(patch: np.ndarray, surface: float) -> np.ndarray:
+def box_depth_context(patch: np.ndarray, surface: float, masked: bool = False) -> np.ndarray:
     """The depth-map spread (SPREAD_WIDTH,) of one box: its dq fields (:func:`depth_spread` of the valid depths of
-    ``patch``) and its dn fields, log(q10 / surface) of each cell of :data:`BAND_CELLS`, clipped to +-SPREAD_CLIP;
-    a cell without a valid depth takes the whole box's (dq10). ``patch`` (h, w) m: the depth map over the whole
-    box clipped to the image (NaN = no depth; at least one valid); ``surface`` m its surface depth."""
+    ``patch``) and its dn fields, log(q10 / surface) of each cell of :data:`BAND_CELLS`, clipped to +-SPREAD_CLIP
+    (a cell without a valid depth takes the whole box's dq10), then 1.0 if ``masked`` (the surface depth was read
+    over the object's mask) else 0.0. ``patch`` (h, w) m: the depth map over the whole box clipped to the image
+    (NaN = no depth; at least one valid); ``surface`` m its surface depth."""
     patch = np.asarray(patch, dtype=np.float64)
     dq = depth_spread(patch[np.isfinite(patch)], surface)
     rows = np.array_split(np.arange(patch.shape[0]), 3)
@@ -87,7 +89,7 @@ def box_depth_context(patch: np.ndarray, surface: float) -> np.ndarray:
             cell = patch[np.ix_(r, cols)]
             cell = cell[np.isfinite(cell)]
             near.append(np.log(np.percentile(cell, BAND_PERCENTILE) / surface) if cell.size else dq[0])
-    return np.concatenate([dq, np.clip(near, -SPREAD_CLIP, SPREAD_CLIP)])
+    return np.concatenate([dq, np.clip(near, -SPREAD_CLIP, SPREAD_CLIP), [float(masked)]])
 
 
 #: Every known prompt field: name -> function of the basic quantities (cx, cy, bw, bh, W, H, fx, fy, cx0, cy0, z,
@@ -107,6 +109,7 @@ FIELDS: dict[str, Callable[[_Fields], np.ndarray]] = {
     "surface": lambda q: q["surface"],
     **{f"dq{p}": (lambda q, k=k: q["spread"][:, k]) for k, p in enumerate(SPREAD_PERCENTILES)},
     **{f"dn_{c}": (lambda q, k=k: q["spread"][:, len(SPREAD_PERCENTILES) + k]) for k, c in enumerate(BAND_CELLS)},
+    "masked": lambda q: q["spread"][:, -1],
     "map": lambda q: q["map"],
 }
 

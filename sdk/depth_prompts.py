@@ -85,5 +85,5 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
         values = visible_depths(patch, (c0, r0), K, obj)
         if values.size:
             out[k] = float(np.percentile(values, MASK_PERCENTILE))
-            spread[k] = box_depth_context(patch, out[k])
+            spread[k] = box_depth_context(patch, out[k], masked=True)
     return out, spread

@@ -82,6 +82,11 @@ def test_depth_map_spread_fields_are_ratios_and_zero_without_a_map() -> None:
     assert np.array_equal(make_prompt(fields, boxes, z, K, SIZE), make_prompt(fields, boxes, z, K, SIZE, None,
                                                                               np.full((3, SPREAD_WIDTH), np.nan)))
     assert abs(depth_spread(np.array([1.0, 1.0, 1000.0]), 1000.0)).max() <= SPREAD_CLIP
+    # the masked field says a depth was read over the object's mask; it is 0 for the rule's reads and without a map
+    masked = np.stack([box_depth_context(patch, 10.0, masked=True), spread[0], spread[2]])
+    np.testing.assert_array_equal(masked[0, :-1], spread[0, :-1])
+    prompt = make_prompt(["masked"], boxes, z, K, SIZE, np.array([True, True, False]), masked)
+    np.testing.assert_array_equal(prompt[:, 0], [1.0, 0.0, 0.0])
 
 
 @pytest.mark.parametrize("template", ["relative", "absolute"])

@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -94,13 +95,14 @@ def test_surface_prompts_follow_the_depth_map_rule(tiny_data: dict[str, Path]) -
 
 
 def test_mask_reads_read_each_objects_own_pixels(tiny_data: dict[str, Path]) -> None:
-    """With mask_reads the training table's surface depths are read over each object's ideal mask, as eval
-    --depth-source map-masked reads them: within the GT box's reach of the centre depth, and not the box rule's."""
+    """With masked reads (mask_read_prob 1) the training table's surface depths are read over each object's ideal
+    mask, as eval --depth-source map-masked reads them: within the GT box's reach of the centre depth, and not the
+    box rule's."""
     from catfree3d.export.batches import ObjectTable
 
     dataset = load_omni3d(tiny_data["train"])
     rule = DepthMapRule()
-    plain, masked = (ObjectTable.from_dataset(dataset, rule, mask_reads=m) for m in (False, True))
+    plain, masked = (ObjectTable.from_dataset(dataset, rule, masked=m) for m in (False, True))
     ok = np.isfinite(masked.surface)
     reach = np.linalg.norm(masked.dims, axis=1) / 2 * 1.05 + 0.05
     assert ok.sum() > 10 and np.all(np.abs(masked.surface - masked.depth)[ok] <= reach[ok])
@@ -112,6 +114,26 @@ def test_mask_reads_read_each_objects_own_pixels(tiny_data: dict[str, Path]) -> 
     row = k - int(masked.objects[int(masked.image[k])][0])
     z, spread = masked_surface_depths(record_depth_map(record), masked.boxes[k][None], rule, record.K, [kept[row]])
     assert z[0] == masked.surface[k] and np.array_equal(spread[0], masked.spread[k])
+
+
+def test_mask_read_prob_mixes_both_reads_and_flags_the_masked_ones(tiny_data: dict[str, Path]) -> None:
+    """With 0 < mask_read_prob < 1 each surface prompt is read over the object's mask or by the rule, drawn per
+    object and step, and its spread's masked column says which; 0 draws nothing more (earlier runs' batches)."""
+    from catfree3d.export.batches import ObjectTable, prompt_depths
+
+    dataset = load_omni3d(tiny_data["train"])
+    plain, masked = (ObjectTable.from_dataset(dataset, DepthMapRule(), masked=m) for m in (False, True))
+    both = replace(plain, mask_reads=(masked.surface, masked.surface_proj, masked.spread, masked.spread_proj))
+    pick = np.arange(len(plain.surface))
+    proj = np.zeros(len(pick), dtype=bool)
+    tcfg = TrainConfig(data="x", out="y", depth_sources=(0.0, 1.0, 0.0), map_context_drop=0.0, mask_read_prob=0.5)
+    z, surf, spread = prompt_depths(both, pick, proj, np.random.default_rng(0), tcfg)
+    flag = spread[surf, -1]
+    assert set(np.unique(flag)) == {0.0, 1.0}
+    np.testing.assert_array_equal(z[surf][flag == 1.0], masked.surface[surf][flag == 1.0])
+    np.testing.assert_array_equal(z[surf][flag == 0.0], plain.surface[surf][flag == 0.0])
+    with pytest.raises(InputError, match="mask_read_prob"):
+        TrainConfig(data="x", out="y", mask_read_prob=1.5)
 
 
 def test_regress_objective_trains(tiny_data: dict[str, Path], tmp_path: Path) -> None:
