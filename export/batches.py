@@ -80,8 +80,8 @@ class ObjectTable:
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
                      surface_cache: Path | None = None, masked: bool = False) -> ObjectTable:
-        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``masked``
-        over each object's ideal mask where it has visible pixels, :func:`catfree3d.depth_prompts.masked_surface_depths`)
+        """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``masked`` over
+        each object's ideal mask where it has visible pixels, :func:`catfree3d.depth_prompts.masked_surface_depths`)
         and spreads read from its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and
         spread in the GT and in the projected boxes) when that file exists (it is written after the first read:
         decoding thousands of maps takes a minute)."""
