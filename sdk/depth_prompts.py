@@ -75,15 +75,18 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
     """:func:`surface_depths`, but read over each object's ideal mask: where box k (N, 4) xyxy px holds a visible
     pixel of ``objects[k]`` (:func:`visible_depths`), the depth is the MASK_PERCENTILE of those pixels' depths and
     the spread is the whole box's around it; elsewhere the ``rule``'s read, as for a caller without that mask."""
-    out, spread = surface_depths(depth_map, boxes, rule)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if depth_map is None:
-        return out, spread
+        return surface_depths(None, boxes, rule)
+    out, spread = np.empty(len(boxes)), np.empty((len(boxes), SPREAD_WIDTH))
     size = (depth_map.shape[1], depth_map.shape[0])
-    for k, (box, obj) in enumerate(zip(np.asarray(boxes, dtype=np.float64).reshape(-1, 4), objects)):
+    for k, (box, obj) in enumerate(zip(boxes, objects)):
         c0, c1, r0, r1 = depth_region(box, size, 1.0)
         patch = depth_map[r0:r1, c0:c1]
         values = visible_depths(patch, (c0, r0), K, obj)
         if values.size:
             out[k] = float(np.percentile(values, MASK_PERCENTILE))
             spread[k] = box_depth_context(patch, out[k], masked=True)
+        else:  # no visible pixel: the rule's read, as for a caller without this object's mask
+            (out[k],), (spread[k],) = surface_depths(depth_map, box[None], rule)
     return out, spread

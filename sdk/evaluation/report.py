@@ -102,13 +102,13 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
         + (" (relative to each box)" if noise.get("relative") else " (image units)")
         if noise["sigma_scale"] > 0 or noise["sigma_trans"] > 0 else ""
     )
-    depths = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
-              "map": f"surface depth from the depth maps ({DepthMapRule(**(depth_map_rule or {})).describe()}; "
-                     f"{100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
-                     "GT centre depth where the rule's region of a box has no valid depth)"}
-    depths["map-masked"] = depths["map"].replace("depth maps (", "depth maps (the median over each object's ideal "
-                                                 "mask where it shows a pixel, else ", 1)
-    depth = depths[depth_source]
+    rule_read = (f"{DepthMapRule(**(depth_map_rule or {})).describe()}; "
+                 f"{100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
+                 "GT centre depth where the rule's region of a box has no valid depth")
+    depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
+             "map": f"surface depth from the depth maps ({rule_read})",
+             "map-masked": "surface depth from the depth maps (the median over each object's ideal mask where it "
+                           f"shows a pixel, else {rule_read})"}[depth_source]
     kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
             "projected": "all told as projected", "exact": "all told as exact tight boxes"}[box_kind]
     return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}. Box kind: {box_kind} ({kind})."
