@@ -1,16 +1,22 @@
 """2D detections from the Python objects of common detector libraries, duck-typed (neither is a dependency).
 
-Both return a :class:`Detections2D` (xyxy pixel boxes, labels, scores) that unpacks into
-:meth:`catfree3d.Detector3D.predict`::
+Both return a :class:`Detections2D` (xyxy pixel boxes, labels, scores, and a segmenting model's instance masks)
+that unpacks into :meth:`catfree3d.Detector3D.predict`::
 
     det2d = from_ultralytics(yolo_model(frame)[0])        # or from_supervision(sv.Detections...)
     boxes = detector.predict(frame, det2d.xyxy, depth, K, labels=det2d.labels, scores=det2d.scores)
     boxes = detector.predict(frame, depth=depth, K=K, **det2d.as_kwargs())   # the same
+    boxes = detector.predict(frame, depth_map=dmap, K=K, masks=det2d.masks, **det2d.as_kwargs())   # masked reads
+
+The masks are not among ``as_kwargs()``: they select a depth map's pixels, so they go with ``depth_map=`` only.
 
 - ``from_supervision(det)``: a ``supervision.Detections``: ``xyxy`` (N, 4), ``confidence`` (N,) or None,
-  ``class_id`` (N,) or None, and ``data["class_name"]`` when present (the label; else the class id).
+  ``class_id`` (N,) or None, ``data["class_name"]`` when present (the label; else the class id) and ``mask``
+  (N, H, W) bool or None.
 - ``from_ultralytics(result)``: an ultralytics ``Results`` (one image): ``result.boxes.xyxy``, ``.conf``, ``.cls``
-  (numpy arrays or torch tensors, on any device) and ``result.names`` (class id -> name, the label).
+  (numpy arrays or torch tensors, on any device), ``result.names`` (class id -> name, the label) and, from a
+  segmentation model, ``result.masks.xy`` (one polygon (k, 2) per box in the original image's pixels, filled at
+  ``result.orig_shape`` (H, W); ``masks.data`` is at the network's letterboxed input size, not the image's).
 """
 
 from __future__ import annotations
@@ -25,11 +31,13 @@ from catfree3d.errors import InputError
 
 @dataclass(frozen=True)
 class Detections2D:
-    """2D detections of one image: ``xyxy`` (N, 4) float64 pixels, ``labels`` (N values), ``scores`` (N,) or None."""
+    """2D detections of one image: ``xyxy`` (N, 4) float64 pixels, ``labels`` (N values), ``scores`` (N,) or None,
+    ``masks`` (N, H, W) bool at the image's size or None (a detector without masks)."""
 
     xyxy: np.ndarray
     labels: list[Any]
     scores: np.ndarray | None
+    masks: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.xyxy)
@@ -78,7 +86,27 @@ def from_supervision(detections: Any) -> Detections2D:
     if len(labels) != n or (scores is not None and len(scores) != n):
         raise InputError(f"from_supervision: {n} boxes but {len(labels)} labels / "
                          f"{'no' if scores is None else len(scores)} confidences")
-    return Detections2D(xyxy, labels, scores)
+    mask = getattr(detections, "mask", None)
+    masks = None if mask is None else np.asarray(mask, dtype=bool)
+    if masks is not None and (masks.ndim != 3 or len(masks) != n):
+        raise InputError(f"from_supervision: {n} boxes but Detections.mask has shape {masks.shape}")
+    return Detections2D(xyxy, labels, scores, masks)
+
+
+def _filled_polygons(polygons: Any, n: int, shape: Any) -> np.ndarray:
+    """Masks (n, H, W) bool of ``n`` polygons (k, 2) x, y pixels filled at ``shape`` (H, W) (``Results.masks.xy``)."""
+    import cv2
+
+    height, width = (int(v) for v in tuple(shape)[:2])
+    polygons = list(polygons)
+    if len(polygons) != n:
+        raise InputError(f"from_ultralytics: {n} boxes but {len(polygons)} mask polygons")
+    masks = np.zeros((n, height, width), dtype=np.uint8)
+    for k, polygon in enumerate(polygons):
+        points = _numpy(polygon, "Results.masks.xy").reshape(-1, 2)
+        if len(points):
+            cv2.fillPoly(masks[k], [np.round(points).astype(np.int32)], 1)
+    return masks.astype(bool)
 
 
 def from_ultralytics(result: Any) -> Detections2D:
@@ -99,4 +127,6 @@ def from_ultralytics(result: Any) -> Detections2D:
     if len(labels) != n or (scores is not None and len(scores) != n):
         raise InputError(f"from_ultralytics: {n} boxes but {len(labels)} classes / "
                          f"{'no' if scores is None else len(scores)} confidences")
-    return Detections2D(xyxy, labels, scores)
+    result_masks = getattr(result, "masks", None)
+    masks = None if result_masks is None else _filled_polygons(result_masks.xy, n, result.orig_shape)
+    return Detections2D(xyxy, labels, scores, masks)

@@ -18,17 +18,15 @@ import numpy as np
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.errors import InputError
 from catfree3d.inputs import depth_region, load_depth_map, map_depths
+from catfree3d.masks import masked_read
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.geometry import unproject
-from catfree3d.runtime.prompts import SPREAD_WIDTH, box_depth_context
+from catfree3d.runtime.prompts import SPREAD_WIDTH
 
 #: The GT 3D box grows by this fraction of each side, and by MASK_SLACK metres (the map's quantisation, the render's
 #: edges), to hold the object's visible pixels.
 MASK_MARGIN = 0.05
 MASK_SLACK = 0.02
-#: The percentile of a mask's depths that a masked read takes: over the object's own pixels the median lies
-#: closest to the centre (benchmarks/surface_rule.py).
-MASK_PERCENTILE = 50.0
 
 
 def record_depth_map(record: ImageRecord) -> np.ndarray | None:
@@ -73,8 +71,8 @@ def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray
 def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule: DepthMapRule, K: np.ndarray,
                           objects: list[Object3D]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`surface_depths`, but read over each object's ideal mask: where box k (N, 4) xyxy px holds a visible
-    pixel of ``objects[k]`` (:func:`visible_depths`), the depth is the MASK_PERCENTILE of those pixels' depths and
-    the spread is the whole box's around it; elsewhere the ``rule``'s read, as for a caller without that mask."""
+    pixel of ``objects[k]`` (:func:`visible_depths`), :func:`catfree3d.masks.masked_read` of those pixels' depths
+    (as ``predict`` reads a caller's mask); elsewhere the ``rule``'s read, as for a caller without that mask."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if depth_map is None:
         return surface_depths(None, boxes, rule)
@@ -83,10 +81,9 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
     for k, (box, obj) in enumerate(zip(boxes, objects)):
         c0, c1, r0, r1 = depth_region(box, size, 1.0)
         patch = depth_map[r0:r1, c0:c1]
-        values = visible_depths(patch, (c0, r0), K, obj)
-        if values.size:
-            out[k] = float(np.percentile(values, MASK_PERCENTILE))
-            spread[k] = box_depth_context(patch, out[k], masked=True)
-        else:  # no visible pixel: the rule's read, as for a caller without this object's mask
+        read = masked_read(patch, visible_depths(patch, (c0, r0), K, obj))
+        if read is None:  # no visible pixel: the rule's read, as for a caller without this object's mask
             (out[k],), (spread[k],) = surface_depths(depth_map, box[None], rule)
+        else:
+            out[k], spread[k] = read
     return out, spread

@@ -23,6 +23,7 @@ import numpy as np
 
 from catfree3d.box3d import ROUND_DIGITS, Box3D, Proposal, frozen_array, json_ready, plain_json
 from catfree3d.errors import InputError
+from catfree3d.masks import load_masks, masked_map_depths
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.inputs import (
     check_boxes,
@@ -55,14 +56,17 @@ DEPTH_KINDS = ("center", "surface")
 
 
 def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
-                depth_map: str | os.PathLike[str] | np.ndarray | None, depth_scale: float | None, xyxy: np.ndarray,
-                size: tuple[int, int], rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                depth_map: str | os.PathLike[str] | np.ndarray | None, depth_scale: float | None,
+                masks: str | os.PathLike[str] | np.ndarray | None, xyxy: np.ndarray, size: tuple[int, int],
+                rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Per-box depths (N,) m of boxes (N, 4) xyxy px of an image of ``size`` (W, H): ``depth``, with the NaN ones
-    (all of them without ``depth``) read from ``depth_map`` by the bundle's depth-map ``rule``; the depth-map
-    spreads
-    (N, 4) of those (NaN rows elsewhere; None without a map) and which ones they are (N,) bool."""
+    (all of them without ``depth``) read from ``depth_map`` by the bundle's depth-map ``rule``, or over the box's
+    pixels of ``masks`` (:mod:`catfree3d.masks`); the depth-map spreads (N, SPREAD_WIDTH) of those (NaN rows
+    elsewhere; None without a map) and which ones they are (N,) bool."""
     if depth is None and depth_map is None:
         raise InputError("give depth (metres per box) or depth_map")
+    if masks is not None and depth_map is None:
+        raise InputError("masks: give depth_map too (a mask selects the pixels of the depth map a box reads)")
     if depth_map is None:
         return check_depths(depth, len(xyxy)), None, np.zeros(len(xyxy), dtype=bool)
     z = np.full(len(xyxy), np.nan)
@@ -73,8 +77,13 @@ def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
         z = np.broadcast_to(given, z.shape).copy()
     from_map = np.isnan(z)
     spread = np.full((len(xyxy), SPREAD_WIDTH), np.nan)
-    z[from_map], spread[from_map] = map_depths(map_in_metres(depth_map, size, depth_scale), xyxy[from_map],
-                                               "depth_map", np.flatnonzero(from_map).tolist(), rule=rule)
+    dmap, indices = map_in_metres(depth_map, size, depth_scale), np.flatnonzero(from_map).tolist()
+    if masks is None:
+        z[from_map], spread[from_map] = map_depths(dmap, xyxy[from_map], "depth_map", indices, rule=rule)
+    else:
+        z[from_map], spread[from_map] = masked_map_depths(dmap, xyxy[from_map],
+                                                          load_masks(masks, len(xyxy), size)[from_map],
+                                                          "depth_map", indices, rule=rule)
     return check_depths(z, len(xyxy), "depth"), spread, from_map
 
 
@@ -161,6 +170,7 @@ class Detector3D:
         *,
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
+        masks: str | os.PathLike[str] | np.ndarray | None = None,
         depth_kind: str | Sequence[str] | None = None,
         box_kind: str | Sequence[str] = "tight",
         labels: Sequence[Any] | None = None,
@@ -182,7 +192,11 @@ class Detector3D:
         of the valid depths in the box's central 50% x 50%; 0 and non-finite values are missing), times
         ``depth_scale`` (default: PNG millimetres, arrays and .npy metres); with both, the map gives the depths of
         the boxes whose ``depth`` is NaN. A box read from the map also gives the model the spread of the map's depths
-        over the box (a thin object before a far background, an occluder in front). depth_kind: "center" (the box
+        over the box (a thin object before a far background, an occluder in front). masks: a segmenting
+        detector's masks of the boxes, (N, H, W) bool (or numbers in [0, 1]) or an (H, W) label image (k + 1 = box
+        k), an array or a ``.npy`` / label ``.png`` file (:mod:`catfree3d.masks`): each box read from
+        ``depth_map`` then takes the median over its own pixels instead of the rule's region (for bundles trained
+        on such reads, whose prompt has the ``masked`` field). depth_kind: "center" (the box
         centre's camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it;
         the default for depths read from ``depth_map``): the model then places the centre behind it; one string
         for all boxes or one per box.
@@ -203,8 +217,9 @@ class Detector3D:
                        sampling.steps if steps is None else steps, seed)
         rgb = image_to_rgb(image, image_format)
         return self._predict(rgb, None, boxes, depth, K, depth_map=depth_map, depth_scale=depth_scale,
-                             depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores, samples=samples,
-                             steps=steps, seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
+                             masks=masks, depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores,
+                             samples=samples, steps=steps, seed=seed, return_proposals=return_proposals,
+                             boxes_format=boxes_format)
 
     def set_image(self, image: str | os.PathLike[str] | np.ndarray | Any, image_format: str = "RGB") -> None:
         """Run the image backbone once on ``image`` (as in :meth:`predict`) and keep its features, so that
@@ -220,6 +235,7 @@ class Detector3D:
         *,
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
+        masks: str | os.PathLike[str] | np.ndarray | None = None,
         depth_kind: str | Sequence[str] | None = None,
         box_kind: str | Sequence[str] = "tight",
         labels: Sequence[Any] | None = None,
@@ -236,8 +252,9 @@ class Detector3D:
         if self._image is None:
             raise InputError("predict_boxes: call set_image(image) first")
         return self._predict(None, self._image, boxes, depth, K, depth_map=depth_map, depth_scale=depth_scale,
-                             depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores, samples=samples,
-                             steps=steps, seed=seed, return_proposals=return_proposals, boxes_format=boxes_format)
+                             masks=masks, depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores,
+                             samples=samples, steps=steps, seed=seed, return_proposals=return_proposals,
+                             boxes_format=boxes_format)
 
     def _predict(
         self,
@@ -249,6 +266,7 @@ class Detector3D:
         *,
         depth_map: str | os.PathLike[str] | np.ndarray | None,
         depth_scale: float | None,
+        masks: str | os.PathLike[str] | np.ndarray | None,
         depth_kind: str | Sequence[str] | None,
         box_kind: str | Sequence[str],
         labels: Sequence[Any] | None,
@@ -270,7 +288,10 @@ class Detector3D:
         width, height = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded[1]  # type: ignore[index]
         xyxy = check_boxes(to_xyxy(boxes, boxes_format), (width, height))
         check_proposals(len(xyxy), samples, "boxes")
-        z, spread, from_map = _box_depths(depth, depth_map, depth_scale, xyxy, (width, height),
+        if masks is not None and "masked" not in self.bundle.spec.prompt_fields:
+            raise InputError("masks: this bundle was not trained on masked depth reads (its prompt has no 'masked' "
+                             "field): leave masks out, or use a bundle trained with mask_read_prob")
+        z, spread, from_map = _box_depths(depth, depth_map, depth_scale, masks, xyxy, (width, height),
                                           self.bundle.spec.depth_map_rule)
         if depth_kind is None:
             depth_kind = ["surface" if m else "center" for m in from_map]

@@ -55,7 +55,7 @@ import math
 import os
 import stat
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -200,7 +200,7 @@ def _check_exif_mode(mode: str) -> str:
     return mode
 
 
-def _pil_header(path: Path, what: str) -> tuple[tuple[int, int], int]:
+def pil_header(path: Path, what: str) -> tuple[tuple[int, int], int]:
     """(stored (W, H), EXIF orientation) from the file's header via Pillow, reading no pixel data."""
     from PIL import Image
 
@@ -240,7 +240,7 @@ def read_image_header(image: PathLike) -> ImageHeader:
     """The header of an image file (size and EXIF orientation), checked against the file and pixel limits."""
     path = Path(image)
     check_regular_file(path, MAX_IMAGE_BYTES, "image")
-    size, orientation = _pil_header(path, "image")
+    size, orientation = pil_header(path, "image")
     return ImageHeader(path, size, orientation)
 
 
@@ -785,9 +785,10 @@ def _check_depth_scale(scale: object) -> None:
         raise InputError(f"depth scale must be a finite number > 0 (metres per unit), got {scale!r}")
 
 
-def _npy_header(p: Path) -> tuple[tuple[int, ...], np.dtype]:
-    """(shape, dtype) from a ``.npy`` file's header, checked against the file's length (nothing else is read)."""
-    size = check_regular_file(p, MAX_DEPTH_MAP_BYTES, "depth map")
+def npy_header(p: Path, what: str = "depth map", kinds: str = "iuf") -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) from a ``.npy`` file's header, checked against the file's length (nothing else is read);
+    ``kinds``: the accepted numpy dtype kinds, ``what`` names the file in messages."""
+    size = check_regular_file(p, MAX_DEPTH_MAP_BYTES, what)
     fmt = np.lib.format
     try:
         with p.open("rb") as handle:
@@ -796,11 +797,12 @@ def _npy_header(p: Path) -> tuple[tuple[int, ...], np.dtype]:
             shape, _, dtype = read(handle)
             offset = handle.tell()
     except OSError as exc:
-        raise InputError(f"{p}: cannot read the depth map ({exc.strerror or exc})") from None
+        raise InputError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
     except Exception as exc:  # noqa: BLE001 - numpy raises ValueError, SyntaxError, ... on hostile headers
         raise InputError(f"{p}: not a readable .npy array ({str(exc).splitlines()[0] if str(exc) else exc})") from None
-    if dtype.kind not in "iuf" or dtype.hasobject:
-        raise InputError(f"{p}: a depth .npy must hold numbers (metres), got dtype {dtype}")
+    if dtype.kind not in kinds or dtype.hasobject:
+        held = "numbers (metres)" if kinds == "iuf" else "bool or numbers"
+        raise InputError(f"{p}: a {what} .npy must hold {held}, got dtype {dtype}")
     if offset + math.prod(shape) * dtype.itemsize != size:
         raise InputError(f"{p}: the file's length does not match its header's shape {shape} (truncated?)")
     return tuple(shape), dtype
@@ -809,25 +811,37 @@ def _npy_header(p: Path) -> tuple[tuple[int, ...], np.dtype]:
 def check_depth_map_header(path: PathLike, image_size: tuple[int, int]) -> None:
     """Check a depth map's file and header against the image size (W, H) without decoding it (see
     :func:`load_depth_map`): the suffix, the byte limit, the dtype of a ``.npy`` and the size."""
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix == ".png":
-        check_regular_file(p, MAX_DEPTH_MAP_BYTES, "depth map")
-        size, _ = _pil_header(p, "PNG")
-    elif suffix == ".npy":
-        shape, _ = _npy_header(p)
+
+    def npy_size(p: Path, shape: tuple[int, ...]) -> tuple[int, int]:
         if len(shape) == 3 and shape[2] == 1:
             shape = shape[:2]
         if len(shape) != 2:
             raise InputError(f"{p}: a depth .npy must be an (H, W) array of metres, got shape {shape}")
-        size = (shape[1], shape[0])
+        return shape[1], shape[0]
+
+    check_sized_header(path, image_size, "depth map", "iuf", npy_size,
+                       "depth maps must be .png (16-bit, mm) or .npy (metres)")
+
+
+def check_sized_header(path: PathLike, image_size: tuple[int, int], what: str, kinds: str,
+                       npy_size: Callable[[Path, tuple[int, ...]], tuple[int, int]], formats: str) -> None:
+    """Check a per-pixel file of an image of ``image_size`` (W, H), a ``.png`` or a ``.npy``, from its header alone:
+    the suffix (else ``formats`` says which), the byte limit, a ``.npy``'s dtype ``kinds`` and shape
+    (``npy_size(path, shape)`` gives its (W, H) or raises) and the size; messages name ``what``."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".png":
+        check_regular_file(p, MAX_DEPTH_MAP_BYTES, what)
+        size, _ = pil_header(p, "PNG")
+    elif suffix == ".npy":
+        size = npy_size(p, npy_header(p, what, kinds=kinds)[0])
     elif not p.exists():
-        raise InputError(f"{p}: no such depth map file")
+        raise InputError(f"{p}: no such {what} file")
     else:
-        raise InputError(f"{p}: depth maps must be .png (16-bit, mm) or .npy (metres)")
+        raise InputError(f"{p}: {formats}")
     width, height = image_size
     if tuple(size) != (width, height):
-        raise InputError(f"{p}: depth map is {size[0]}x{size[1]}, the image is {width}x{height}")
+        raise InputError(f"{p}: {what} is {size[0]}x{size[1]}, the image is {width}x{height}")
 
 
 def load_depth_map(path: PathLike, image_size: tuple[int, int], scale: float | None = None) -> np.ndarray:

@@ -74,6 +74,33 @@ def test_from_ultralytics() -> None:
         from_ultralytics([FakeResults()])
 
 
+class FakeMasks:
+    """ultralytics Masks: ``xy``, one polygon (k, 2) per box in the original image's pixels."""
+
+    def __init__(self, polygons: list[np.ndarray]) -> None:
+        self.xy = polygons
+
+
+def test_segmentation_masks_come_at_the_image_size() -> None:
+    """A YOLO-seg result's polygons are filled at ``orig_shape`` (H, W), one mask per box; supervision's ``mask`` is
+    taken as it is; a detector without masks gives None, and a polygon count unlike the box count is an error."""
+    result = FakeResults()
+    result.orig_shape = (240, 320)
+    result.masks = FakeMasks([np.array([[40, 50], [120, 50], [120, 170], [40, 170]], np.float32),
+                              np.zeros((0, 2), np.float32)])
+    masks = from_ultralytics(result).masks
+    assert masks.shape == (2, 240, 320) and masks.dtype == bool
+    assert masks[0, 50:171, 40:121].all() and masks[0].sum() == 121 * 81 and not masks[1].any()
+    assert from_ultralytics(FakeResults()).masks is None and from_supervision(FakeDetections()).masks is None
+    detections = FakeDetections()
+    detections.mask = masks
+    np.testing.assert_array_equal(from_supervision(detections).masks, masks)
+    result.masks = FakeMasks(result.masks.xy[:1])
+    with pytest.raises(InputError, match="2 boxes but 1 mask polygons"):
+        from_ultralytics(result)
+    assert "masks" not in from_supervision(detections).as_kwargs()
+
+
 def test_adapter_output_feeds_the_detector(tiny_bundle: Path) -> None:
     from catfree3d import Detector3D
 

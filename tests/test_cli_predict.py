@@ -228,6 +228,109 @@ def test_a_bundle_with_near_depth_cells_reads_where_the_near_surface_lies(scene:
     assert out["top left"] == out["top right"]
 
 
+@pytest.fixture(scope="module")
+def mask_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny bundle trained with the dn fields and the masked field (a bundle that takes masked reads)."""
+    from conftest import build_tiny_bundle
+
+    return build_tiny_bundle(tmp_path_factory, (*(f"dn_{c}" for c in BAND_CELLS), "masked"))[0]
+
+
+def _pole_scene(scene: Path) -> tuple[list[int], np.ndarray]:
+    """A wall at 6 m with a thin pole at 2 m in the left side of one box (outside its central region): the box
+    and the pole's mask (H, W) bool. Writes map.png (mm) and one.json."""
+    box = [40, 48, 129, 167]
+    mm = np.full((H, W), 6000, np.uint16)
+    pole = np.zeros((H, W), dtype=bool)
+    pole[48:168, 44:53] = True
+    mm[pole] = 2000
+    cv2.imwrite(str(scene / "map.png"), mm)
+    (scene / "one.json").write_text(json.dumps([box]))
+    return box, pole
+
+
+def test_masks_read_each_box_over_its_own_pixels(scene: Path, mask_bundle: Path, cli) -> None:
+    """--masks reads a box's depth as the median of the map over its own pixels (a thin pole before a wall gives
+    the pole's depth, where the rule's central region sees the wall); an (N, H, W) .npy, a label PNG and the
+    Python array give the same boxes; a mask without a valid depth falls back to the rule's read."""
+    box, pole = _pole_scene(scene)
+    np.save(scene / "masks.npy", pole[None])
+    cv2.imwrite(str(scene / "labels.png"), pole.astype(np.uint8))
+    holes = np.zeros((1, H, W), dtype=bool)
+    holes[0, :10, :10] = True  # outside the box: no pixel of the box is in the mask
+    np.save(scene / "outside.npy", holes)
+    base = ["predict", scene / "im.png", "--boxes", scene / "one.json", "--depth-map", scene / "map.png", "--K",
+            scene / "K.json", "--bundle", mask_bundle, "--no-mirror"]
+    out = {}
+    for name, extra in (("rule", []), ("npy", ["--masks", scene / "masks.npy"]),
+                        ("png", ["--masks", scene / "labels.png"]), ("outside", ["--masks", scene / "outside.npy"])):
+        code, stdout, stderr = cli(*base, *extra)
+        assert (code, stderr) == (0, "")
+        out[name] = json.loads(stdout)["boxes"][0]
+    assert out["rule"]["depth"] == 6.0 and out["npy"]["depth"] == 2.0
+    assert out["npy"] == out["png"] and out["outside"] == out["rule"]
+    assert out["npy"]["center_cam"][2] < 4.0 < out["rule"]["center_cam"][2]
+    python = catfree3d.detector.Detector3D(mask_bundle, mirror=False).predict(
+        scene / "im.png", [box], K=K, depth_map=scene / "map.png", masks=pole[None].astype(np.float32))
+    assert python[0].to_dict() == out["npy"]
+
+
+def test_a_masks_folder_gives_each_image_its_own_masks(scene: Path, mask_bundle: Path, cli) -> None:
+    """Many images: --masks FOLDER takes <stem>.npy for each image, as --depth-map FOLDER takes <stem>.png; an image
+    without its masks stops the run before anything is written."""
+    _, pole = _pole_scene(scene)
+    for folder in ("photos", "boxes", "maps", "masks"):
+        (scene / folder).mkdir()
+    for stem, mask in (("a", pole), ("b", np.zeros_like(pole))):
+        shutil.copy(scene / "im.png", scene / "photos" / f"{stem}.png")
+        shutil.copy(scene / "one.json", scene / "boxes" / f"{stem}.json")
+        shutil.copy(scene / "map.png", scene / "maps" / f"{stem}.png")
+        np.save(scene / "masks" / f"{stem}.npy", mask[None])
+    args = ["predict", scene / "photos", "--boxes", scene / "boxes", "--depth-map", scene / "maps", "--masks",
+            scene / "masks", "--K", scene / "K.json", "--bundle", mask_bundle, "--no-mirror", "--out"]
+    code, _, stderr = cli(*args, scene / "preds")
+    assert (code, stderr) == (0, "")
+    depths = {stem: json.loads((scene / "preds" / f"{stem}.json").read_text())["boxes"][0]["depth"] for stem in "ab"}
+    assert depths == {"a": 2.0, "b": 6.0}  # b's empty mask falls back to the rule's read
+    (scene / "masks" / "b.npy").unlink()
+    code, _, stderr = cli(*args, scene / "preds2")
+    assert code == 2 and "no masks for image 'b.png'" in stderr and not (scene / "preds2").exists()
+
+
+@pytest.mark.parametrize("case", ["no map", "count", "size", "label", "values", "min score", "bundle"])
+def test_bad_masks_exit_2_with_one_line(case: str, scene: Path, mask_bundle: Path, tiny_bundle: Path,
+                                        cli) -> None:
+    np.save(scene / "map.npy", np.full((H, W), 2.0))
+    np.save(scene / "two.npy", np.ones((2, H, W), dtype=bool))
+    np.save(scene / "small.npy", np.ones((3, H // 2, W // 2), dtype=bool))
+    cv2.imwrite(str(scene / "labels.png"), np.full((H, W), 5, np.uint8))
+    np.save(scene / "values.npy", np.full((3, H, W), 2.0))
+    np.save(scene / "ok.npy", np.ones((3, H, W), dtype=bool))
+    masks, extra, bundle, message = {
+        "no map": ("ok.npy", ["--depth", "2"], mask_bundle, "--masks: give --depth-map too"),
+        "count": ("two.npy", [], mask_bundle, "two.npy: expected one mask per box (3), got 2"),
+        "size": ("small.npy", [], mask_bundle, "small.npy: mask is 160x120, the image is 320x240"),
+        "label": ("labels.png", [], mask_bundle, ("labels.png: labels must lie in 0..3 (k + 1 = box k of 3), "
+                                                 "got up to 5")),
+        "values": ("values.npy", [], mask_bundle, "values.npy: mask values must lie in [0, 1]"),
+        "min score": ("ok.npy", ["--min-score", "0.5"], mask_bundle, "--masks: not with --min-score"),
+        "bundle": ("ok.npy", [], tiny_bundle, "masks: this bundle was not trained on masked depth reads"),
+    }[case]
+    if case != "no map":
+        extra = [*extra, "--depth-map", scene / "map.npy"]
+    out = scene / "result.json"
+    code, stdout, stderr = cli("predict", scene / "im.png", "--boxes", scene / "boxes.json", "--K", scene / "K.json",
+                               "--bundle", bundle, "--masks", scene / masks, *extra, "--out", out)
+    assert code == 2 and stdout == "" and not out.exists()
+    assert stderr.count("\n") == 1 and stderr.startswith("error: ") and message in stderr
+
+
+def test_masks_without_a_depth_map_is_refused_in_python(mask_bundle: Path, scene: Path) -> None:
+    with pytest.raises(InputError, match="^masks: give depth_map too"):
+        catfree3d.detector.Detector3D(mask_bundle).predict(scene / "im.png", [[1, 2, 30, 40]], depth=2.0,
+                                                           masks=np.ones((1, H, W), dtype=bool))
+
+
 def test_all_proposals(scene: Path, tiny_bundle: Path, cli) -> None:
     code, stdout, _ = cli(
         "predict", scene / "im.png", "--boxes", scene / "boxes.json", "--depth", 2.0,

@@ -24,19 +24,37 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Optional
 
 import typer
-
 from catfree3d.atomic import remove_stale_temps
-from catfree3d.commands.predict_inputs import (Job, Plan, batch_images, check_options, check_single_outputs,
-                                               check_sampling_options, depth_map_of, is_batch, plan_image,
-                                               prepare, resolve_sampling)
-from catfree3d.commands.predict_outputs import (Outputs, check_paths, dumps, emit, is_complete, locked,
-                                                note_assumed, note_orientation, note_out_of_range, plan_outputs)
+from catfree3d.commands.predict_inputs import (
+    Job,
+    Plan,
+    batch_images,
+    check_options,
+    check_sampling_options,
+    check_single_outputs,
+    depth_map_of,
+    is_batch,
+    plan_image,
+    prepare,
+    resolve_sampling,
+)
+from catfree3d.commands.predict_outputs import (
+    Outputs,
+    check_paths,
+    dumps,
+    emit,
+    is_complete,
+    locked,
+    note_assumed,
+    note_orientation,
+    note_out_of_range,
+    plan_outputs,
+)
 from catfree3d.commands.progress import progress_bar
 from catfree3d.errors import InputError
 
 if TYPE_CHECKING:
     import numpy as np
-
     from catfree3d.boxes import Boxes3D
     from catfree3d.detector import Detector3D
 
@@ -88,6 +106,12 @@ def predict(
         "<stem>.png/.npy for many images). Box depth = the bundle's depth-map rule: a percentile (its spec's "
         "prompt.depth_map_percentile; 50 = median) of the valid depths in the box's central region "
         "(prompt.depth_map_region of each side; 1 = the whole box)."
+    ),
+    masks: Path | None = typer.Option(
+        None, "--masks", help="With --depth-map: the boxes' instance masks, read instead of the rule's region "
+        "(each box's depth = the median of the map over its own pixels): .npy of (N, H, W) bool / 0-1, one per box "
+        "in box order, or an (H, W) label image (.npy or .png, k + 1 = box k, 0 = none); a folder of <stem>.npy/"
+        ".png for many images. Needs a bundle trained on masked reads."
     ),
     depth_kind: str = typer.Option(
         "center", "--depth-kind", help="What --depth and the boxes' own depths measure: center (the box centre's "
@@ -156,6 +180,10 @@ def predict(
     if box_kind not in ("auto", *BOX_KINDS):
         raise InputError(f"--box-kind: expected one of auto, {', '.join(BOX_KINDS)}, got {box_kind!r}")
     given_K = check_options(depth, depth_map, intrinsics, K_file, fov, exif_orientation)
+    if masks is not None and depth_map is None:
+        raise InputError("--masks: give --depth-map too (a mask selects the depth-map pixels a box reads)")
+    if masks is not None and min_score is not None:
+        raise InputError("--masks: not with --min-score (masks match boxes by order: drop both yourself)")
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
     model = dict(providers=provider_list, threads=threads, variant=variant, mirror=mirror, refine=refine)
@@ -169,15 +197,18 @@ def predict(
         return
     batch = is_batch(image)
     images = batch_images(image, out, viz, depth_map, jsonl, resume) if batch else [Path(image[0])]
+    if batch and masks is not None and not masks.is_dir():
+        raise InputError("--masks: give a folder of <stem>.npy / <stem>.png masks for many images")
     if not batch:
         check_single_outputs(out, viz, resume)
     source = open_boxes(boxes, boxes_format, min_score)
     plans = []
     for path in images:  # every image is checked before the first one runs
         per_image_map = depth_map_of(depth_map, path) if batch and depth_map is not None else depth_map
+        per_image_masks = depth_map_of(masks, path, "masks") if batch and masks is not None else masks
         plans.append(plan_image(path, source, depth=depth, depth_map=per_image_map, given_K=given_K, fov=fov,
                                 samples=samples, exif_orientation=exif_orientation, depth_kind=depth_kind,
-                                box_kind=box_kind))
+                                box_kind=box_kind, masks=per_image_masks))
     outputs = plan_outputs(plans, out, viz, jsonl, batch)
     check_paths(plans, outputs, source, K_file, bundle)
     todo = [plan for plan in plans if not (resume and is_complete(plan, outputs))]

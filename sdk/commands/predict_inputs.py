@@ -103,12 +103,13 @@ def check_single_outputs(out: Path | None, viz: Path | None, resume: bool) -> No
         raise InputError("--resume: only for many images with an --out folder")
 
 
-def depth_map_of(folder: Path, image: Path) -> Path:
+def depth_map_of(folder: Path, image: Path, what: str = "depth map") -> Path:
+    """The ``<stem>.png`` or ``<stem>.npy`` of ``image`` in ``folder`` (a folder of depth maps or of masks)."""
     for suffix in DEPTH_MAP_SUFFIXES:
         candidate = folder / f"{image.stem}{suffix}"
         if candidate.is_file():
             return candidate
-    raise InputError(f"{folder}: no depth map for image '{image.name}' ({image.stem}.png or {image.stem}.npy)")
+    raise InputError(f"{folder}: no {what} for image '{image.name}' ({image.stem}.png or {image.stem}.npy)")
 
 
 def resolve_K(
@@ -193,6 +194,7 @@ class Plan:
     K_source: str
     depth_kind: str
     box_kind: str
+    masks: Path | None = None  #: the boxes' masks file (catfree3d.masks), with ``depth_map`` only
 
 
 @dataclass(frozen=True)
@@ -212,13 +214,14 @@ class Job:
     #: (H, W) m: the --depth-map the boxes without a depth of their own (NaN in ``given``) were read from
     depth_map: np.ndarray | None = None
     given: np.ndarray | None = None  #: (N,) the boxes file's depths, NaN where read from the map (with ``depth_map``)
+    masks: Path | None = None  #: the --masks file the map's reads take each box's pixels from (with ``depth_map``)
 
     def depth_arguments(self) -> dict[str, Any]:
-        """Detector3D.predict's depth arguments: the depths, or with a depth map the given ones and the map (which
-        fills the rest and gives the model each box's depth spread there)."""
+        """Detector3D.predict's depth arguments: the depths, or with a depth map the given ones, the map (which
+        fills the rest and gives the model each box's depth spread there) and the masks the map is read over."""
         if self.depth_map is None:
             return {"depth": self.depths}
-        return {"depth": self.given, "depth_map": self.depth_map}
+        return {"depth": self.given, "depth_map": self.depth_map, "masks": self.masks}
 
 
 def plan_image(
@@ -233,6 +236,7 @@ def plan_image(
     exif_orientation: str,
     depth_kind: str,
     box_kind: str,
+    masks: Path | None = None,
 ) -> Plan:
     """Check everything one image needs from headers and small files (no decoding), before any model runs."""
     import numpy as np
@@ -252,9 +256,25 @@ def plan_image(
                          "--depth-map)")
     if missing.size and depth_map is not None:
         check_depth_map_header(depth_map, size)
+        if masks is not None:
+            check_masks_file(masks, len(boxes), size)
     K, K_source, _ = resolve_K(size, prompts.K, prompts.source, given_K, fov)
-    return Plan(image_path, header, size, prompts, boxes, depth_map if missing.size else None, K, K_source,
-                depth_kind, box_kind)
+    reads = missing.size and depth_map is not None
+    return Plan(image_path, header, size, prompts, boxes, depth_map if reads else None, K, K_source,
+                depth_kind, box_kind, masks if reads else None)
+
+
+def check_masks_file(path: Path, n_boxes: int, size: tuple[int, int]) -> None:
+    """--masks checked from its header: the suffix, the size (W, H) and, for an (N, H, W) array, one mask per box
+    (a label image's labels are checked when it is read)."""
+    from catfree3d.inputs import npy_header
+    from catfree3d.masks import check_masks_header
+
+    check_masks_header(path, size)
+    if path.suffix.lower() == ".npy":
+        shape, _ = npy_header(path, "mask", kinds="biuf")
+        if len(shape) == 3 and shape[0] != n_boxes:
+            raise InputError(f"{path}: expected one mask per box ({n_boxes}), got {shape[0]}")
 
 
 def prepare(plan: Plan, depth: float | None, exif_orientation: str, rule: DepthMapRule) -> Job:
@@ -266,7 +286,8 @@ def prepare(plan: Plan, depth: float | None, exif_orientation: str, rule: DepthM
     z, kinds, dmap = resolve_depths(plan.prompts.depths, plan.boxes, plan.prompts.source, depth, plan.depth_map,
                                     plan.size, plan.depth_kind, rule)
     return Job(plan.path, rgb, plan.boxes, z, kinds, resolve_box_kinds(plan.prompts, plan.box_kind),
-               plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores, dmap, plan.prompts.depths)
+               plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores, dmap, plan.prompts.depths,
+               plan.masks)
 
 
 def resolve_sampling(bundle: Path | None, samples: int | None, steps: int | None,

@@ -47,12 +47,14 @@ def plan_outputs(plans: list[Plan], out: Path | None, viz: Path | None, jsonl: b
 
 def check_paths(plans: list[Plan], outputs: Outputs, source: PromptSource, K_file: Path | None,
                 bundle: Path | None) -> None:
-    """No output is an input (images, box files, K, depth maps, bundle files) or another output; all writable."""
+    """No output is an input (images, box files, K, depth maps, masks, bundle files) or another output; all
+    writable."""
     from catfree3d.outputs import check_outputs
 
     inputs: list[tuple[str, Path]] = [("image", p.path) for p in plans]
     inputs += [("--boxes", f) for f in dict.fromkeys(source.file_for(p.path) for p in plans)]
     inputs += [("--depth-map", p.depth_map) for p in plans if p.depth_map is not None]
+    inputs += [("--masks", p.masks) for p in plans if p.masks is not None]
     check_outputs(outputs.labelled(), inputs + fixed_inputs(K_file, bundle))
 
 
