@@ -17,8 +17,8 @@ import numpy as np
 
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.errors import InputError
-from catfree3d.inputs import depth_region, load_depth_map, map_depths
-from catfree3d.masks import masked_read
+from catfree3d.inputs import load_depth_map, map_depths
+from catfree3d.masks import masked_reads
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.geometry import unproject
 from catfree3d.runtime.prompts import SPREAD_WIDTH
@@ -76,14 +76,10 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if depth_map is None:
         return surface_depths(None, boxes, rule)
-    out, spread = np.empty(len(boxes)), np.empty((len(boxes), SPREAD_WIDTH))
-    size = (depth_map.shape[1], depth_map.shape[0])
-    for k, (box, obj) in enumerate(zip(boxes, objects)):
-        c0, c1, r0, r1 = depth_region(box, size, 1.0)
-        patch = depth_map[r0:r1, c0:c1]
-        read = masked_read(patch, visible_depths(patch, (c0, r0), K, obj))
-        if read is None:  # no visible pixel: the rule's read, as for a caller without this object's mask
-            (out[k],), (spread[k],) = surface_depths(depth_map, box[None], rule)
-        else:
-            out[k], spread[k] = read
-    return out, spread
+
+    def fallback(k: int) -> tuple[float, np.ndarray]:  # no visible pixel: the rule's read, as without a mask
+        (z,), (spread,) = surface_depths(depth_map, boxes[k][None], rule)
+        return z, spread
+
+    return masked_reads(depth_map, boxes, lambda k, patch, origin: visible_depths(patch, origin, K, objects[k]),
+                        fallback)

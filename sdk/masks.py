@@ -14,7 +14,7 @@ channel). Pixels: the image's (W, H), the depth map's.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +35,15 @@ from catfree3d.runtime.prompts import SPREAD_WIDTH, box_depth_context
 MASK_PERCENTILE = 50.0
 
 
-def check_masks_header(path: PathLike, image_size: tuple[int, int]) -> None:
-    """Check a mask file's suffix, byte limit and size against the image's (W, H) from its header alone."""
+def check_masks_header(path: PathLike, image_size: tuple[int, int], n_boxes: int) -> None:
+    """Check a mask file's suffix, byte limit and size against the image's (W, H) from its header alone, and for an
+    (N, H, W) ``.npy`` one mask per box of ``n_boxes`` (a label image's labels are checked when it is read)."""
 
     def npy_size(p: Path, shape: tuple[int, ...]) -> tuple[int, int]:
         if len(shape) not in (2, 3):
             raise InputError(f"{p}: masks must be an (N, H, W) array or an (H, W) label image, got shape {shape}")
+        if len(shape) == 3 and shape[0] != n_boxes:
+            raise InputError(f"{p}: expected one mask per box ({n_boxes}), got {shape[0]}")
         return shape[-1], shape[-2]
 
     check_sized_header(path, image_size, "mask", "biuf", npy_size,
@@ -52,7 +55,7 @@ def load_masks(masks: PathLike | np.ndarray, n_boxes: int, image_size: tuple[int
     """The masks (N, H, W) bool of ``n_boxes`` boxes of an image of ``image_size`` (W, H) from an array or a file
     (module docstring); InputError names ``name`` (or the file) and the problem."""
     if not isinstance(masks, np.ndarray):
-        check_masks_header(masks, image_size)
+        check_masks_header(masks, image_size, n_boxes)
         name = str(masks)
         masks = _read_mask_file(Path(masks))
     width, height = image_size
@@ -106,6 +109,24 @@ def masked_read(patch: np.ndarray, selected: np.ndarray) -> tuple[float, np.ndar
     return z, box_depth_context(patch, z, masked=True)
 
 
+def masked_reads(
+    depth_map: np.ndarray, boxes: np.ndarray,
+    select: Callable[[int, np.ndarray, tuple[int, int]], np.ndarray],
+    fallback: Callable[[int], tuple[float, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-box surface depths (N,) m and spreads (N, SPREAD_WIDTH) of boxes (N, 4) xyxy px: :func:`masked_read` of
+    ``select(k, patch, (c0, r0))``, the object's depths (n,) m in box k's ``patch`` (h, w) of ``depth_map`` (H, W) m
+    whose top-left pixel is (c0, r0); ``fallback(k)`` where it selects none."""
+    z, spread = np.empty(len(boxes)), np.empty((len(boxes), SPREAD_WIDTH))
+    size = (depth_map.shape[1], depth_map.shape[0])
+    for k, box in enumerate(boxes):
+        c0, c1, r0, r1 = depth_region(box, size, 1.0)
+        patch = depth_map[r0:r1, c0:c1]
+        read = masked_read(patch, select(k, patch, (c0, r0)))
+        z[k], spread[k] = fallback(k) if read is None else read
+    return z, spread
+
+
 def masked_map_depths(
     depth_map: np.ndarray, boxes: np.ndarray, masks: np.ndarray, source: str = "depth map",
     indices: Sequence[int] | None = None, *, rule: DepthMapRule,
@@ -114,15 +135,14 @@ def masked_map_depths(
     the pixels of ``masks`` (N, H, W) bool inside each box, or where a box's mask holds no valid depth the
     ``rule``'s read (:func:`catfree3d.inputs.map_depths`, whose errors name ``source`` and ``indices``).
     ``depth_map`` (H, W) m with NaN for no depth."""
-    z, spread = np.empty(len(boxes)), np.empty((len(boxes), SPREAD_WIDTH))
-    size = (depth_map.shape[1], depth_map.shape[0])
-    for k, box in enumerate(boxes):
-        c0, c1, r0, r1 = depth_region(box, size, 1.0)
-        patch = depth_map[r0:r1, c0:c1]
-        read = masked_read(patch, patch[masks[k, r0:r1, c0:c1] & np.isfinite(patch)])
-        if read is None:
-            (z[k],), (spread[k],) = map_depths(depth_map, box[None], source,
-                                               [k if indices is None else indices[k]], rule=rule)
-        else:
-            z[k], spread[k] = read
-    return z, spread
+
+    def select(k: int, patch: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
+        (c0, r0), (h, w) = origin, patch.shape
+        return patch[masks[k, r0:r0 + h, c0:c0 + w] & np.isfinite(patch)]
+
+    def fallback(k: int) -> tuple[float, np.ndarray]:
+        (z,), (spread,) = map_depths(depth_map, boxes[k][None], source, [k if indices is None else indices[k]],
+                                     rule=rule)
+        return z, spread
+
+    return masked_reads(depth_map, boxes, select, fallback)

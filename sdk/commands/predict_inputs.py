@@ -242,6 +242,7 @@ def plan_image(
     import numpy as np
 
     from catfree3d.inputs import check_boxes, check_depth_map_header, check_proposals, read_image_header
+    from catfree3d.masks import check_masks_header
 
     header = read_image_header(image_path)
     size = header.size(exif_orientation)
@@ -257,24 +258,11 @@ def plan_image(
     if missing.size and depth_map is not None:
         check_depth_map_header(depth_map, size)
         if masks is not None:
-            check_masks_file(masks, len(boxes), size)
+            check_masks_header(masks, size, len(boxes))
     K, K_source, _ = resolve_K(size, prompts.K, prompts.source, given_K, fov)
     reads = missing.size and depth_map is not None
     return Plan(image_path, header, size, prompts, boxes, depth_map if reads else None, K, K_source,
                 depth_kind, box_kind, masks if reads else None)
-
-
-def check_masks_file(path: Path, n_boxes: int, size: tuple[int, int]) -> None:
-    """--masks checked from its header: the suffix, the size (W, H) and, for an (N, H, W) array, one mask per box
-    (a label image's labels are checked when it is read)."""
-    from catfree3d.inputs import npy_header
-    from catfree3d.masks import check_masks_header
-
-    check_masks_header(path, size)
-    if path.suffix.lower() == ".npy":
-        shape, _ = npy_header(path, "mask", kinds="biuf")
-        if len(shape) == 3 and shape[0] != n_boxes:
-            raise InputError(f"{path}: expected one mask per box ({n_boxes}), got {shape[0]}")
 
 
 def prepare(plan: Plan, depth: float | None, exif_orientation: str, rule: DepthMapRule) -> Job:
