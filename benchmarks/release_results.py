@@ -4,7 +4,8 @@ Splits (each optional): ``--outdoor`` (``catfree3d synth --scene outdoor --split
 test split), ``--mixed`` (``--scene mixed --split test``, for the confidence ranking) and ``--real`` (real photos,
 split by source dataset as in ``benchmarks/real_photos.py``). Methods: the bundle, the direct-regression bundle
 (``--regress-bundle``), the Unprojection baseline and the blind camera-aligned cube. Settings: GT centre depth,
-surface depth from the split's depth maps (``--depth-source map``), the GT 2D boxes told exact (``--box-kind
+surface depth from the split's depth maps (``--depth-source map``; ``map-masked`` reads it over each object's ideal
+mask, as a segmenting detector's mask gives it, for a bundle with the prompt field ``masked``), the GT 2D boxes told exact (``--box-kind
 exact``), the paper's 2D-box noise 0.05, 0.05, each of the first and the last also without the refinement of tight
 boxes (``--no-refine``), a detector's noise 0.1, 0.1 in units of each box (``--box-noise-relative``), and on
 streets the projected 3D boxes as 2D prompts (``--prompt-boxes projected``, what data labelled in 3D alone gives).
@@ -36,6 +37,8 @@ _SYNTHETIC = [("model", "model", {}),
               ("model, no refinement of the 2D boxes", "model_norefine", {"refine": False}),
               ("model, GT 2D boxes told exact (an annotator's box)", "model_exact", {"box_kind": "exact"}),
               ("model, surface depth from the depth map", "model_map", {"depth_source": "map"}),
+              ("model, surface depth from the depth map over each object's mask", "model_map_masked",
+               {"depth_source": "map-masked"}),
               ("model, box noise 0.05, 0.05", "model_boxnoise", {"box_noise": BoxNoise(0.05, 0.05)}),
               ("model, box noise 0.05, 0.05, no refinement", "model_boxnoise_norefine",
                {"box_noise": BoxNoise(0.05, 0.05), "refine": False}),

@@ -51,6 +51,9 @@ class TrainConfig:
     shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).
     ``init_from``: start from the trained weights of a bundle folder or a checkpoint (catfree3d.export.warm_start)
     instead of a random initialisation (fine-tuning; the model config must be the same).
+    ``train_only_fields``: train only the input weights of these prompt fields, every other weight frozen and no
+    weight decay (catfree3d.export.freeze; needs ``init_from``): with fields the start lacks (zero input weights),
+    every prompt whose new fields are 0 keeps the start's outputs exactly.
     Multiple-hypothesis options (diffusion): ``wta_weight`` adds that weight times the winner-takes-all term, the
     mean over objects of the smallest box error among the object's ``n_train`` noisy copies (which share one t), so
     the copies may spread over the modes; ``t_power`` draws t = floor(T u^t_power), u ~ U(0, 1): 1 is the paper's
@@ -115,6 +118,7 @@ class TrainConfig:
     style_mix_prob: float = 0.0
     style_mix_alpha: float = 0.1
     style_mix_levels: tuple[int, ...] = (0, 1)
+    train_only_fields: tuple[str, ...] = ()
     model: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -140,6 +144,8 @@ class TrainConfig:
             raise InputError(f"training options: style_mix_prob must be in [0, 1], style_mix_alpha > 0 and "
                              f"style_mix_levels among 0, 1, 2, got {self.style_mix_prob}, {self.style_mix_alpha} "
                              f"and {list(self.style_mix_levels)}")
+        if self.train_only_fields and not self.init_from:
+            raise InputError("training option train_only_fields needs init_from: the rest of the network is frozen")
         if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0 and self.contain_weight >= 0
                 and self.dims_weight >= 0):
             raise InputError(f"training options: wta_weight, dz_weight, dims_weight and contain_weight must be >= 0 "
@@ -152,6 +158,7 @@ class TrainConfig:
         out["lr_drops"] = list(self.lr_drops)
         out["depth_sources"] = list(self.depth_sources)
         out["style_mix_levels"] = list(self.style_mix_levels)
+        out["train_only_fields"] = list(self.train_only_fields)
         return out
 
     @classmethod
@@ -165,6 +172,8 @@ class TrainConfig:
         for key in ("lr_drops", "depth_sources"):
             if key in values:
                 values[key] = tuple(float(v) for v in values[key])
+        if "train_only_fields" in values:
+            values["train_only_fields"] = tuple(str(v) for v in values["train_only_fields"])
         if "style_mix_levels" in values:
             values["style_mix_levels"] = tuple(int(v) for v in values["style_mix_levels"])
         return cls(**values)

@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
-
+from catfree3d.errors import InputError
 from catfree3d.export.backbone import TAP_CHANNELS, pretrained_lite0
 from catfree3d.export.config import spec
+from torch import nn
 
 #: Feature strides of feat8, feat16, feat32.
 STRIDES = (8, 16, 32)
@@ -46,7 +46,9 @@ class ModelConfig:
 
     ``prompt_fields``, ``param_names``, ``log_dims_range``, ``scale``, ``T`` and ``schedule`` default to the spec's
     values (prompt, box_params, diffusion). ``objective`` is "diffusion" (the paper) or "regress" (the same network
-    fed x_t = 0 at t = ``regress_t``).
+    fed x_t = 0 at t = ``regress_t``). ``masked_adapter`` > 0 adds to the prompt encoding a residual MLP of that
+    hidden width, scaled by the prompt field ``masked`` (which it needs), whose output layer starts at zero: what
+    a mask read changes, learnt without touching any prompt without one (catfree3d.export.freeze).
     """
 
     d_model: int = 256
@@ -60,12 +62,17 @@ class ModelConfig:
     ffn_mult: int = 2
     objective: str = "diffusion"
     regress_t: int = 0
+    masked_adapter: int = 0
     prompt_fields: list[str] = field(default_factory=lambda: list(spec().prompt_fields))
     param_names: list[str] = field(default_factory=lambda: list(spec().box_params.names))
     log_dims_range: float = field(default_factory=lambda: float(spec().box_params.log_dims_range))
     scale: float = field(default_factory=lambda: float(spec().box_params.scale))
     T: int = field(default_factory=lambda: int(spec().diffusion.T))
     schedule: str = field(default_factory=lambda: str(spec().diffusion.schedule))
+
+    def __post_init__(self) -> None:
+        if self.masked_adapter > 0 and "masked" not in self.prompt_fields:
+            raise InputError("model option masked_adapter needs the prompt field masked in prompt_fields")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-serialisable) of every field."""
@@ -183,6 +190,11 @@ class PromptEncoder(nn.Module):
         self.attn_out = nn.Sequential(nn.Linear(a, d), nn.GELU(), nn.LayerNorm(d))
         self.prompt_mlp = _mlp(cfg.n_prompt, d, d)
         self.fuse = nn.Sequential(_mlp(3 * d, d, d), nn.LayerNorm(d))
+        if cfg.masked_adapter > 0:
+            self.masked_index = cfg.field_index("masked")
+            self.masked_adapter = _mlp(3 * d, cfg.masked_adapter, d)
+            nn.init.zeros_(self.masked_adapter[2].weight)
+            nn.init.zeros_(self.masked_adapter[2].bias)
 
     def forward(
         self,
@@ -236,7 +248,11 @@ class PromptEncoder(nn.Module):
         weights = torch.softmax(qh @ kh.transpose(-1, -2) * (1.0 / math.sqrt(dh)), dim=-1)
         attn_vec = self.attn_out((weights @ vh).reshape(n, cfg.attn_dim))
 
-        return self.fuse(torch.cat([roi_vec, attn_vec, self.prompt_mlp(prompt)], dim=-1))
+        parts = torch.cat([roi_vec, attn_vec, self.prompt_mlp(prompt)], dim=-1)
+        if self.cfg.masked_adapter > 0:  # (N, D): zero for every prompt with masked 0
+            i = self.masked_index
+            return self.fuse(parts) + prompt[:, i:i + 1] * self.masked_adapter(parts)
+        return self.fuse(parts)
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:

@@ -25,24 +25,37 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch import nn
-
 from catfree3d.atomic import write_text_atomic
 from catfree3d.data import IgnoreRules, load_omni3d
 from catfree3d.errors import InputError
-from catfree3d.export.batches import Batch, ObjectTable, Sampler, batch_corners, make_batch, training_ranges
+from catfree3d.export.batches import (
+    Batch,
+    ObjectTable,
+    Sampler,
+    batch_corners,
+    make_batch,
+    training_ranges,
+)
 from catfree3d.export.checkpoint import read_checkpoint, write_checkpoint
 from catfree3d.export.config import TrainConfig
 from catfree3d.export.contract import contract_depth_map_rule, contract_record
 from catfree3d.export.curves import plot_curves
-from catfree3d.export.diffusion import containment, dims_l1, dz_l1, q_sample, training_loss
+from catfree3d.export.diffusion import (
+    containment,
+    dims_l1,
+    dz_l1,
+    q_sample,
+    training_loss,
+)
 from catfree3d.export.feature_style import mix_styles
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
+from catfree3d.export.freeze import prompt_column_params
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.export.validation import validate
-from catfree3d.export.warm_start import initial_weights
+from catfree3d.export.warm_start import initial_weights, recorded_ranges
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.prompts import SPREAD_WIDTH
+from torch import nn
 
 CHECKPOINT = "last.pt"
 
@@ -117,6 +130,14 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
              "scheduler": sched.state_dict(), "rng": torch.get_rng_state(), "step": step, "metrics": metrics,
              "elapsed_s": elapsed, "contract": contract}
     write_checkpoint(path, state)
+
+
+def _field_index(mcfg: ModelConfig, name: str) -> int:
+    """Index of prompt field ``name`` of ``mcfg`` (InputError naming the fields when it has none of that name)."""
+    if name not in mcfg.prompt_fields:
+        raise InputError(f"training option train_only_fields: {name!r} is not a prompt field of the model "
+                         f"({', '.join(mcfg.prompt_fields)})")
+    return mcfg.field_index(name)
 
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
@@ -216,8 +237,12 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     torch.manual_seed(tcfg.seed)
     net = CatFree3D(mcfg)
     trainable = Trainable(net)
-    params = [p for p in trainable.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=tcfg.lr, weight_decay=tcfg.weight_decay, foreach=True)
+    if tcfg.train_only_fields:
+        params = prompt_column_params(net, [_field_index(mcfg, f) for f in tcfg.train_only_fields])
+    else:
+        params = [p for p in trainable.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=tcfg.lr, weight_decay=0.0 if tcfg.train_only_fields else tcfg.weight_decay,
+                            foreach=True)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, tcfg))
     step, metrics, elapsed_before = 0, {}, 0.0
     if checkpoint is not None:
@@ -234,6 +259,10 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     alphas = torch.from_numpy(net.alphas_cumprod)
     sampler = Sampler(table, cache, tcfg)
     ranges = training_ranges(table)
+    start_ranges = recorded_ranges(tcfg.init_from) if tcfg.train_only_fields else None
+    if start_ranges:  # the frozen network keeps what it was trained on; the new weights add this run's data
+        ranges = {k: [min(lo, start_ranges[k][0]), max(hi, start_ranges[k][1])] if k in start_ranges else [lo, hi]
+                  for k, (lo, hi) in ranges.items()}
     log_path = out / "log.jsonl"
     if rank == 0:
         kept = []

@@ -7,23 +7,30 @@ exported with this torch's exporter, and each parameter is found as the initiali
 (as stored, transposed or reshaped); that initializer of the bundle then gives the trained values. The
 exporter's initializer names are deterministic for one model config and one torch version, so the bundle must
 come from the same torch version and model config (checked, InputError naming what differs), except that the
-new model may append prompt fields: their input weights start at zero (:func:`_widen_prompt_inputs`).
+new model may append prompt fields: their input weights start at zero (:func:`_widen_prompt_inputs`), and may add
+a masked adapter, which starts at its zero output.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import onnx
 import torch
-from onnx import numpy_helper
-
 from catfree3d.errors import InputError
 from catfree3d.export.checkpoint import read_checkpoint
-from catfree3d.export.graphs import EXAMPLE_SIZES, example_inputs, export_graph, graph_module, scene_inputs
+from catfree3d.export.graphs import (
+    EXAMPLE_SIZES,
+    example_inputs,
+    export_graph,
+    graph_module,
+    scene_inputs,
+)
 from catfree3d.export.model import CatFree3D, ModelConfig
 from catfree3d.runtime.bundle import Bundle
+from onnx import numpy_helper
 
 #: The graphs that hold trained weights (the backbone is frozen and comes from its package).
 TRAINED_GRAPHS = ("prompt_encoder", "denoise_step")
@@ -40,16 +47,29 @@ def initial_weights(source: str | Path, mcfg: ModelConfig) -> dict[str, torch.Te
     raise InputError(f"{path}: init_from: neither a bundle folder nor a checkpoint file")
 
 
+def recorded_ranges(source: str | Path) -> dict[str, list[float]] | None:
+    """The ``training_ranges`` (depth_m, box_px, dims_m: [low, high]) recorded by a bundle folder's spec or a
+    checkpoint, None where it records none."""
+    path = Path(source)
+    if path.is_file():
+        return read_checkpoint(path, ("model",), "init_from: not a catfree3d checkpoint").get("training_ranges")
+    ranges = Bundle.load(path).spec.training_ranges
+    return {k: [float(v) for v in span] for k, span in asdict(ranges).items()} if ranges else None
+
+
 def _check_config(where: str, saved: dict | None, mcfg: ModelConfig, new_fields_ok: bool = False) -> None:
     """InputError unless ``saved`` is ``mcfg`` (but for the objective; with ``new_fields_ok``, ``mcfg`` may also
-    append prompt fields to the saved ones)."""
+    append prompt fields to the saved ones and add a masked adapter to a model without one)."""
     if not isinstance(saved, dict):
         raise InputError(f"{where}: records no model config to check against")
     ours = mcfg.to_dict()
+    saved = {**saved, "masked_adapter": saved.get("masked_adapter", 0)}  # configs from before the option
     differ = sorted(k for k in ours if k != "objective" and saved.get(k) != ours[k])
     old = saved.get("prompt_fields")
     if new_fields_ok and isinstance(old, list) and ours["prompt_fields"][:len(old)] == old:
         differ = [k for k in differ if k != "prompt_fields"]
+    if new_fields_ok and saved["masked_adapter"] == 0:
+        differ = [k for k in differ if k != "masked_adapter"]
     if differ:
         raise InputError(f"{where}: init_from: its model config differs in {', '.join(differ)}")
 

@@ -186,6 +186,29 @@ def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
     assert torch.all(mu > 0)
 
 
+def test_masked_adapter_changes_only_prompts_with_masked_reads() -> None:
+    """A model with the masked adapter (trained output layer) encodes a prompt with masked 0 exactly as the same
+    weights without it, and one with masked 1 otherwise; the adapter needs the field."""
+    fields = [*spec().prompt_fields, "masked"]
+    small = dict(d_model=32, stages=2, roi_channels=8, attn_dim=16, prompt_fields=fields)
+    plain = CatFree3D(ModelConfig(**small)).eval()
+    gated = CatFree3D(ModelConfig(**small, masked_adapter=8)).eval()
+    assert set(gated.state_dict()) - set(plain.state_dict()) == {f"prompt_encoder.masked_adapter.{k}" for k in
+                                                                   ("0.weight", "0.bias", "2.weight", "2.bias")}
+    gated.load_state_dict(plain.state_dict(), strict=False)
+    g = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        gated.prompt_encoder.masked_adapter[2].weight.normal_(generator=g)
+        feats = [torch.randn(1, c, 96 // s, 64 // s, generator=g) for c, s in zip(TAP_CHANNELS, (8, 16, 32))]
+        boxes = torch.tensor([[5.0, 8, 40, 60], [20, 30, 60, 90]])
+        prompt = torch.rand(2, len(fields), generator=g) + 0.2
+        prompt[:, -1] = torch.tensor([0.0, 1.0])
+        a, b = plain.prompt_encoder(*feats, boxes, prompt), gated.prompt_encoder(*feats, boxes, prompt)
+    assert torch.equal(a[0], b[0]) and not torch.allclose(a[1], b[1])
+    with pytest.raises(ValueError, match="masked_adapter needs the prompt field masked"):
+        ModelConfig(d_model=32, stages=2, roi_channels=8, attn_dim=16, masked_adapter=8)
+
+
 def test_training_path_equals_graph_path(tiny_model: CatFree3D) -> None:
     g = torch.Generator().manual_seed(1)
     feats = [torch.randn(3, c, 96 // s, 64 // s, generator=g) for c, s in zip(TAP_CHANNELS, (8, 16, 32))]

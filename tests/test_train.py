@@ -275,6 +275,43 @@ def test_init_from_a_checkpoint_with_fewer_prompt_fields_widens_them_with_zeros(
         assert not again[k][:, n:n + extra].any()
 
 
+def test_train_only_fields_moves_only_their_input_columns(tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    """train_only_fields ["masked"] from a start without that field or the masked adapter: only the masked column
+    of the two prompt input weights and the adapter move (away from zero), every other weight is the start's to
+    the bit, so every prompt with masked 0 gets the start's outputs; its training ranges hold the start's."""
+    from catfree3d.errors import InputError
+    from catfree3d.export.config import spec
+
+    fields = [*spec().prompt_fields, "masked"]
+    first = tmp_path / "first"
+    train(_config(tiny_data, first, steps=5, val=None, model={**TINY_MODEL, "prompt_fields": fields[:-1]}))
+    start_ckpt = torch.load(first / "last.pt", weights_only=False)
+    start = start_ckpt["model"]
+    second = tmp_path / "second"
+    train(_config(tiny_data, second, steps=10, val=None, init_from=str(first / "last.pt"), mask_read_prob=1.0,
+                  depth_sources=(0.0, 1.0, 0.0), train_only_fields=("masked",),
+                  model={**TINY_MODEL, "prompt_fields": fields, "masked_adapter": 8}))
+    tuned_ckpt = torch.load(second / "last.pt", weights_only=False)
+    tuned = tuned_ckpt["model"]
+    for key, (lo, hi) in start_ckpt["training_ranges"].items():  # the frozen part keeps what it was trained on
+        assert tuned_ckpt["training_ranges"][key][0] <= lo and tuned_ckpt["training_ranges"][key][1] >= hi
+    moved = sorted(k for k in start if not (start[k].shape == tuned[k].shape and torch.equal(start[k], tuned[k])))
+    assert moved == ["prompt_encoder.prompt_mlp.0.weight", "prompt_encoder.query.0.weight"]
+    col = len(fields) - 1
+    for k in moved:
+        assert torch.equal(tuned[k][:, :col], start[k][:, :col]) and torch.equal(tuned[k][:, col + 1:],
+                                                                                 start[k][:, col:])
+        assert tuned[k][:, col].abs().max() > 0
+    adapter = sorted(set(tuned) - set(start))
+    assert adapter == [f"prompt_encoder.masked_adapter.{k}" for k in ("0.bias", "0.weight", "2.bias", "2.weight")]
+    assert tuned["prompt_encoder.masked_adapter.2.weight"].abs().max() > 0
+    with pytest.raises(InputError, match="train_only_fields needs init_from"):
+        _config(tiny_data, tmp_path / "third", train_only_fields=("masked",))
+    with pytest.raises(InputError, match="'height' is not a prompt field"):
+        train(_config(tiny_data, tmp_path / "fourth", steps=1, val=None, init_from=str(first / "last.pt"),
+                      train_only_fields=("height",), model={**TINY_MODEL, "prompt_fields": fields}))
+
+
 def test_init_from_the_default_bundle_reproduces_its_graphs() -> None:
     """The weights read back from the shipped bundle's ONNX graphs give the graphs' outputs in torch."""
     import catfree3d
