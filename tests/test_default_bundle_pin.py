@@ -18,8 +18,9 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: from the bundle of checkpoint 91777631 (sdk/models/default: the mean of the default before the previous one and
-#: its 6,000-step fine-tune with the dn prompt fields, both views, tight boxes refined), numpy 2.4.6, onnxruntime
+#: from the bundle of checkpoint c4c501a0 (sdk/models/default: the previous default's network, the mean of the default
+#: before it and its 6,000-step fine-tune with the dn prompt fields, plus the masked adapter trained alone; both
+#: views, tight boxes refined; the example reads no mask, so only the checkpoint id moved), numpy 2.4.6, onnxruntime
 #: 1.32.0, opencv 5.1.0, on an AVX-512 x86 CPU.
 PINNED = REPO / "tests" / "fixtures" / "default_prediction.json"
 TOLERANCE = 1e-4

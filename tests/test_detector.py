@@ -173,3 +173,20 @@ def test_bad_bundle_and_provider(tiny_bundle: Path, tmp_path: Path) -> None:
         Detector3D(tmp_path / "none")
     with pytest.raises(InputError, match="'NoSuchExecutionProvider' is not available"):
         Detector3D(tiny_bundle, providers=["NoSuchExecutionProvider"])
+
+
+def test_the_shipped_bundle_reads_a_thin_pole_over_its_mask() -> None:
+    """A thin pole 2 m before a wall at 6 m, in the left side of its box: the shipped bundle, told the pole's mask,
+    returns a thin box at the pole; by the box rule alone it sees the wall behind (its depth is the wall's)."""
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    box = [40, 48, 129, 167]
+    pole = np.zeros((240, 320), dtype=bool)
+    pole[48:168, 44:53] = True
+    depth_map = np.where(pole, 2.0, 6.0)
+    detector = Detector3D()
+    masked = detector.predict(image, [box], depth_map=depth_map, masks=pole[None], K=K)[0]
+    rule = detector.predict(image, [box], depth_map=depth_map, K=K)[0]
+    assert (masked.depth, rule.depth) == (2.0, 6.0)
+    assert 2.0 < masked.center_cam[2] < 2.5 and sorted(masked.dimensions)[1] < 0.5
+    assert rule.center_cam[2] > 5.0
