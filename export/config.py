@@ -51,9 +51,10 @@ class TrainConfig:
     shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).
     ``init_from``: start from the trained weights of a bundle folder or a checkpoint (catfree3d.export.warm_start)
     instead of a random initialisation (fine-tuning; the model config must be the same).
-    ``train_only_fields``: train only the input weights of these prompt fields, every other weight frozen and no
-    weight decay (catfree3d.export.freeze; needs ``init_from``): with fields the start lacks (zero input weights),
-    every prompt whose new fields are 0 keeps the start's outputs exactly.
+    ``train_only_fields``: train only the input weights of these prompt fields and the adapters they gate (model
+    options ``masked_adapter``, ``surface_adapter``), every other weight frozen and no weight decay
+    (catfree3d.export.freeze; needs ``init_from``): every prompt whose fields are 0 keeps the start's outputs exactly
+    where the start's weights for them were zero (fields or adapters it lacks).
     Multiple-hypothesis options (diffusion): ``wta_weight`` adds that weight times the winner-takes-all term, the
     mean over objects of the smallest box error among the object's ``n_train`` noisy copies (which share one t), so
     the copies may spread over the modes; ``t_power`` draws t = floor(T u^t_power), u ~ U(0, 1): 1 is the paper's

@@ -36,6 +36,8 @@ from torch import nn
 STRIDES = (8, 16, 32)
 #: Bound of the log-size offset the head may predict (exp(6) = 400x the reference size).
 _LOG_DIM_BOUND = 6.0
+#: The gated adapters of the prompt encoding: {prompt field that scales it: the model option of its hidden width}.
+ADAPTERS = {"masked": "masked_adapter", "surface": "surface_adapter"}
 #: Initial surface-to-centre offset dz (in reference sizes) of the head's output bias.
 _DZ_INIT = 0.3
 
@@ -49,6 +51,8 @@ class ModelConfig:
     fed x_t = 0 at t = ``regress_t``). ``masked_adapter`` > 0 adds to the prompt encoding a residual MLP of that
     hidden width, scaled by the prompt field ``masked`` (which it needs), whose output layer starts at zero: what
     a mask read changes, learnt without touching any prompt without one (catfree3d.export.freeze).
+    ``surface_adapter`` is the same scaled by the field ``surface`` (every depth-map or sensor surface read, a mask
+    read included): what a surface read changes, learnt without touching any prompt with a centre depth.
     """
 
     d_model: int = 256
@@ -63,6 +67,7 @@ class ModelConfig:
     objective: str = "diffusion"
     regress_t: int = 0
     masked_adapter: int = 0
+    surface_adapter: int = 0
     prompt_fields: list[str] = field(default_factory=lambda: list(spec().prompt_fields))
     param_names: list[str] = field(default_factory=lambda: list(spec().box_params.names))
     log_dims_range: float = field(default_factory=lambda: float(spec().box_params.log_dims_range))
@@ -71,8 +76,9 @@ class ModelConfig:
     schedule: str = field(default_factory=lambda: str(spec().diffusion.schedule))
 
     def __post_init__(self) -> None:
-        if self.masked_adapter > 0 and "masked" not in self.prompt_fields:
-            raise InputError("model option masked_adapter needs the prompt field masked in prompt_fields")
+        for name, width in ADAPTERS.items():
+            if getattr(self, width) > 0 and name not in self.prompt_fields:
+                raise InputError(f"model option {width} needs the prompt field {name} in prompt_fields")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-serialisable) of every field."""
@@ -190,11 +196,13 @@ class PromptEncoder(nn.Module):
         self.attn_out = nn.Sequential(nn.Linear(a, d), nn.GELU(), nn.LayerNorm(d))
         self.prompt_mlp = _mlp(cfg.n_prompt, d, d)
         self.fuse = nn.Sequential(_mlp(3 * d, d, d), nn.LayerNorm(d))
-        if cfg.masked_adapter > 0:
-            self.masked_index = cfg.field_index("masked")
-            self.masked_adapter = _mlp(3 * d, cfg.masked_adapter, d)
-            nn.init.zeros_(self.masked_adapter[2].weight)
-            nn.init.zeros_(self.masked_adapter[2].bias)
+        #: (prompt field, its index) of each gated adapter, whose module is ``<field>_adapter``
+        self.gates = [(f, cfg.field_index(f)) for f, width in ADAPTERS.items() if getattr(cfg, width) > 0]
+        for name, _ in self.gates:
+            adapter = _mlp(3 * d, getattr(cfg, ADAPTERS[name]), d)
+            nn.init.zeros_(adapter[2].weight)
+            nn.init.zeros_(adapter[2].bias)
+            self.add_module(f"{name}_adapter", adapter)
 
     def forward(
         self,
@@ -249,10 +257,10 @@ class PromptEncoder(nn.Module):
         attn_vec = self.attn_out((weights @ vh).reshape(n, cfg.attn_dim))
 
         parts = torch.cat([roi_vec, attn_vec, self.prompt_mlp(prompt)], dim=-1)
-        if self.cfg.masked_adapter > 0:  # (N, D): zero for every prompt with masked 0
-            i = self.masked_index
-            return self.fuse(parts) + prompt[:, i:i + 1] * self.masked_adapter(parts)
-        return self.fuse(parts)
+        cond = self.fuse(parts)
+        for name, i in self.gates:  # (N, D) each: zero for every prompt whose gate field is 0
+            cond = cond + prompt[:, i:i + 1] * getattr(self, f"{name}_adapter")(parts)
+        return cond
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:

@@ -132,12 +132,12 @@ def _save_checkpoint(path: Path, net: CatFree3D, tcfg: TrainConfig, opt: torch.o
     write_checkpoint(path, state)
 
 
-def _field_index(mcfg: ModelConfig, name: str) -> int:
-    """Index of prompt field ``name`` of ``mcfg`` (InputError naming the fields when it has none of that name)."""
+def _checked_field(mcfg: ModelConfig, name: str) -> str:
+    """``name``, a prompt field of ``mcfg`` (InputError naming the fields when it has none of that name)."""
     if name not in mcfg.prompt_fields:
         raise InputError(f"training option train_only_fields: {name!r} is not a prompt field of the model "
                          f"({', '.join(mcfg.prompt_fields)})")
-    return mcfg.field_index(name)
+    return name
 
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
@@ -238,7 +238,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     net = CatFree3D(mcfg)
     trainable = Trainable(net)
     if tcfg.train_only_fields:
-        params = prompt_column_params(net, [_field_index(mcfg, f) for f in tcfg.train_only_fields])
+        params = prompt_column_params(net, [_checked_field(mcfg, f) for f in tcfg.train_only_fields])
     else:
         params = [p for p in trainable.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=tcfg.lr, weight_decay=0.0 if tcfg.train_only_fields else tcfg.weight_decay,

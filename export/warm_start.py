@@ -8,7 +8,7 @@ exported with this torch's exporter, and each parameter is found as the initiali
 exporter's initializer names are deterministic for one model config and one torch version, so the bundle must
 come from the same torch version and model config (checked, InputError naming what differs), except that the
 new model may append prompt fields: their input weights start at zero (:func:`_widen_prompt_inputs`), and may add
-a masked adapter, which starts at its zero output.
+a gated adapter (model options ``masked_adapter``, ``surface_adapter``), which starts at its zero output.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from catfree3d.export.graphs import (
     graph_module,
     scene_inputs,
 )
-from catfree3d.export.model import CatFree3D, ModelConfig
+from catfree3d.export.model import ADAPTERS, CatFree3D, ModelConfig
 from catfree3d.runtime.bundle import Bundle
 from onnx import numpy_helper
 
@@ -59,17 +59,17 @@ def recorded_ranges(source: str | Path) -> dict[str, list[float]] | None:
 
 def _check_config(where: str, saved: dict | None, mcfg: ModelConfig, new_fields_ok: bool = False) -> None:
     """InputError unless ``saved`` is ``mcfg`` (but for the objective; with ``new_fields_ok``, ``mcfg`` may also
-    append prompt fields to the saved ones and add a masked adapter to a model without one)."""
+    append prompt fields to the saved ones and add a gated adapter to a model without it)."""
     if not isinstance(saved, dict):
         raise InputError(f"{where}: records no model config to check against")
     ours = mcfg.to_dict()
-    saved = {**saved, "masked_adapter": saved.get("masked_adapter", 0)}  # configs from before the option
+    saved = {**saved, **{w: saved.get(w, 0) for w in ADAPTERS.values()}}  # configs from before the options
     differ = sorted(k for k in ours if k != "objective" and saved.get(k) != ours[k])
     old = saved.get("prompt_fields")
     if new_fields_ok and isinstance(old, list) and ours["prompt_fields"][:len(old)] == old:
         differ = [k for k in differ if k != "prompt_fields"]
-    if new_fields_ok and saved["masked_adapter"] == 0:
-        differ = [k for k in differ if k != "masked_adapter"]
+    if new_fields_ok:
+        differ = [k for k in differ if not (k in ADAPTERS.values() and saved[k] == 0)]
     if differ:
         raise InputError(f"{where}: init_from: its model config differs in {', '.join(differ)}")
 

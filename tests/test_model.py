@@ -188,7 +188,8 @@ def test_proposals_and_objects_are_independent(tiny_model: CatFree3D) -> None:
 
 def test_masked_adapter_changes_only_prompts_with_masked_reads() -> None:
     """A model with the masked adapter (trained output layer) encodes a prompt with masked 0 exactly as the same
-    weights without it, and one with masked 1 otherwise; the adapter needs the field."""
+    weights without it, and one with masked 1 otherwise (the surface adapter likewise with the field surface); the
+    adapter needs its field."""
     fields = [*spec().prompt_fields, "masked"]
     small = dict(d_model=32, stages=2, roi_channels=8, attn_dim=16, prompt_fields=fields)
     plain = CatFree3D(ModelConfig(**small)).eval()
@@ -205,6 +206,14 @@ def test_masked_adapter_changes_only_prompts_with_masked_reads() -> None:
         prompt[:, -1] = torch.tensor([0.0, 1.0])
         a, b = plain.prompt_encoder(*feats, boxes, prompt), gated.prompt_encoder(*feats, boxes, prompt)
     assert torch.equal(a[0], b[0]) and not torch.allclose(a[1], b[1])
+    both = CatFree3D(ModelConfig(**small, masked_adapter=8, surface_adapter=8)).eval()  # surface gates the other
+    both.load_state_dict(gated.state_dict(), strict=False)
+    surface = spec().prompt_fields.index("surface")
+    with torch.no_grad():
+        both.prompt_encoder.surface_adapter[2].weight.normal_(generator=g)
+        prompt[:, surface] = torch.tensor([0.0, 1.0])
+        c, d = gated.prompt_encoder(*feats, boxes, prompt), both.prompt_encoder(*feats, boxes, prompt)
+    assert torch.equal(c[0], d[0]) and not torch.allclose(c[1], d[1])
     with pytest.raises(ValueError, match="masked_adapter needs the prompt field masked"):
         ModelConfig(d_model=32, stages=2, roi_channels=8, attn_dim=16, masked_adapter=8)
 
