@@ -23,14 +23,15 @@ def prompt_column_params(net: CatFree3D, fields: list[str]) -> list[nn.Parameter
     model has them (model options ``masked_adapter``, ``surface_adapter``); returns those parameters.
 
     Give them to an optimiser without weight decay: a decoupled decay would shrink the frozen columns too (with
-    gradients zero outside ``columns``, Adam's moments stay 0 there and so do its updates)."""
+    gradients zero outside those columns, Adam's moments stay 0 there and so do its updates)."""
     for p in net.parameters():
         p.requires_grad_(False)
     enc = net.prompt_encoder
     weights = [enc.query[0].weight, enc.prompt_mlp[0].weight]
+    columns = [net.config.field_index(f) for f in fields]
     for w in weights:
         keep = torch.zeros(w.shape[1], dtype=w.dtype)
-        keep[[net.config.field_index(f) for f in fields]] = 1.0
+        keep[columns] = 1.0
         w.requires_grad_(True)
         w.register_hook(lambda grad, keep=keep: grad * keep)
     adapter = [p for name, _ in enc.gates if name in fields for p in getattr(enc, f"{name}_adapter").parameters()]

@@ -41,7 +41,7 @@ def _normal_contract(contract: dict[str, Any] | None) -> dict[str, Any] | None:
     return {**contract, "depth_map_percentile": rule.percentile, "depth_map_region": rule.region}
 
 
-def _span(ranges: list[dict[str, list[float]] | None]) -> dict[str, list[float]] | None:
+def span_ranges(ranges: list[dict[str, list[float]] | None]) -> dict[str, list[float]] | None:
     """Per key the lowest low and the highest high of the ingredients' ``training_ranges`` (None if any has none)."""
     if any(r is None for r in ranges):
         return None
@@ -82,7 +82,7 @@ def average_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
     soup = [{"file": f"{p.parent.name}/{p.name}", "sha256": sha256_file(p), "step": c.get("step")}
             for p, c in zip(paths, checkpoints)]
     return {"model": model, **{k: first[k] for k in _SHARED}, "contract": contract,
-            "training_ranges": _span([c.get("training_ranges") for c in checkpoints]),
+            "training_ranges": span_ranges([c.get("training_ranges") for c in checkpoints]),
             "train_config": None, "step": None, "metrics": None, "soup": soup}
 
 

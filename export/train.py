@@ -51,6 +51,7 @@ from catfree3d.export.feature_style import mix_styles
 from catfree3d.export.features import FeatureCache, build_cache, cache_key
 from catfree3d.export.freeze import prompt_column_params
 from catfree3d.export.model import CatFree3D, ModelConfig
+from catfree3d.export.soup import span_ranges
 from catfree3d.export.validation import validate
 from catfree3d.export.warm_start import initial_weights, recorded_ranges
 from catfree3d.models_spec import DepthMapRule
@@ -261,8 +262,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     ranges = training_ranges(table)
     start_ranges = recorded_ranges(tcfg.init_from) if tcfg.train_only_fields else None
     if start_ranges:  # the frozen network keeps what it was trained on; the new weights add this run's data
-        ranges = {k: [min(lo, start_ranges[k][0]), max(hi, start_ranges[k][1])] if k in start_ranges else [lo, hi]
-                  for k, (lo, hi) in ranges.items()}
+        ranges = span_ranges([ranges, start_ranges])
     log_path = out / "log.jsonl"
     if rank == 0:
         kept = []

@@ -29,7 +29,7 @@ from catfree3d.export.graphs import (
     scene_inputs,
 )
 from catfree3d.export.model import ADAPTERS, CatFree3D, ModelConfig
-from catfree3d.runtime.bundle import Bundle
+from catfree3d.runtime.bundle import Bundle, read_spec
 from onnx import numpy_helper
 
 #: The graphs that hold trained weights (the backbone is frozen and comes from its package).
@@ -53,7 +53,7 @@ def recorded_ranges(source: str | Path) -> dict[str, list[float]] | None:
     path = Path(source)
     if path.is_file():
         return read_checkpoint(path, ("model",), "init_from: not a catfree3d checkpoint").get("training_ranges")
-    ranges = Bundle.load(path).spec.training_ranges
+    ranges = read_spec(path).training_ranges  # the spec alone: the graphs are not needed
     return {k: [float(v) for v in span] for k, span in asdict(ranges).items()} if ranges else None
 
 
