@@ -12,12 +12,14 @@ second one slid along its centre's ray until its own front face, read by the dep
 over the box's central region, a ray that misses the box counting as farther than any hit), lies at the map's
 depth. The last line gives, for the GT boxes, that rendered front face over the map's depth (median, 10th and 90th
 percentiles): a box is a bounding volume, so its front face lies in front of the surface a sensor sees.
+``--depth-map-degrade BLUR_PX,NOISE`` reads every map degraded as a real depth source's first, as ``eval
+--depth-map-degrade`` does (catfree3d.depth_degrade).
 
 Printed (Markdown): per category the objects, IoU3D (%) of the three boxes, and the median error of the
 predicted centre depth, |z - z_GT| in metres and as a fraction of z_GT; then the averages over categories (the
 paper's average, all and per group).
 
-    python benchmarks/depth_map_gap.py --data data/outdoor/test.json --limit 150
+    python benchmarks/depth_map_gap.py --data data/outdoor/test.json --limit 150 [--depth-map-degrade 1.5,0.02]
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from catfree3d.data import Omni3DDataset
+from catfree3d.depth_degrade import MapDegradation
 from catfree3d.evaluation.context import ImageContext
 from catfree3d.evaluation.evaluate import load_eval_data
 from catfree3d.evaluation.model_method import ModelMethod, load_pipeline
@@ -97,11 +100,11 @@ def fit_front_face(corners: np.ndarray, measured: np.ndarray, boxes: np.ndarray,
     return out
 
 
-def measure(data: Omni3DDataset, limit: int, bundle: Path | None,
-            threads: int | None) -> dict[str, dict[str, list]]:
-    """Per category of the first ``limit`` images of ``data`` (loaded by eval's rules): the IoU3D of each of
-    :data:`BOXES` and the centre-depth error (m) of the surface-prompt box, one entry per evaluated object whose
-    central region holds a valid depth."""
+def measure(data: Omni3DDataset, limit: int, bundle: Path | None, threads: int | None,
+            degradation: MapDegradation | None = None) -> dict[str, dict[str, list]]:
+    """Per category of the first ``limit`` images of ``data`` (loaded by eval's rules; maps degraded by
+    ``degradation``): the IoU3D of each of :data:`BOXES` and the centre-depth error (m) of the surface-prompt box,
+    one entry per evaluated object whose central region holds a valid depth."""
     pipeline, _ = load_pipeline(bundle, threads)
     method = ModelMethod(pipeline)
     out: dict[str, dict[str, list]] = {}
@@ -109,6 +112,7 @@ def measure(data: Omni3DDataset, limit: int, bundle: Path | None,
         ctx = ImageContext.from_record(record)
         if not ctx.objects:
             continue
+        ctx.map_degradation = degradation
         measured = ctx.map_depths(ctx.boxes, pipeline.spec.depth_map_rule)[0]
         keep = np.isfinite(measured)
         if not keep.any():
@@ -136,10 +140,11 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=150)
     parser.add_argument("--bundle", type=Path, default=None)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--depth-map-degrade", type=MapDegradation.parse, default=None)
     args = parser.parse_args()
     data = load_eval_data(args.data, None)
     groups = {c.name: c.group or "-" for c in data.categories.values()}
-    per_cat = measure(data, args.limit, args.bundle, args.threads)
+    per_cat = measure(data, args.limit, args.bundle, args.threads, args.depth_map_degrade)
     rows, means = [], {}
     for cat in sorted(per_cat, key=lambda c: (groups.get(c, "-"), c)):
         r = per_cat[cat]

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from catfree3d.data import Omni3DDataset
+from catfree3d.depth_degrade import degrade_depth_map, training_degradation
 from catfree3d.depth_prompts import masked_surface_depths, record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.box_noise import BoxNoise, perturb_boxes
@@ -79,12 +80,13 @@ class ObjectTable:
 
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
-                     surface_cache: Path | None = None, masked: bool = False) -> ObjectTable:
+                     surface_cache: Path | None = None, masked: bool = False, degrade: float = 0.0) -> ObjectTable:
         """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``masked`` over
         each object's ideal mask where it has visible pixels, :func:`catfree3d.depth_prompts.masked_surface_depths`)
         and spreads read from its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and
         spread in the GT and in the projected boxes) when that file exists (it is written after the first read:
-        decoding thousands of maps takes a minute)."""
+        decoding thousands of maps takes a minute). With ``degrade`` > 0 each image's map is first degraded as a
+        real depth source's with that probability (:func:`catfree3d.depth_degrade.training_degradation`)."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "tight", "boxes_proj", "center", "dims", "R",
                                                  "depth", "group")}
         objects = []
@@ -112,14 +114,17 @@ class ObjectTable:
             surfaces = np.load(surface_cache)
         else:
             per_image = []
-            for rec, objs in zip(dataset.images, objects):
-                depth_map = record_depth_map(rec)
+            for i, (rec, objs) in enumerate(zip(dataset.images, objects)):
+                depth_map = exact = record_depth_map(rec)
+                drawn = training_degradation(i, degrade) if depth_map is not None else None
+                if drawn is not None:
+                    depth_map = degrade_depth_map(depth_map, *drawn)
                 kept = [obj for obj in rec.objects if not obj.ignore]  # the table's objects of this image
                 reads = []
                 for key in ("boxes", "boxes_proj"):
                     boxes = arr[key][objs]
                     reads.append(np.column_stack(
-                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept) if masked
+                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept, exact) if masked
                         else surface_depths(depth_map, boxes, rule)))
                 per_image.append(reads)
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])

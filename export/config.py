@@ -42,7 +42,9 @@ class TrainConfig:
     depth over the object's ideal mask instead, where it has visible pixels, with this probability per object and
     step (1: always; catfree3d.depth_prompts.masked_surface_depths: the depth a segmenting detector's mask would
     give; the prompt field ``masked`` says which read it is; an experiment's option: evaluate such a run with
-    ``eval --depth-source map-masked`` as well as ``map``).
+    ``eval --depth-source map-masked`` as well as ``map``). ``map_degrade_prob``: before those reads, each
+    image's map is degraded as a real depth source's (edges smeared, per-pixel noise; catfree3d.depth_degrade)
+    with this probability, one fixed draw per image (the surface-depth cache holds the degraded reads).
     ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.
@@ -104,6 +106,7 @@ class TrainConfig:
     depth_map_percentile: float = 25.0
     depth_map_region: float = 0.5
     mask_read_prob: float = 0.0
+    map_degrade_prob: float = 0.0
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
@@ -132,7 +135,7 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")
-        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative", "mask_read_prob"):
+        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative", "mask_read_prob", "map_degrade_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"training option {name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 < self.depth_map_percentile <= 100.0:

@@ -55,31 +55,45 @@ def surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray,
     return out, spread
 
 
-def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray, obj: Object3D) -> np.ndarray:
-    """The depths (n,) m of the pixels of ``depth_box`` whose back-projected point lies inside ``obj``'s GT 3D box
-    grown by MASK_MARGIN and MASK_SLACK: the object's own visible pixels there. ``depth_box`` (h, w) m is a cut of
-    a depth map (NaN = no depth) whose pixel (0, 0) is the image's column, row ``origin``; ``K`` (3, 3)."""
+def visible_pixels(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray, obj: Object3D) -> np.ndarray:
+    """Which pixels (h, w) bool of ``depth_box`` have a back-projected point inside ``obj``'s GT 3D box grown by
+    MASK_MARGIN and MASK_SLACK: the object's own visible pixels there (its ideal mask). ``depth_box`` (h, w) m is
+    a cut of a depth map (NaN = no depth) whose pixel (0, 0) is the image's column, row ``origin``; ``K`` (3, 3)."""
+    inside = np.zeros(depth_box.shape, dtype=bool)
     rows, cols = np.nonzero(np.isfinite(depth_box))
     z = depth_box[rows, cols]
     uv = np.stack([cols + origin[0], rows + origin[1]], axis=1).astype(np.float64)
     local = (unproject(uv, z, K) - obj.center_cam) @ obj.R_cam  # object frame: l on x, h on y, w on z
     w, h, l = obj.dimensions
     half = np.array([l, h, w]) * (1.0 + MASK_MARGIN) / 2.0 + MASK_SLACK
-    return z[np.all(np.abs(local) <= half, axis=1)]
+    inside[rows, cols] = np.all(np.abs(local) <= half, axis=1)
+    return inside
+
+
+def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray, obj: Object3D) -> np.ndarray:
+    """The depths (n,) m of :func:`visible_pixels` of ``depth_box``."""
+    return depth_box[visible_pixels(depth_box, origin, K, obj)]
 
 
 def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule: DepthMapRule, K: np.ndarray,
-                          objects: list[Object3D]) -> tuple[np.ndarray, np.ndarray]:
+                          objects: list[Object3D], exact_map: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`surface_depths`, but read over each object's ideal mask: where box k (N, 4) xyxy px holds a visible
-    pixel of ``objects[k]`` (:func:`visible_depths`), :func:`catfree3d.masks.masked_read` of those pixels' depths
-    (as ``predict`` reads a caller's mask); elsewhere the ``rule``'s read, as for a caller without that mask."""
+    pixel of ``objects[k]`` (:func:`visible_pixels`), :func:`catfree3d.masks.masked_read` of those pixels' depths
+    (as ``predict`` reads a caller's mask); elsewhere the ``rule``'s read, as for a caller without that mask.
+    ``exact_map`` (H, W) m: the exact map of which ``depth_map`` is a degraded copy
+    (:mod:`catfree3d.depth_degrade`); the masks come from it, as a segmenter's come from the image, not from the
+    depth (default: ``depth_map`` itself)."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if depth_map is None:
         return surface_depths(None, boxes, rule)
+    exact = depth_map if exact_map is None else exact_map
 
     def fallback(k: int) -> tuple[float, np.ndarray]:  # no visible pixel: the rule's read, as without a mask
         (z,), (spread,) = surface_depths(depth_map, boxes[k][None], rule)
         return z, spread
 
-    return masked_reads(depth_map, boxes, lambda k, patch, origin: visible_depths(patch, origin, K, objects[k]),
-                        fallback)
+    def select(k: int, patch: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
+        (c0, r0), (h, w) = origin, patch.shape
+        return patch[visible_pixels(exact[r0:r0 + h, c0:c0 + w], origin, K, objects[k]) & np.isfinite(patch)]
+
+    return masked_reads(depth_map, boxes, select, fallback)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from catfree3d.box_noise import MIN_BOX_PX, BoxNoise, perturb_boxes
 from catfree3d.data import load_omni3d
+from catfree3d.depth_degrade import MapDegradation
 from catfree3d.errors import InputError
 from catfree3d.evaluation.context import ImageContext
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
@@ -162,6 +163,31 @@ def test_depth_source_map_masked_reads_each_objects_own_pixels(synth_set: Path, 
     assert not np.array_equal(masked, box_read)
     run_eval(EvalConfig(data=synth_set, out=tmp_path / "m", method="unprojection", seeds=1, depth_source="map-masked"))
     assert "over each object's ideal mask" in (tmp_path / "m" / "report.md").read_text()
+
+
+def test_depth_map_degrade_reads_a_smeared_noisy_map_with_the_exact_masks(synth_set: Path, tmp_path: Path) -> None:
+    """--depth-map-degrade reads the maps degraded as a real depth source's, the same for every seed; the masked
+    read still selects each object's pixels by the exact map (a segmenter's mask does not see the depth's noise),
+    so with noise alone it is the median of the same pixels, noised; the report says so; without a map source it
+    is a one-line error."""
+    ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
+    rule, smear = DepthMapRule(), MapDegradation(1.5, 0.02)
+    _, exact, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule)
+    _, degraded, _ = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule,
+                                 map_degradation=smear)
+    _, again, _ = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(5), "map", depth_map_rule=rule,
+                              map_degradation=smear)
+    assert not np.array_equal(degraded[surface], exact[surface]) and np.array_equal(degraded, again)
+    _, masked, _ = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map-masked", depth_map_rule=rule)
+    _, noisy, _ = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map-masked", depth_map_rule=rule,
+                              map_degradation=MapDegradation(0.0, 0.02))
+    assert np.all(np.abs(np.log(noisy / masked))[surface] < 0.02)  # the same pixels' median, noised
+    run_eval(EvalConfig(data=synth_set, out=tmp_path / "d", method="unprojection", seeds=1, depth_source="map",
+                        depth_map_degrade=smear))
+    assert "degraded as a real depth source's (edges smeared by a 1.5 px Gaussian" in \
+        (tmp_path / "d" / "report.md").read_text()
+    with pytest.raises(InputError, match="--depth-map-degrade .* needs --depth-source map"):
+        EvalConfig(data=synth_set, out=tmp_path / "e", depth_map_degrade=smear)
 
 
 def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_path: Path) -> None:

@@ -116,6 +116,24 @@ def test_mask_reads_read_each_objects_own_pixels(tiny_data: dict[str, Path]) -> 
     assert z[0] == masked.surface[k] and np.array_equal(spread[0], masked.spread[k])
 
 
+def test_map_degrade_prob_reads_the_drawn_maps_degraded_and_the_others_exact(tiny_data: dict[str, Path]) -> None:
+    """With map_degrade_prob the table's surface depths of the images drawn for degradation are read from their
+    maps smeared and noised (catfree3d.depth_degrade), as a real depth source gives them, and every other image's
+    as before; the option is a probability."""
+    from catfree3d.depth_degrade import training_degradation
+    from catfree3d.export.batches import ObjectTable
+
+    dataset = load_omni3d(tiny_data["train"])
+    exact, degraded = (ObjectTable.from_dataset(dataset, DepthMapRule(), degrade=p) for p in (0.0, 0.5))
+    drawn = np.array([training_degradation(int(i), 0.5) is not None for i in exact.image])
+    ok = np.isfinite(exact.surface) & np.isfinite(degraded.surface)
+    assert drawn.any() and (~drawn).any()
+    np.testing.assert_array_equal(degraded.surface[~drawn], exact.surface[~drawn])
+    assert np.all(degraded.surface[drawn & ok] != exact.surface[drawn & ok])
+    with pytest.raises(InputError, match="map_degrade_prob"):
+        TrainConfig(data="d", out="o", map_degrade_prob=1.5)
+
+
 def test_mask_read_prob_mixes_both_reads_and_flags_the_masked_ones(tiny_data: dict[str, Path]) -> None:
     """With 0 < mask_read_prob < 1 each surface prompt is read over the object's mask or by the rule, drawn per
     object and step, and its spread's masked column says which; 0 draws nothing more (earlier runs' batches)."""

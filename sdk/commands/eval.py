@@ -62,6 +62,10 @@ def eval_command(
         "tight boxes as tight) | tight | projected (e.g. KITTI in Omni3D, whose tight boxes are the projections) | "
         "exact (the GT tight boxes as exact: an annotator's or a mask's box)."),
     depth_noise: float = typer.Option(0.1, "--depth-noise", help="Relative depth noise s for --depth-source noisy."),
+    depth_map_degrade: str | None = typer.Option(
+        None, "--depth-map-degrade", help="With --depth-source map / map-masked: BLUR_PX,NOISE degrades each map as a "
+        "real depth source's first: edges smeared by a Gaussian of BLUR_PX pixels, per-pixel noise exp(N(0, "
+        "NOISE^2)), e.g. 1.5,0.02."),
     out: Path = typer.Option(Path("out/eval"), "--out", help="Output folder."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N images."),
     image_root: Optional[Path] = typer.Option(None, "--image-root", help="Folder relative image paths resolve to."),
@@ -87,6 +91,7 @@ def eval_command(
     """Evaluate 3D boxes against ground truth (IoU3D, NHD, GIoU3D, AP3D), or run the paper's table suite."""
     from catfree3d.evaluation.evaluate import EvalConfig, run_eval
     from catfree3d.box_noise import BoxNoise
+    from catfree3d.depth_degrade import MapDegradation
     from catfree3d.extras import require_modules
 
     require_modules("scipy", "matplotlib")  # the metrics and plots: the eval extra
@@ -102,7 +107,7 @@ def eval_command(
         own = {"--method": method != "model", "--samples": samples is not None, "--steps": steps is not None,
                "--mirror / --no-mirror": mirror is not None, "--refine / --no-refine": refine is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--box-noise-relative": box_noise_relative,
-               "--depth-source": depth_source != "gt",
+               "--depth-source": depth_source != "gt", "--depth-map-degrade": depth_map_degrade is not None,
                "--prompt-boxes": prompt_boxes != "gt", "--box-kind": box_kind != "auto",
                "--variant": variant is not None,
                "--input-pixels": input_pixels is not None, "--input-long-side": input_long_side is not None,
@@ -122,6 +127,7 @@ def eval_command(
         config = EvalConfig(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
             mirror=mirror, refine=refine, box_noise=BoxNoise(sigma_scale, sigma_trans, box_noise_relative), depth_source=depth_source, depth_noise=depth_noise,
+            depth_map_degrade=None if depth_map_degrade is None else MapDegradation.parse(depth_map_degrade),
             prompt_boxes=prompt_boxes, box_kind=box_kind, limit=limit, image_root=image_root, threads=threads,
             input_pixels=input_pixels, input_long_side=input_long_side, predictions=predictions,
         )

@@ -22,6 +22,7 @@ import numpy as np
 
 from catfree3d.box_noise import BoxNoise, perturb_boxes, perturb_depths
 from catfree3d.data import ImageRecord, Object3D
+from catfree3d.depth_degrade import DEGRADE_SEED, MapDegradation, degrade_depth_map
 from catfree3d.depth_prompts import masked_surface_depths, record_depth_map, surface_depths
 from catfree3d.errors import InputError
 from catfree3d.gt_prompts import gt_box_2d, gt_corners, projected_box_2d
@@ -38,7 +39,9 @@ class ImageContext:
     projected 3D boxes clipped to the image (the 2D box of data labelled in 3D alone), ``gt_corners`` (N, 8, 3)
     the GT boxes (camera frame, m). ``cache`` holds per-image work that methods share across settings and seeds
     (the model's image features), so the image is encoded once however many settings run. ``masked_reads``: whether
-    :meth:`map_depths` reads over each object's ideal mask (set by :meth:`prompts`: ``--depth-source map-masked``).
+    :meth:`map_depths` reads over each object's ideal mask (set by :meth:`prompts`: ``--depth-source map-masked``);
+    ``map_degradation``: how :meth:`map_depths` degrades the image's map first, as a real depth source's (set by
+    :meth:`prompts`: ``--depth-map-degrade``; None: the exact map).
     """
 
     record: ImageRecord
@@ -50,6 +53,7 @@ class ImageContext:
     gt_corners: np.ndarray
     cache: dict = field(default_factory=dict)
     masked_reads: bool = False
+    map_degradation: MapDegradation | None = None
     _image: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @classmethod
@@ -79,6 +83,7 @@ class ImageContext:
     def prompts(
         self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator, depth_source: str = "gt",
         prompt_boxes: str = "gt", depth_map_rule: DepthMapRule | None = None,
+        map_degradation: MapDegradation | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Prompt boxes (N, 4) px, depths (N,) m and surface flags (N,) bool.
 
@@ -88,7 +93,8 @@ class ImageContext:
         the image's depth map by the ``--depth-map`` rule ``depth_map_rule`` (the bundle's, required with "map";
         ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth;
         "map-masked": the same read over each object's ideal mask (:attr:`masked_reads`, which this sets for the
-        method's own reads of the map). The generator is always advanced by the same draws (box noise
+        method's own reads of the map); with ``map_degradation`` (:attr:`map_degradation`, set likewise) both read
+        the map degraded as a real depth source's, the masks still from the exact map. The generator is always advanced by the same draws (box noise
         first, then depth), so two settings given generators in the same state see the same noise.
         """
         clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
@@ -96,6 +102,7 @@ class ImageContext:
         depths = perturb_depths(self.depths, depth_noise, rng)
         surface = np.zeros(len(depths), dtype=bool)
         self.masked_reads = depth_source == "map-masked"
+        self.map_degradation = map_degradation
         if depth_source in ("map", "map-masked"):
             if depth_map_rule is None:
                 raise ValueError('depth_source "map" needs the depth-map rule of the bundle under test')
@@ -108,16 +115,24 @@ class ImageContext:
         """Surface depths (N,) m and the spreads of the boxes' depths around them (N, 4) of boxes (N, 4) px by the
         depth-map ``rule`` (:func:`catfree3d.depth_prompts.surface_depths`, NaN where none; with :attr:`masked_reads`
         over each object's ideal mask where it shows, :func:`catfree3d.depth_prompts.masked_surface_depths`) on the
-        image's depth map (read once); InputError when the image has none."""
+        image's depth map (read once; degraded by :attr:`map_degradation`, the same for every seed and setting);
+        InputError when the image has none."""
         if "depth_map" not in self.cache:
             self.cache["depth_map"] = record_depth_map(self.record)
             if self.cache["depth_map"] is None:
                 raise InputError(f"{self.record.file_path}: image {self.record.id}: --depth-source map needs "
                                  "a depth map (depth_path) for every image")
-        key = ("map_depths", rule, self.masked_reads, np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
+        exact, read = self.cache["depth_map"], self.cache["depth_map"]
+        if self.map_degradation is not None:
+            if ("depth_map", self.map_degradation) not in self.cache:
+                rng = np.random.default_rng([DEGRADE_SEED, self.record.id & _MASK])
+                self.cache["depth_map", self.map_degradation] = degrade_depth_map(exact, self.map_degradation, rng)
+            read = self.cache["depth_map", self.map_degradation]
+        key = ("map_depths", rule, self.masked_reads, self.map_degradation,
+               np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
         if key not in self.cache:
-            self.cache[key] = (masked_surface_depths(self.cache["depth_map"], boxes, rule, self.record.K, self.objects)
-                               if self.masked_reads else surface_depths(self.cache["depth_map"], boxes, rule))
+            self.cache[key] = (masked_surface_depths(read, boxes, rule, self.record.K, self.objects, exact)
+                               if self.masked_reads else surface_depths(read, boxes, rule))
         return self.cache[key]
 
     def box_kinds(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:

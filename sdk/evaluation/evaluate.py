@@ -14,6 +14,7 @@ from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
 from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
+from catfree3d.depth_degrade import MapDegradation
 from catfree3d.errors import InputError
 from catfree3d.evaluation import plots
 from catfree3d.evaluation.methods import METHODS, BlindCubeMethod, GroundTruthMethod, Method, UnprojectionMethod
@@ -35,7 +36,8 @@ EVAL_BOX_KINDS = ("auto", *BOX_KINDS)
 @dataclass(frozen=True)
 class EvalConfig:
     """Options of ``catfree3d eval`` (see the command's help). ``samples`` / ``steps`` None: the bundle's
-    sampling defaults; ``depth_noise`` is the relative std used when ``depth_source`` is ``noisy``."""
+    sampling defaults; ``depth_noise`` is the relative std used when ``depth_source`` is ``noisy``;
+    ``depth_map_degrade`` degrades the maps of ``map`` / ``map-masked`` as a real depth source's."""
 
     data: Path
     out: Path
@@ -50,6 +52,7 @@ class EvalConfig:
     box_noise: BoxNoise = BoxNoise()
     depth_source: str = "gt"
     depth_noise: float = 0.1
+    depth_map_degrade: MapDegradation | None = None
     prompt_boxes: str = "gt"
     box_kind: str = "auto"
     limit: int | None = None
@@ -75,6 +78,8 @@ class EvalConfig:
             raise InputError(f"--limit: must be >= 1, got {self.limit}")
         if self.depth_noise < 0:
             raise InputError(f"--depth-noise: must be >= 0, got {self.depth_noise}")
+        if self.depth_map_degrade is not None and self.depth_source not in ("map", "map-masked"):
+            raise InputError("--depth-map-degrade degrades depth maps: it needs --depth-source map or map-masked")
         if self.input_pixels is not None and not 1024 <= self.input_pixels <= 16_000_000:
             raise InputError(f"--input-pixels: must be between 1024 and 16000000, got {self.input_pixels}")
         if self.input_long_side is not None and not 32 <= self.input_long_side <= 8192:
@@ -162,7 +167,8 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     from_map = config.depth_source in ("map", "map-masked")
     rule = depth_map_rule(method, config.bundle) if from_map else None
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
-                      config.depth_source if from_map else "gt", config.prompt_boxes, config.box_kind, rule)
+                      config.depth_source if from_map else "gt", config.prompt_boxes, config.box_kind, rule,
+                      config.depth_map_degrade)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
@@ -180,6 +186,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "prompt_boxes": config.prompt_boxes,
         "box_kind": config.box_kind,
         "depth_map_rule": None if rule is None else asdict(rule),
+        "depth_map_degrade": None if config.depth_map_degrade is None else asdict(config.depth_map_degrade),
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
+from catfree3d.depth_degrade import MapDegradation
 from catfree3d.evaluation.scores import AP_THRESHOLDS
 from catfree3d.models_spec import DepthMapRule
 
@@ -87,10 +88,11 @@ def ap_table(summary: dict) -> str:
 
 
 def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: str = "auto",
-                 depth_map_rule: dict | None = None) -> str:
+                 depth_map_rule: dict | None = None, depth_map_degrade: dict | None = None) -> str:
     """Sentences saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method (with
-    "map", the depth-map rule ``depth_map_rule``: the fields of a :class:`~catfree3d.models_spec.DepthMapRule`),
-    and what it was told the boxes are (``box_kind``)."""
+    "map", the depth-map rule ``depth_map_rule``: the fields of a :class:`~catfree3d.models_spec.DepthMapRule`,
+    and ``depth_map_degrade``, those of a :class:`~catfree3d.depth_degrade.MapDegradation` or None), and what it
+    was told the boxes are (``box_kind``)."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
              "computed": "the GT 3D box projected and clipped"}
@@ -109,6 +111,8 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
              "map": f"surface depth from the depth maps ({rule_read})",
              "map-masked": "surface depth from the depth maps (the median over each object's ideal mask where it "
                            f"shows a pixel, else {rule_read})"}[depth_source]
+    if depth_map_degrade is not None:
+        depth += f", the maps degraded as a real depth source's ({MapDegradation(**depth_map_degrade).describe()})"
     kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
             "projected": "all told as projected", "exact": "all told as exact tight boxes"}[box_kind]
     return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}. Box kind: {box_kind} ({kind})."
@@ -124,7 +128,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"Seeds: {len(summary['seeds'])}.",
         "",
         prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"],
-                     meta.get("depth_map_rule")),
+                     meta.get("depth_map_rule"), meta.get("depth_map_degrade")),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",

@@ -17,6 +17,7 @@ from catfree3d.data import Omni3DDataset
 from catfree3d.evaluation.methods import Method
 from catfree3d.box_noise import BoxNoise
 from catfree3d.evaluation.context import ImageContext, image_rng, sampler_seed
+from catfree3d.depth_degrade import MapDegradation
 from catfree3d.models_spec import DepthMapRule
 
 
@@ -29,7 +30,8 @@ class Setting:
     rule, "projected": the projected 3D boxes; see ImageContext.prompts), told to the method as ``box_kind``
     ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" / "exact" for all; see
     ImageContext.box_kinds). ``depth_map_rule``: the depth-map rule of "map" depths (the bundle's
-    ``Spec.depth_map_rule``; required with "map")."""
+    ``Spec.depth_map_rule``; required with "map"); ``map_degradation``: the maps degraded as a real depth source's
+    first (catfree3d.depth_degrade; None: exact)."""
 
     name: str
     method: Method
@@ -40,6 +42,7 @@ class Setting:
     prompt_boxes: str = "gt"
     box_kind: str = "auto"
     depth_map_rule: DepthMapRule | None = None
+    map_degradation: MapDegradation | None = None
 
     @property
     def effective_seeds(self) -> tuple[int, ...]:
@@ -149,7 +152,8 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     box_kinds = ctx.box_kinds(setting.prompt_boxes, setting.box_kind)
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
-                                             setting.depth_source, setting.prompt_boxes, setting.depth_map_rule)
+                                             setting.depth_source, setting.prompt_boxes, setting.depth_map_rule,
+                                             setting.map_degradation)
         out = setting.method.predict(ctx, boxes, depths, surface, box_kinds, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)

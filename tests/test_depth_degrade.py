@@ -1,0 +1,63 @@
+"""Depth maps degraded as a real depth source's (catfree3d.depth_degrade): what training and ``eval
+--depth-map-degrade`` rely on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from catfree3d.depth_degrade import (
+    MAX_BLUR_PX,
+    MAX_NOISE,
+    MapDegradation,
+    degrade_depth_map,
+    training_degradation,
+)
+from catfree3d.errors import InputError
+
+
+def _post_before_wall() -> np.ndarray:
+    """A (60, 80) map: a wall at 8 m, a post at 2 m in columns 38..41, no depth in the top-left 10 x 10 corner."""
+    depth = np.full((60, 80), 8.0)
+    depth[:, 38:42] = 2.0
+    depth[:10, :10] = np.nan
+    return depth
+
+
+def test_no_degradation_keeps_the_map_and_noise_has_its_size() -> None:
+    depth = _post_before_wall()
+    kept = degrade_depth_map(depth, MapDegradation(0.0, 0.0), np.random.default_rng(0))
+    np.testing.assert_array_equal(kept, depth)
+    noisy = degrade_depth_map(depth, MapDegradation(0.0, 0.02), np.random.default_rng(0))
+    ratio = np.log(noisy / depth)[np.isfinite(depth)]
+    assert abs(ratio.std() - 0.02) < 0.002 and abs(ratio.mean()) < 0.002
+    np.testing.assert_array_equal(np.isnan(noisy), np.isnan(depth))
+
+
+def test_blur_mixes_depths_across_edges_but_not_into_missing_depth() -> None:
+    """The smear pulls the post's edge pixels towards the wall (the flying pixels of a real sensor), leaves the
+    wall far from the post at 8 m (missing depth does not pull towards 0) and keeps the missing corner missing."""
+    depth = _post_before_wall()
+    out = degrade_depth_map(depth, MapDegradation(1.5, 0.0), np.random.default_rng(0))
+    assert 2.0 < out[30, 38] < 8.0 and 2.0 < out[30, 37] < 8.0
+    np.testing.assert_allclose(out[30, 10:30], 8.0, atol=1e-9)
+    np.testing.assert_allclose(out[11:14, 5], 8.0, atol=1e-9)
+    assert np.isnan(out[2:8, 2:8]).all()
+
+
+def test_training_draws_are_fixed_per_image_and_within_their_bounds() -> None:
+    drawn = [training_degradation(i, 0.7) for i in range(400)]
+    kept = sum(d is None for d in drawn)
+    assert 80 < kept < 160  # about 30% of maps stay exact
+    for d in drawn:
+        if d is not None:
+            assert 0 <= d[0].blur_px <= MAX_BLUR_PX and 0 <= d[0].noise <= MAX_NOISE
+    again = training_degradation(3, 0.7)
+    assert (again is None) == (drawn[3] is None) and (again is None or again[0] == drawn[3][0])
+    assert all(training_degradation(i, 0.0) is None for i in range(50))
+
+
+@pytest.mark.parametrize("text", ["1.5", "a,b", "1,2,3", "-1,0.02", "1,nan"])
+def test_a_bad_degradation_is_a_one_line_error(text: str) -> None:
+    with pytest.raises(InputError, match="--depth-map-degrade|degradation"):
+        MapDegradation.parse(text)
+    assert MapDegradation.parse("1.5,0.02") == MapDegradation(1.5, 0.02)
