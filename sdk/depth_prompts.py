@@ -76,13 +76,16 @@ def visible_depths(depth_box: np.ndarray, origin: tuple[int, int], K: np.ndarray
 
 
 def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule: DepthMapRule, K: np.ndarray,
-                          objects: list[Object3D], exact_map: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                          objects: list[Object3D], exact_map: np.ndarray | None = None,
+                          erode_px: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`surface_depths`, but read over each object's ideal mask: where box k (N, 4) xyxy px holds a visible
     pixel of ``objects[k]`` (:func:`visible_pixels`), :func:`catfree3d.masks.masked_read` of those pixels' depths
     (as ``predict`` reads a caller's mask); elsewhere the ``rule``'s read, as for a caller without that mask.
     ``exact_map`` (H, W) m: the exact map of which ``depth_map`` is a degraded copy
     (:mod:`catfree3d.depth_degrade`); the masks come from it, as a segmenter's come from the image, not from the
-    depth (default: ``depth_map`` itself)."""
+    depth (default: ``depth_map`` itself). ``erode_px``: each mask is first eroded by that many pixels (a square
+    of side 2 ``erode_px`` + 1; outside the box counts as outside the mask), as a caller reading a smeared or
+    misaligned map erodes a segmenter's masks over the whole image; a mask that erosion would empty is kept whole."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if depth_map is None:
         return surface_depths(None, boxes, rule)
@@ -94,6 +97,13 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
 
     def select(k: int, patch: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
         (c0, r0), (h, w) = origin, patch.shape
-        return patch[visible_pixels(exact[r0:r0 + h, c0:c0 + w], origin, K, objects[k]) & np.isfinite(patch)]
+        mask = visible_pixels(exact[r0:r0 + h, c0:c0 + w], origin, K, objects[k])
+        if erode_px > 0 and mask.any():
+            import cv2
+
+            kernel = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+            core = cv2.erode(mask.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+            mask = core if core.any() else mask
+        return patch[mask & np.isfinite(patch)]
 
     return masked_reads(depth_map, boxes, select, fallback)

@@ -190,6 +190,30 @@ def test_depth_map_degrade_reads_a_smeared_noisy_map_with_the_exact_masks(synth_
         EvalConfig(data=synth_set, out=tmp_path / "e", depth_map_degrade=smear)
 
 
+def test_mask_erode_reads_each_masks_core_pixels(synth_set: Path, tmp_path: Path) -> None:
+    """--mask-erode N reads each ideal mask eroded by N px: on a smeared map its reads move back towards the exact
+    map's (the smeared border pixels are left out), on the exact map they stay within the GT box's reach; the report
+    says so; it needs --depth-source map-masked and 0..50 px."""
+    ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
+    rule, smear = DepthMapRule(), MapDegradation(1.5, 0.0)
+
+    def read(degradation: MapDegradation | None, erode: int) -> np.ndarray:
+        return ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map-masked", depth_map_rule=rule,
+                           map_degradation=degradation, mask_erode_px=erode)[1]
+
+    exact, smeared, cores = read(None, 0), read(smear, 0), read(smear, 2)
+    off = np.abs(np.log(smeared / exact))
+    assert np.abs(np.log(cores / exact)).sum() < off.sum()
+    reach = np.linalg.norm([o.dimensions for o in ctx.objects], axis=1) / 2 * 1.05 + 0.05
+    assert np.all(np.abs(read(None, 1) - ctx.depths) <= reach)
+    run_eval(EvalConfig(data=synth_set, out=tmp_path / "e", method="unprojection", seeds=1,
+                        depth_source="map-masked", mask_erode=1))
+    assert "each mask eroded by 1 px first" in (tmp_path / "e" / "report.md").read_text()
+    for wrong in ({"mask_erode": 1}, {"mask_erode": -1, "depth_source": "map-masked"}):
+        with pytest.raises(InputError, match="--mask-erode"):
+            EvalConfig(data=synth_set, out=tmp_path / "x", **wrong)
+
+
 def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_path: Path) -> None:
     """--prompt-boxes projected prompts with the projected 3D box clipped to the image, also where a tight box
     exists (object 1), and the report says so; a wrong value is a one-line error."""

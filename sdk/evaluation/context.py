@@ -41,7 +41,8 @@ class ImageContext:
     (the model's image features), so the image is encoded once however many settings run. ``masked_reads``: whether
     :meth:`map_depths` reads over each object's ideal mask (set by :meth:`prompts`: ``--depth-source map-masked``);
     ``map_degradation``: how :meth:`map_depths` degrades the image's map first, as a real depth source's (set by
-    :meth:`prompts`: ``--depth-map-degrade``; None: the exact map).
+    :meth:`prompts`: ``--depth-map-degrade``; None: the exact map); ``mask_erode_px``: how many pixels each ideal
+    mask is eroded by first (set by :meth:`prompts`: ``--mask-erode``).
     """
 
     record: ImageRecord
@@ -54,6 +55,7 @@ class ImageContext:
     cache: dict = field(default_factory=dict)
     masked_reads: bool = False
     map_degradation: MapDegradation | None = None
+    mask_erode_px: int = 0
     _image: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @classmethod
@@ -83,7 +85,7 @@ class ImageContext:
     def prompts(
         self, box_noise: BoxNoise, depth_noise: float, rng: np.random.Generator, depth_source: str = "gt",
         prompt_boxes: str = "gt", depth_map_rule: DepthMapRule | None = None,
-        map_degradation: MapDegradation | None = None,
+        map_degradation: MapDegradation | None = None, mask_erode_px: int = 0,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Prompt boxes (N, 4) px, depths (N,) m and surface flags (N,) bool.
 
@@ -94,7 +96,8 @@ class ImageContext:
         ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth;
         "map-masked": the same read over each object's ideal mask (:attr:`masked_reads`, which this sets for the
         method's own reads of the map); with ``map_degradation`` (:attr:`map_degradation`, set likewise) both read
-        the map degraded as a real depth source's, the masks still from the exact map. The generator is always advanced by the same draws (box noise
+        the map degraded as a real depth source's, the masks still from the exact map; ``mask_erode_px``
+        (:attr:`mask_erode_px`, set likewise) erodes each mask by that many pixels first. The generator is always advanced by the same draws (box noise
         first, then depth), so two settings given generators in the same state see the same noise.
         """
         clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
@@ -103,6 +106,7 @@ class ImageContext:
         surface = np.zeros(len(depths), dtype=bool)
         self.masked_reads = depth_source == "map-masked"
         self.map_degradation = map_degradation
+        self.mask_erode_px = mask_erode_px
         if depth_source in ("map", "map-masked"):
             if depth_map_rule is None:
                 raise ValueError('depth_source "map" needs the depth-map rule of the bundle under test')
@@ -128,10 +132,11 @@ class ImageContext:
                 rng = np.random.default_rng([DEGRADE_SEED, self.record.id & _MASK])
                 self.cache["depth_map", self.map_degradation] = degrade_depth_map(exact, self.map_degradation, rng)
             read = self.cache["depth_map", self.map_degradation]
-        key = ("map_depths", rule, self.masked_reads, self.map_degradation,
+        key = ("map_depths", rule, self.masked_reads, self.map_degradation, self.mask_erode_px,
                np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
         if key not in self.cache:
-            self.cache[key] = (masked_surface_depths(read, boxes, rule, self.record.K, self.objects, exact)
+            self.cache[key] = (masked_surface_depths(read, boxes, rule, self.record.K, self.objects, exact,
+                                                     self.mask_erode_px)
                                if self.masked_reads else surface_depths(read, boxes, rule))
         return self.cache[key]
 

@@ -37,7 +37,8 @@ EVAL_BOX_KINDS = ("auto", *BOX_KINDS)
 class EvalConfig:
     """Options of ``catfree3d eval`` (see the command's help). ``samples`` / ``steps`` None: the bundle's
     sampling defaults; ``depth_noise`` is the relative std used when ``depth_source`` is ``noisy``;
-    ``depth_map_degrade`` degrades the maps of ``map`` / ``map-masked`` as a real depth source's."""
+    ``depth_map_degrade`` degrades the maps of ``map`` / ``map-masked`` as a real depth source's; ``mask_erode``
+    erodes each mask of ``map-masked`` by that many pixels."""
 
     data: Path
     out: Path
@@ -53,6 +54,7 @@ class EvalConfig:
     depth_source: str = "gt"
     depth_noise: float = 0.1
     depth_map_degrade: MapDegradation | None = None
+    mask_erode: int = 0
     prompt_boxes: str = "gt"
     box_kind: str = "auto"
     limit: int | None = None
@@ -80,6 +82,10 @@ class EvalConfig:
             raise InputError(f"--depth-noise: must be >= 0, got {self.depth_noise}")
         if self.depth_map_degrade is not None and self.depth_source not in ("map", "map-masked"):
             raise InputError("--depth-map-degrade degrades depth maps: it needs --depth-source map or map-masked")
+        if self.mask_erode and self.depth_source != "map-masked":
+            raise InputError("--mask-erode erodes the masks of --depth-source map-masked: give that too")
+        if not 0 <= self.mask_erode <= 50:
+            raise InputError(f"--mask-erode: must be 0..50 pixels, got {self.mask_erode}")
         if self.input_pixels is not None and not 1024 <= self.input_pixels <= 16_000_000:
             raise InputError(f"--input-pixels: must be between 1024 and 16000000, got {self.input_pixels}")
         if self.input_long_side is not None and not 32 <= self.input_long_side <= 8192:
@@ -168,7 +174,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     rule = depth_map_rule(method, config.bundle) if from_map else None
     setting = Setting(method.name, method, tuple(range(config.seeds)), config.box_noise, depth_noise,
                       config.depth_source if from_map else "gt", config.prompt_boxes, config.box_kind, rule,
-                      config.depth_map_degrade)
+                      config.depth_map_degrade, config.mask_erode)
     start = time.perf_counter()
     pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
     inference = time.perf_counter() - start
@@ -187,6 +193,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "box_kind": config.box_kind,
         "depth_map_rule": None if rule is None else asdict(rule),
         "depth_map_degrade": None if config.depth_map_degrade is None else asdict(config.depth_map_degrade),
+        "mask_erode": config.mask_erode,
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,

@@ -88,11 +88,12 @@ def ap_table(summary: dict) -> str:
 
 
 def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: str = "auto",
-                 depth_map_rule: dict | None = None, depth_map_degrade: dict | None = None) -> str:
+                 depth_map_rule: dict | None = None, depth_map_degrade: dict | None = None,
+                 mask_erode: int = 0) -> str:
     """Sentences saying which 2D boxes (``prompt_boxes`` "gt" or "projected") and depths prompted the method (with
     "map", the depth-map rule ``depth_map_rule``: the fields of a :class:`~catfree3d.models_spec.DepthMapRule`,
-    and ``depth_map_degrade``, those of a :class:`~catfree3d.depth_degrade.MapDegradation` or None), and what it
-    was told the boxes are (``box_kind``)."""
+    and ``depth_map_degrade``, those of a :class:`~catfree3d.depth_degrade.MapDegradation` or None; with
+    "map-masked", the masks' erosion ``mask_erode`` px), and what it was told the boxes are (``box_kind``)."""
     src = summary["box_sources"]
     names = {"tight": "bbox2D_tight", "proj_clipped": "bbox2D_proj clipped to the image",
              "computed": "the GT 3D box projected and clipped"}
@@ -111,6 +112,8 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
              "map": f"surface depth from the depth maps ({rule_read})",
              "map-masked": "surface depth from the depth maps (the median over each object's ideal mask where it "
                            f"shows a pixel, else {rule_read})"}[depth_source]
+    if mask_erode:
+        depth += f", each mask eroded by {mask_erode} px first"
     if depth_map_degrade is not None:
         depth += f", the maps degraded as a real depth source's ({MapDegradation(**depth_map_degrade).describe()})"
     kind = {"auto": "projections told as projected boxes, tight boxes as tight", "tight": "all told as tight",
@@ -128,7 +131,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         f"Seeds: {len(summary['seeds'])}.",
         "",
         prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"],
-                     meta.get("depth_map_rule"), meta.get("depth_map_degrade")),
+                     meta.get("depth_map_rule"), meta.get("depth_map_degrade"), meta.get("mask_erode", 0)),
         "",
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",

@@ -31,7 +31,8 @@ class Setting:
     ("auto": projections as projected, tight boxes as tight; or "tight" / "projected" / "exact" for all; see
     ImageContext.box_kinds). ``depth_map_rule``: the depth-map rule of "map" depths (the bundle's
     ``Spec.depth_map_rule``; required with "map"); ``map_degradation``: the maps degraded as a real depth source's
-    first (catfree3d.depth_degrade; None: exact)."""
+    first (catfree3d.depth_degrade; None: exact); ``mask_erode_px``: "map-masked" reads over each mask eroded by
+    that many pixels."""
 
     name: str
     method: Method
@@ -43,6 +44,7 @@ class Setting:
     box_kind: str = "auto"
     depth_map_rule: DepthMapRule | None = None
     map_degradation: MapDegradation | None = None
+    mask_erode_px: int = 0
 
     @property
     def effective_seeds(self) -> tuple[int, ...]:
@@ -153,7 +155,7 @@ def _run_one(ctx: ImageContext, setting: Setting, acc: _Accumulator) -> None:
     for seed in seeds:
         boxes, depths, surface = ctx.prompts(setting.box_noise, setting.depth_noise, image_rng(seed, image_id, 0),
                                              setting.depth_source, setting.prompt_boxes, setting.depth_map_rule,
-                                             setting.map_degradation)
+                                             setting.map_degradation, setting.mask_erode_px)
         out = setting.method.predict(ctx, boxes, depths, surface, box_kinds, sampler_seed(seed, image_id))
         corners.append(out.corners)
         confidence.append(out.confidence)
