@@ -80,13 +80,15 @@ class ObjectTable:
 
     @classmethod
     def from_dataset(cls, dataset: Omni3DDataset, rule: DepthMapRule,
-                     surface_cache: Path | None = None, masked: bool = False, degrade: float = 0.0) -> ObjectTable:
+                     surface_cache: Path | None = None, masked: bool = False, degrade: float = 0.0,
+                     erode_px: int = 0) -> ObjectTable:
         """The table of ``dataset``; surface depths (the depth-map ``rule``: the contract's; with ``masked`` over
         each object's ideal mask where it has visible pixels, :func:`catfree3d.depth_prompts.masked_surface_depths`)
         and spreads read from its depth maps, or from ``surface_cache`` (.npy of (2, N, 1 + SPREAD_WIDTH): depth and
         spread in the GT and in the projected boxes) when that file exists (it is written after the first read:
         decoding thousands of maps takes a minute). With ``degrade`` > 0 each image's map is first degraded as a
-        real depth source's with that probability (:func:`catfree3d.depth_degrade.training_degradation`)."""
+        real depth source's with that probability (:func:`catfree3d.depth_degrade.training_degradation`); mask reads
+        take each mask eroded by ``erode_px`` pixels."""
         rows: dict[str, list] = {k: [] for k in ("image", "boxes", "tight", "boxes_proj", "center", "dims", "R",
                                                  "depth", "group")}
         objects = []
@@ -124,7 +126,7 @@ class ObjectTable:
                 for key in ("boxes", "boxes_proj"):
                     boxes = arr[key][objs]
                     reads.append(np.column_stack(
-                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept, exact) if masked
+                        masked_surface_depths(depth_map, boxes, rule, rec.K, kept, exact, erode_px) if masked
                         else surface_depths(depth_map, boxes, rule)))
                 per_image.append(reads)
             surfaces = np.stack([np.concatenate(column) for column in zip(*per_image)])

@@ -45,6 +45,7 @@ class TrainConfig:
     ``eval --depth-source map-masked`` as well as ``map``). ``map_degrade_prob``: before those reads, each
     image's map is degraded as a real depth source's (edges smeared, per-pixel noise; catfree3d.depth_degrade)
     with this probability, one fixed draw per image (the surface-depth cache holds the degraded reads).
+    ``mask_erode_px``: mask reads take each ideal mask eroded by that many pixels (as ``eval --mask-erode``).
     ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
     as they are.
@@ -107,6 +108,7 @@ class TrainConfig:
     depth_map_region: float = 0.5
     mask_read_prob: float = 0.0
     map_degrade_prob: float = 0.0
+    mask_erode_px: int = 0
     photometric: int | None = 0
     val_every: int = 1000
     val_images: int = 500
@@ -148,6 +150,8 @@ class TrainConfig:
             raise InputError(f"training options: style_mix_prob must be in [0, 1], style_mix_alpha > 0 and "
                              f"style_mix_levels among 0, 1, 2, got {self.style_mix_prob}, {self.style_mix_alpha} "
                              f"and {list(self.style_mix_levels)}")
+        if not 0 <= self.mask_erode_px <= 50:
+            raise InputError(f"training option mask_erode_px must be 0..50 pixels, got {self.mask_erode_px}")
         if self.train_only_fields and not self.init_from:
             raise InputError("training option train_only_fields needs init_from: the rest of the network is frozen")
         if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0 and self.contain_weight >= 0

@@ -143,20 +143,23 @@ def _checked_field(mcfg: ModelConfig, name: str) -> str:
 
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
                rank: int, rule: DepthMapRule, mask_read_prob: float, max_images: int | None = None,
-               augment: int | None = None, degrade: float = 0.0) -> tuple[ObjectTable, FeatureCache]:
+               augment: int | None = None, degrade: float = 0.0,
+               erode_px: int = 0) -> tuple[ObjectTable, FeatureCache]:
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
     name = (f"{cache_key(dataset, False)}-depths-p{rule.percentile:g}-r{rule.region:g}-w{SPREAD_WIDTH}"
             f"{f'-degraded{degrade:g}' if degrade else ''}")
     only_masked = mask_read_prob == 1.0
-    table = ObjectTable.from_dataset(dataset, rule, cache_root / f"{name}{'-mask' if only_masked else ''}.npy",
-                                     only_masked, degrade)
+    mask = f"-mask{f'-eroded{erode_px}' if erode_px else ''}"
+    table = ObjectTable.from_dataset(dataset, rule, cache_root / f"{name}{mask if only_masked else ''}.npy",
+                                     only_masked, degrade, erode_px)
     if 0.0 < mask_read_prob < 1.0:  # both reads, each object's drawn per step (batches.prompt_depths)
-        masked = ObjectTable.from_dataset(dataset, rule, cache_root / f"{name}-mask.npy", True, degrade)
+        masked = ObjectTable.from_dataset(dataset, rule, cache_root / f"{name}{mask}.npy", True, degrade, erode_px)
         table = replace(table, mask_reads=(masked.surface, masked.surface_proj, masked.spread, masked.spread_proj))
     read = (f"maps degraded as a real depth source's for {100 * degrade:g}% of images, " if degrade else "") + (
-        "" if mask_read_prob == 0.0 else "the median over each object's ideal mask where it shows a pixel"
+        "" if mask_read_prob == 0.0 else f"the median over each object's ideal mask"
+        f"{f' eroded by {erode_px} px' if erode_px else ''} where it shows a pixel"
             f"{'' if only_masked else f' for {100 * mask_read_prob:g}% of prompts'}, else ")
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: "
         f"{read}{rule.describe()}); feature cache ...")
@@ -233,7 +236,7 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"
     cache_threads = tcfg.cache_threads or tcfg.threads
     table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, rule, tcfg.mask_read_prob,
-                              tcfg.max_train_images, tcfg.photometric, tcfg.map_degrade_prob)
+                              tcfg.max_train_images, tcfg.photometric, tcfg.map_degrade_prob, tcfg.mask_erode_px)
     val = (_load_data(tcfg.val, cache_root, False, cache_threads, say, rank, rule, tcfg.mask_read_prob) if tcfg.val
            else None)
 

@@ -116,10 +116,10 @@ def test_mask_reads_read_each_objects_own_pixels(tiny_data: dict[str, Path]) -> 
     assert z[0] == masked.surface[k] and np.array_equal(spread[0], masked.spread[k])
 
 
-def test_map_degrade_prob_reads_the_drawn_maps_degraded_and_the_others_exact(tiny_data: dict[str, Path]) -> None:
+def test_map_degrade_prob_and_mask_erode_px_change_the_reads_they_name(tiny_data: dict[str, Path]) -> None:
     """With map_degrade_prob the table's surface depths of the images drawn for degradation are read from their
     maps smeared and noised (catfree3d.depth_degrade), as a real depth source gives them, and every other image's
-    as before; the option is a probability."""
+    as before; the option is a probability. mask_erode_px erodes the masks of the mask reads."""
     from catfree3d.depth_degrade import training_degradation
     from catfree3d.export.batches import ObjectTable
 
@@ -132,6 +132,14 @@ def test_map_degrade_prob_reads_the_drawn_maps_degraded_and_the_others_exact(tin
     assert np.all(degraded.surface[drawn & ok] != exact.surface[drawn & ok])
     with pytest.raises(InputError, match="map_degrade_prob"):
         TrainConfig(data="d", out="o", map_degrade_prob=1.5)
+    # mask_erode_px: the mask reads take each mask's core pixels (eval --mask-erode), still the object's own
+    whole, core = (ObjectTable.from_dataset(dataset, DepthMapRule(), masked=True, erode_px=e) for e in (0, 1))
+    ok = np.isfinite(whole.surface) & np.isfinite(core.surface)
+    reach = np.linalg.norm(core.dims, axis=1) / 2 * 1.05 + 0.05
+    assert np.any(core.surface[ok] != whole.surface[ok])
+    assert np.all(np.abs(core.surface - core.depth)[ok] <= reach[ok])
+    with pytest.raises(InputError, match="mask_erode_px"):
+        TrainConfig(data="d", out="o", mask_erode_px=-1)
 
 
 def test_mask_read_prob_mixes_both_reads_and_flags_the_masked_ones(tiny_data: dict[str, Path]) -> None:
