@@ -157,10 +157,11 @@ def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Calla
     if 0.0 < mask_read_prob < 1.0:  # both reads, each object's drawn per step (batches.prompt_depths)
         masked = ObjectTable.from_dataset(dataset, rule, cache_root / f"{name}{mask}.npy", True, degrade, erode_px)
         table = replace(table, mask_reads=(masked.surface, masked.surface_proj, masked.spread, masked.spread_proj))
-    read = (f"maps degraded as a real depth source's for {100 * degrade:g}% of images, " if degrade else "") + (
-        "" if mask_read_prob == 0.0 else f"the median over each object's ideal mask"
-        f"{f' eroded by {erode_px} px' if erode_px else ''} where it shows a pixel"
-            f"{'' if only_masked else f' for {100 * mask_read_prob:g}% of prompts'}, else ")
+    read = f"maps degraded as a real depth source's for {100 * degrade:g}% of images, " if degrade else ""
+    if mask_read_prob > 0.0:
+        eroded = f" eroded by {erode_px} px" if erode_px else ""
+        share = "" if only_masked else f" for {100 * mask_read_prob:g}% of prompts"
+        read += f"the median over each object's ideal mask{eroded} where it shows a pixel{share}, else "
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: "
         f"{read}{rule.describe()}); feature cache ...")
     if rank == 0:

@@ -39,12 +39,13 @@ class MapDegradation:
                              f"and {self.noise}")
 
     @classmethod
-    def parse(cls, text: str, option: str = "--depth-map-degrade") -> MapDegradation:
-        """From ``"BLUR_PX,NOISE"`` (e.g. ``"1.5,0.02"``); InputError naming ``option`` otherwise."""
+    def parse(cls, text: str) -> MapDegradation:
+        """From ``"BLUR_PX,NOISE"`` (e.g. ``"1.5,0.02"``, the option ``--depth-map-degrade``); InputError
+        otherwise."""
         try:
             blur, noise = (float(v) for v in text.split(","))
         except ValueError:
-            raise InputError(f"{option}: expected BLUR_PX,NOISE (e.g. 1.5,0.02), got {text!r}") from None
+            raise InputError(f"--depth-map-degrade: expected BLUR_PX,NOISE (e.g. 1.5,0.02), got {text!r}") from None
         return cls(blur, noise)
 
     def describe(self) -> str:

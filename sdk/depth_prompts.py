@@ -27,6 +27,8 @@ from catfree3d.runtime.prompts import SPREAD_WIDTH
 #: edges), to hold the object's visible pixels.
 MASK_MARGIN = 0.05
 MASK_SLACK = 0.02
+#: The most pixels a mask read may erode its masks by (``eval --mask-erode``, the training option ``mask_erode_px``).
+MAX_ERODE_PX = 50
 
 
 def record_depth_map(record: ImageRecord) -> np.ndarray | None:
@@ -90,6 +92,9 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
     if depth_map is None:
         return surface_depths(None, boxes, rule)
     exact = depth_map if exact_map is None else exact_map
+    import cv2
+
+    kernel = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
 
     def fallback(k: int) -> tuple[float, np.ndarray]:  # no visible pixel: the rule's read, as without a mask
         (z,), (spread,) = surface_depths(depth_map, boxes[k][None], rule)
@@ -99,9 +104,6 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
         (c0, r0), (h, w) = origin, patch.shape
         mask = visible_pixels(exact[r0:r0 + h, c0:c0 + w], origin, K, objects[k])
         if erode_px > 0 and mask.any():
-            import cv2
-
-            kernel = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
             core = cv2.erode(mask.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
             mask = core if core.any() else mask
         return patch[mask & np.isfinite(patch)]
