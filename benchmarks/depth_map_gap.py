@@ -12,7 +12,7 @@ second one slid along its centre's ray until its own front face, read by the dep
 over the box's central region, a ray that misses the box counting as farther than any hit), lies at the map's
 depth. The last line gives, for the GT boxes, that rendered front face over the map's depth (median, 10th and 90th
 percentiles): a box is a bounding volume, so its front face lies in front of the surface a sensor sees.
-``--depth-map-degrade BLUR_PX,NOISE`` reads every map degraded as a real depth source's first, as ``eval
+``--depth-map-degrade BLUR_PX,NOISE[,KEEP]`` reads every map degraded as a real depth source's first, as ``eval
 --depth-map-degrade`` does (catfree3d.depth_degrade).
 
 Printed (Markdown): per category the objects, IoU3D (%) of the three boxes, and the median error of the

@@ -10,7 +10,9 @@ exact``), the paper's 2D-box noise 0.05, 0.05, each of the first and the last al
 boxes (``--no-refine``), a detector's noise 0.1, 0.1 in units of each box (``--box-noise-relative``), and on
 streets the projected 3D boxes as 2D prompts (``--prompt-boxes projected``, what data labelled in 3D alone gives).
 Writes ``results.json`` and ``RESULTS.md`` (Markdown tables) to ``--out``; every evaluation's own report stays in
-its sub-folder.
+its sub-folder. The tables are written at the end; ``--resume`` takes each synthetic row that an interrupted run
+already wrote (its folder's ``metrics.json``) instead of running it again, so give it only for the same command
+and bundle.
 
     python benchmarks/release_results.py --bundle sdk/models/default --regress-bundle runs/regress_bundle \\
         --outdoor data/outdoor/test.json --indoor data/synth/test.json --mixed data/mixed/test.json \\
@@ -70,12 +72,17 @@ def run(split: str, data: Path, args: argparse.Namespace, seeds: int) -> list[di
         if which == "regress" and args.regress_bundle is None:
             continue
         bundle = args.regress_bundle if which == "regress" else args.bundle
-        start = time.perf_counter()
-        summary = run_eval(EvalConfig(data=data, out=args.out / split / slug, bundle=bundle, seeds=seeds,
-                                      limit=args.limit, threads=args.threads, **options))
+        start, out = time.perf_counter(), args.out / split / slug
+        if args.resume and (out / "metrics.json").is_file():  # written by the interrupted run: its summary
+            written = json.loads((out / "metrics.json").read_text())
+            summary, seconds = written["results"][0], written["meta"]["seconds"]
+        else:
+            summary = run_eval(EvalConfig(data=data, out=out, bundle=bundle, seeds=seeds, limit=args.limit,
+                                          threads=args.threads, **options))
+            seconds = time.perf_counter() - start
         rows.append({"setting": name, "n_objects": summary["n_objects"], "average": summary["average"],
                      "by_height": summary["by_height"], "confidence_spearman": summary["confidence_spearman"],
-                     "seconds": round(time.perf_counter() - start, 1)})
+                     "seconds": round(seconds, 1)})
         print(f"{split}: {name}: {fmt('iou3d', summary['average']['all']['iou3d'])}", flush=True)
     return rows
 
@@ -109,6 +116,9 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=None)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--resume", action="store_true",
+                        help="take each synthetic row whose folder under --out already holds metrics.json from it "
+                             "instead of running it again (after an interrupted run of the same command)")
     args = parser.parse_args()
     results: dict = {}
     lines = ["# Release results", "",

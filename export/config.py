@@ -6,8 +6,8 @@ from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from typing import Any
 
-from catfree3d.depth_prompts import MAX_ERODE_PX
 from catfree3d.errors import InputError
+from catfree3d.masks import check_erode_px
 from catfree3d.models_spec import DepthMapRule, Spec, load_spec
 
 
@@ -151,9 +151,7 @@ class TrainConfig:
             raise InputError(f"training options: style_mix_prob must be in [0, 1], style_mix_alpha > 0 and "
                              f"style_mix_levels among 0, 1, 2, got {self.style_mix_prob}, {self.style_mix_alpha} "
                              f"and {list(self.style_mix_levels)}")
-        if not 0 <= self.mask_erode_px <= MAX_ERODE_PX:
-            raise InputError(f"training option mask_erode_px must be 0..{MAX_ERODE_PX} pixels, got "
-                             f"{self.mask_erode_px}")
+        check_erode_px(self.mask_erode_px, "training option mask_erode_px")
         if self.train_only_fields and not self.init_from:
             raise InputError("training option train_only_fields needs init_from: the rest of the network is frozen")
         if not (self.wta_weight >= 0 and self.t_power > 0 and self.dz_weight >= 0 and self.contain_weight >= 0

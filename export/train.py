@@ -148,7 +148,8 @@ def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Calla
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
-    name = (f"{cache_key(dataset, False)}-depths-p{rule.percentile:g}-r{rule.region:g}-w{SPREAD_WIDTH}"
+    # -wb: a box whose central region holds no depth reads the whole box (caches before it hold NaN there)
+    name = (f"{cache_key(dataset, False)}-depths-p{rule.percentile:g}-r{rule.region:g}-w{SPREAD_WIDTH}-wb"
             f"{f'-degraded{degrade:g}' if degrade else ''}")
     only_masked = mask_read_prob == 1.0
     mask = f"-mask{f'-eroded{erode_px}' if erode_px else ''}"

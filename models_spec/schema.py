@@ -50,7 +50,8 @@ class DepthMapRule:
     """How a box's depth is read from a depth map (``prompt.depth_map_percentile`` and ``prompt.depth_map_region``):
     the ``percentile`` (0-100] of the valid depths (finite, > 0) over the pixels whose centres lie in the box's
     central ``region`` x ``region`` (a fraction of each side in (0, 1]; 1: the whole box), after clipping the box
-    to the image. The defaults are the rule of a bundle whose spec has neither field (every bundle before them):
+    to the image; over the whole box where that region holds no valid depth (a sparse map). The defaults are the
+    rule of a bundle whose spec has neither field (every bundle before them):
     the median of the central 50% x 50%."""
 
     percentile: float = 50.0

@@ -2,11 +2,13 @@
 
 A rendered depth map is exact to the pixel. A user's is not: an RGB-D sensor, a stereo pair or a metric depth
 network smears depth across object edges (pixels there mix the object with what lies behind it) and adds noise
-that is roughly proportional to the depth. :func:`degrade_depth_map` does both to a metric map, so that training
-sees such maps (the training option ``map_degrade_prob``) and ``catfree3d eval --depth-map-degrade`` measures a
-bundle on them. It is an imitation, not a sensor model: Gaussian edge smear of ``blur_px`` pixels (a normalised
-convolution over the valid pixels, so that missing depth does not pull the neighbours towards 0) and per-pixel
-multiplicative noise exp(N(0, ``noise``^2)).
+that is roughly proportional to the depth. A LiDAR projected into the camera gives depth at a few pixels only (a
+64-beam scanner covers about 5% of a driving frame's pixels, a 32-beam one 1-2%). :func:`degrade_depth_map` does
+all three to a metric map, so that training sees such maps (the training option ``map_degrade_prob``, smear and
+noise) and ``catfree3d eval --depth-map-degrade`` measures a bundle on them. It is an imitation, not a sensor model:
+Gaussian edge smear of ``blur_px`` pixels (a normalised convolution over the valid pixels, so that missing depth
+does not pull the neighbours towards 0), per-pixel multiplicative noise exp(N(0, ``noise``^2)), then a uniform random
+``keep`` fraction of the valid pixels kept (the rest read as missing), as depth-completion work samples sparse depth.
 """
 
 from __future__ import annotations
@@ -27,35 +29,43 @@ DEGRADE_SEED = 5309
 
 @dataclass(frozen=True)
 class MapDegradation:
-    """An edge smear of ``blur_px`` (Gaussian sigma, px, >= 0) and multiplicative per-pixel noise
-    exp(N(0, ``noise``^2)) (``noise`` >= 0, a fraction of the depth)."""
+    """An edge smear of ``blur_px`` (Gaussian sigma, px, >= 0), multiplicative per-pixel noise
+    exp(N(0, ``noise``^2)) (``noise`` >= 0, a fraction of the depth) and the fraction ``keep`` (0 < keep <= 1) of
+    the valid pixels that keep their depth (1: a dense map)."""
 
     blur_px: float
     noise: float
+    keep: float = 1.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.blur_px) and np.isfinite(self.noise) and self.blur_px >= 0 and self.noise >= 0):
             raise InputError(f"depth-map degradation: blur and noise must be finite and >= 0, got {self.blur_px} "
                              f"and {self.noise}")
+        if not (np.isfinite(self.keep) and 0 < self.keep <= 1):
+            raise InputError(f"depth-map degradation: the kept fraction must lie in (0, 1], got {self.keep}")
 
     @classmethod
     def parse(cls, text: str) -> MapDegradation:
-        """From ``"BLUR_PX,NOISE"`` (e.g. ``"1.5,0.02"``, the option ``--depth-map-degrade``); InputError
-        otherwise."""
+        """From ``"BLUR_PX,NOISE"`` or ``"BLUR_PX,NOISE,KEEP"`` (e.g. ``"1.5,0.02"``, ``"0,0.01,0.05"``: the option
+        ``--depth-map-degrade``); InputError otherwise."""
         try:
-            blur, noise = (float(v) for v in text.split(","))
+            values = [float(v) for v in text.split(",")]
+            if len(values) not in (2, 3):
+                raise ValueError
         except ValueError:
-            raise InputError(f"--depth-map-degrade: expected BLUR_PX,NOISE (e.g. 1.5,0.02), got {text!r}") from None
-        return cls(blur, noise)
+            raise InputError(f"--depth-map-degrade: expected BLUR_PX,NOISE[,KEEP] (e.g. 1.5,0.02 or 0,0.01,0.05), "
+                             f"got {text!r}") from None
+        return cls(*values)
 
     def describe(self) -> str:
         """The degradation in words, for reports."""
-        return f"edges smeared by a {self.blur_px:g} px Gaussian, {100 * self.noise:g}% per-pixel noise"
+        words = f"edges smeared by a {self.blur_px:g} px Gaussian, {100 * self.noise:g}% per-pixel noise"
+        return words if self.keep == 1 else f"{words}, {100 * self.keep:g}% of the pixels kept (sparse, as a LiDAR's)"
 
 
 def degrade_depth_map(depth_map: np.ndarray, degradation: MapDegradation, rng: np.random.Generator) -> np.ndarray:
-    """``depth_map`` (H, W) m (NaN = no depth) smeared and noised by ``degradation`` (module docstring), as a new
-    (H, W) float64 map; a pixel keeps no depth where less than half of its smearing window had any."""
+    """``depth_map`` (H, W) m (NaN = no depth) smeared, noised and thinned by ``degradation`` (module docstring), as
+    a new (H, W) float64 map; a pixel keeps no depth where less than half of its smearing window had any."""
     import cv2
 
     valid = np.isfinite(depth_map)
@@ -67,6 +77,8 @@ def degrade_depth_map(depth_map: np.ndarray, degradation: MapDegradation, rng: n
         out = smeared / np.maximum(weight, 1e-9)
     if degradation.noise > 0:
         out = out * np.exp(rng.normal(0.0, degradation.noise, out.shape))
+    if degradation.keep < 1:
+        valid &= rng.random(out.shape) < degradation.keep
     return np.where(valid, out, np.nan)
 
 

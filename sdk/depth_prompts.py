@@ -18,7 +18,7 @@ import numpy as np
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.errors import InputError
 from catfree3d.inputs import load_depth_map, map_depths
-from catfree3d.masks import masked_reads
+from catfree3d.masks import erode_mask, masked_reads
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.runtime.geometry import unproject
 from catfree3d.runtime.prompts import SPREAD_WIDTH
@@ -27,8 +27,6 @@ from catfree3d.runtime.prompts import SPREAD_WIDTH
 #: edges), to hold the object's visible pixels.
 MASK_MARGIN = 0.05
 MASK_SLACK = 0.02
-#: The most pixels a mask read may erode its masks by (``eval --mask-erode``, the training option ``mask_erode_px``).
-MAX_ERODE_PX = 50
 
 
 def record_depth_map(record: ImageRecord) -> np.ndarray | None:
@@ -87,14 +85,12 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
     (:mod:`catfree3d.depth_degrade`); the masks come from it, as a segmenter's come from the image, not from the
     depth (default: ``depth_map`` itself). ``erode_px``: each mask is first eroded by that many pixels (a square
     of side 2 ``erode_px`` + 1; outside the box counts as outside the mask), as a caller reading a smeared or
-    misaligned map erodes a segmenter's masks over the whole image; a mask that erosion would empty is kept whole."""
+    misaligned map erodes a segmenter's masks (:func:`catfree3d.masks.erode_mask`, as ``predict --mask-erode``); a mask
+    that erosion would empty is kept whole."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if depth_map is None:
         return surface_depths(None, boxes, rule)
     exact = depth_map if exact_map is None else exact_map
-    import cv2
-
-    kernel = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
 
     def fallback(k: int) -> tuple[float, np.ndarray]:  # no visible pixel: the rule's read, as without a mask
         (z,), (spread,) = surface_depths(depth_map, boxes[k][None], rule)
@@ -102,10 +98,7 @@ def masked_surface_depths(depth_map: np.ndarray | None, boxes: np.ndarray, rule:
 
     def select(k: int, patch: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
         (c0, r0), (h, w) = origin, patch.shape
-        mask = visible_pixels(exact[r0:r0 + h, c0:c0 + w], origin, K, objects[k])
-        if erode_px > 0 and mask.any():
-            core = cv2.erode(mask.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-            mask = core if core.any() else mask
+        mask = erode_mask(visible_pixels(exact[r0:r0 + h, c0:c0 + w], origin, K, objects[k]), erode_px)
         return patch[mask & np.isfinite(patch)]
 
     return masked_reads(depth_map, boxes, select, fallback)

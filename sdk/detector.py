@@ -23,7 +23,7 @@ import numpy as np
 
 from catfree3d.box3d import ROUND_DIGITS, Box3D, Proposal, frozen_array, json_ready, plain_json
 from catfree3d.errors import InputError
-from catfree3d.masks import load_masks, masked_map_depths
+from catfree3d.masks import check_erode_px, load_masks, masked_map_depths
 from catfree3d.models_spec import DepthMapRule
 from catfree3d.inputs import (
     check_boxes,
@@ -58,15 +58,17 @@ DEPTH_KINDS = ("center", "surface")
 def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
                 depth_map: str | os.PathLike[str] | np.ndarray | None, depth_scale: float | None,
                 masks: str | os.PathLike[str] | np.ndarray | None, xyxy: np.ndarray, size: tuple[int, int],
-                rule: DepthMapRule) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                rule: DepthMapRule, mask_erode_px: int = 0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Per-box depths (N,) m of boxes (N, 4) xyxy px of an image of ``size`` (W, H): ``depth``, with the NaN ones
     (all of them without ``depth``) read from ``depth_map`` by the bundle's depth-map ``rule``, or over the box's
-    pixels of ``masks`` (:mod:`catfree3d.masks`); the depth-map spreads (N, SPREAD_WIDTH) of those (NaN rows
-    elsewhere; None without a map) and which ones they are (N,) bool."""
+    pixels of ``masks`` (:mod:`catfree3d.masks`; each eroded by ``mask_erode_px`` pixels first); the depth-map
+    spreads (N, SPREAD_WIDTH) of those (NaN rows elsewhere; None without a map) and which ones they are (N,) bool."""
     if depth is None and depth_map is None:
         raise InputError("give depth (metres per box) or depth_map")
     if masks is not None and depth_map is None:
         raise InputError("masks: give depth_map too (a mask selects the pixels of the depth map a box reads)")
+    if check_erode_px(mask_erode_px, "mask_erode_px") and masks is None:
+        raise InputError("mask_erode_px: give masks too (it erodes each box's mask before the depth map is read)")
     if depth_map is None:
         return check_depths(depth, len(xyxy)), None, np.zeros(len(xyxy), dtype=bool)
     z = np.full(len(xyxy), np.nan)
@@ -83,7 +85,7 @@ def _box_depths(depth: float | Sequence[float] | np.ndarray | None,
     else:
         z[from_map], spread[from_map] = masked_map_depths(dmap, xyxy[from_map],
                                                           load_masks(masks, len(xyxy), size)[from_map],
-                                                          "depth_map", indices, rule=rule)
+                                                          "depth_map", indices, rule=rule, erode_px=mask_erode_px)
     return check_depths(z, len(xyxy), "depth"), spread, from_map
 
 
@@ -171,6 +173,7 @@ class Detector3D:
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
         masks: str | os.PathLike[str] | np.ndarray | None = None,
+        mask_erode_px: int = 0,
         depth_kind: str | Sequence[str] | None = None,
         box_kind: str | Sequence[str] = "tight",
         labels: Sequence[Any] | None = None,
@@ -196,10 +199,12 @@ class Detector3D:
         detector's masks of the boxes, (N, H, W) bool (or numbers in [0, 1]) or an (H, W) label image (k + 1 = box
         k), an array or a ``.npy`` / label ``.png`` file (:mod:`catfree3d.masks`): each box read from
         ``depth_map`` then takes the median over its own pixels instead of the rule's region (for bundles trained
-        on such reads, whose prompt has the ``masked`` field). depth_kind: "center" (the box
-        centre's camera z; the default for ``depth``) or "surface" (the visible surface, as a depth sensor sees it;
-        the default for depths read from ``depth_map``): the model then places the centre behind it; one string
-        for all boxes or one per box.
+        on such reads, whose prompt has the ``masked`` field). mask_erode_px: erode each box's mask by that many
+        pixels first (0..50; :func:`catfree3d.masks.erode_mask`), where the map's edges are smeared or the masks
+        spill past the object (a depth network's or a stereo sensor's map, a segmenter's coarse masks).
+        depth_kind: "center" (the box centre's camera z; the default for ``depth``) or "surface" (the visible
+        surface, as a depth sensor sees it; the default for depths read from ``depth_map``): the model then places
+        the centre behind it; one string for all boxes or one per box.
         box_kind: "tight" (the default: a 2D detector's box, tight around the visible object, left as a hint),
         "projected" (the projection of the object's 3D box clipped to the image, as datasets labelled in 3D give,
         e.g. nuScenes and KITTI in Omni3D: the chosen box is moved so that its corners project onto the box) or
@@ -217,7 +222,8 @@ class Detector3D:
                        sampling.steps if steps is None else steps, seed)
         rgb = image_to_rgb(image, image_format)
         return self._predict(rgb, None, boxes, depth, K, depth_map=depth_map, depth_scale=depth_scale,
-                             masks=masks, depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores,
+                             masks=masks, mask_erode_px=mask_erode_px, depth_kind=depth_kind, box_kind=box_kind,
+                             labels=labels, scores=scores,
                              samples=samples, steps=steps, seed=seed, return_proposals=return_proposals,
                              boxes_format=boxes_format)
 
@@ -236,6 +242,7 @@ class Detector3D:
         depth_map: str | os.PathLike[str] | np.ndarray | None = None,
         depth_scale: float | None = None,
         masks: str | os.PathLike[str] | np.ndarray | None = None,
+        mask_erode_px: int = 0,
         depth_kind: str | Sequence[str] | None = None,
         box_kind: str | Sequence[str] = "tight",
         labels: Sequence[Any] | None = None,
@@ -252,7 +259,8 @@ class Detector3D:
         if self._image is None:
             raise InputError("predict_boxes: call set_image(image) first")
         return self._predict(None, self._image, boxes, depth, K, depth_map=depth_map, depth_scale=depth_scale,
-                             masks=masks, depth_kind=depth_kind, box_kind=box_kind, labels=labels, scores=scores,
+                             masks=masks, mask_erode_px=mask_erode_px, depth_kind=depth_kind, box_kind=box_kind,
+                             labels=labels, scores=scores,
                              samples=samples, steps=steps, seed=seed, return_proposals=return_proposals,
                              boxes_format=boxes_format)
 
@@ -267,6 +275,7 @@ class Detector3D:
         depth_map: str | os.PathLike[str] | np.ndarray | None,
         depth_scale: float | None,
         masks: str | os.PathLike[str] | np.ndarray | None,
+        mask_erode_px: int,
         depth_kind: str | Sequence[str] | None,
         box_kind: str | Sequence[str],
         labels: Sequence[Any] | None,
@@ -292,7 +301,7 @@ class Detector3D:
             raise InputError("masks: this bundle was not trained on masked depth reads (its prompt has no 'masked' "
                              "field): leave masks out, or use a bundle trained with mask_read_prob")
         z, spread, from_map = _box_depths(depth, depth_map, depth_scale, masks, xyxy, (width, height),
-                                          self.bundle.spec.depth_map_rule)
+                                          self.bundle.spec.depth_map_rule, mask_erode_px)
         if depth_kind is None:
             depth_kind = ["surface" if m else "center" for m in from_map]
         kinds = per_box_kinds("depth_kind", depth_kind, DEPTH_KINDS, len(xyxy))

@@ -21,7 +21,8 @@ Box files (:class:`BoxSource`), one of:
 
 Depth maps (``load_depth_map``): a 16-bit PNG in millimetres (0 = no depth) or a ``.npy`` array in metres, of
 the image's size. The depth of a box (``depths_from_map``) is **a percentile of the valid depths (finite, > 0)
-over the pixels whose centres lie in a central region of the box after clipping it to the image**: the bundle's
+over the pixels whose centres lie in a central region of the box after clipping it to the image** (over the whole
+box where that region holds no valid depth, as a sparse LiDAR map leaves small boxes): the bundle's
 depth-map rule (:class:`catfree3d.models_spec.DepthMapRule`; its spec's ``prompt.depth_map_percentile`` and
 ``prompt.depth_map_region``), the rule its surface prompts were trained with (the median of the central 50% x 50%
 for a bundle without the fields). It is the depth of the visible surface, so it sits in front of the object's
@@ -924,21 +925,23 @@ def depths_from_map(
     rule: DepthMapRule,
 ) -> np.ndarray:
     """Per-box depth (N,) metres by the depth-map ``rule`` (the bundle's ``Spec.depth_map_rule``): its percentile
-    of the valid depths in each box's central region.
+    of the valid depths in each box's central region, or in the whole box where that region holds none (a sparse
+    map: a LiDAR's returns projected into the image miss small boxes' centres; a thin object's centre shows the sky).
 
     ``depth_map`` (H, W) metres with NaN for no depth (as :func:`load_depth_map` gives); ``boxes`` (N, 4) checked
-    xyxy pixels; ``indices`` the boxes' numbers used in messages (default 0..N-1). A box whose region holds no
-    valid depth raises InputError.
+    xyxy pixels; ``indices`` the boxes' numbers used in messages (default 0..N-1). A box that holds no valid depth
+    at all raises InputError.
     """
     out = np.empty(len(boxes), dtype=np.float64)
     for k, box in enumerate(boxes):
         values = _valid_depths(depth_map, box, rule.region)
         if values.size == 0:
-            c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), rule.region)
-            where = "box" if rule.region == 1.0 else "central region"
+            values = _valid_depths(depth_map, box, 1.0)
+        if values.size == 0:
+            c0, c1, r0, r1 = depth_region(box, (depth_map.shape[1], depth_map.shape[0]), 1.0)
             raise InputError(
-                f"{source}: box {k if indices is None else indices[k]}: no valid depth (finite, > 0) in its {where} "
-                f"x {c0}..{c1 - 1}, y {r0}..{r1 - 1}"
+                f"{source}: box {k if indices is None else indices[k]}: no valid depth (finite, > 0) in its box "
+                f"x {c0}..{c1 - 1}, y {r0}..{r1 - 1} (give that box its own depth)"
             )
         out[k] = float(np.percentile(values, rule.percentile))
     return out

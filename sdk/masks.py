@@ -33,6 +33,30 @@ from catfree3d.runtime.prompts import SPREAD_WIDTH, box_depth_context
 #: The percentile of a mask's depths that a masked read takes: over the object's own pixels the median lies
 #: closest to the centre (benchmarks/surface_rule.py).
 MASK_PERCENTILE = 50.0
+#: The most pixels a mask read may erode its masks by (``predict --mask-erode``, ``eval --mask-erode``, the training
+#: option ``mask_erode_px``).
+MAX_ERODE_PX = 50
+
+
+def check_erode_px(erode_px: int, name: str) -> int:
+    """``erode_px`` checked as a whole number of pixels in 0..MAX_ERODE_PX; InputError naming ``name`` otherwise."""
+    if isinstance(erode_px, bool) or not isinstance(erode_px, (int, np.integer)) or \
+            not 0 <= erode_px <= MAX_ERODE_PX:
+        raise InputError(f"{name}: must be a whole number of pixels in 0..{MAX_ERODE_PX}, got {erode_px!r}")
+    return int(erode_px)
+
+
+def erode_mask(mask: np.ndarray, erode_px: int) -> np.ndarray:
+    """A box's cut of a mask (h, w) bool eroded by ``erode_px`` pixels (a square of side 2 ``erode_px`` + 1;
+    outside the cut counts as outside the mask), as a caller reading a smeared or misaligned depth map leaves out
+    the mask's border pixels; a mask that erosion would empty is kept whole."""
+    if erode_px <= 0 or not mask.any():
+        return mask
+    import cv2
+
+    kernel = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+    core = cv2.erode(mask.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return core if core.any() else mask
 
 
 def check_masks_header(path: PathLike, image_size: tuple[int, int], n_boxes: int) -> None:
@@ -129,16 +153,17 @@ def masked_reads(
 
 def masked_map_depths(
     depth_map: np.ndarray, boxes: np.ndarray, masks: np.ndarray, source: str = "depth map",
-    indices: Sequence[int] | None = None, *, rule: DepthMapRule,
+    indices: Sequence[int] | None = None, *, rule: DepthMapRule, erode_px: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-box surface depths (N,) m and spreads (N, SPREAD_WIDTH) of boxes (N, 4) xyxy px: the masked read over
-    the pixels of ``masks`` (N, H, W) bool inside each box, or where a box's mask holds no valid depth the
-    ``rule``'s read (:func:`catfree3d.inputs.map_depths`, whose errors name ``source`` and ``indices``).
-    ``depth_map`` (H, W) m with NaN for no depth."""
+    the pixels of ``masks`` (N, H, W) bool inside each box (first eroded by ``erode_px`` pixels there,
+    :func:`erode_mask`), or where a box's mask holds no valid depth the ``rule``'s read
+    (:func:`catfree3d.inputs.map_depths`, whose errors name ``source`` and ``indices``). ``depth_map`` (H, W) m with
+    NaN for no depth."""
 
     def select(k: int, patch: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
         (c0, r0), (h, w) = origin, patch.shape
-        return patch[masks[k, r0:r0 + h, c0:c0 + w] & np.isfinite(patch)]
+        return patch[erode_mask(masks[k, r0:r0 + h, c0:c0 + w], erode_px) & np.isfinite(patch)]
 
     def fallback(k: int) -> tuple[float, np.ndarray]:
         (z,), (spread,) = map_depths(depth_map, boxes[k][None], source, [k if indices is None else indices[k]],

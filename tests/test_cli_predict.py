@@ -252,7 +252,8 @@ def _pole_scene(scene: Path) -> tuple[list[int], np.ndarray]:
 def test_masks_read_each_box_over_its_own_pixels(scene: Path, mask_bundle: Path, cli) -> None:
     """--masks reads a box's depth as the median of the map over its own pixels (a thin pole before a wall gives
     the pole's depth, where the rule's central region sees the wall); an (N, H, W) .npy, a label PNG and the
-    Python array give the same boxes; a mask without a valid depth falls back to the rule's read."""
+    Python array give the same boxes; a mask without a valid depth falls back to the rule's read; --mask-erode
+    gives Python's ``mask_erode_px``."""
     box, pole = _pole_scene(scene)
     np.save(scene / "masks.npy", pole[None])
     cv2.imwrite(str(scene / "labels.png"), pole.astype(np.uint8))
@@ -263,16 +264,21 @@ def test_masks_read_each_box_over_its_own_pixels(scene: Path, mask_bundle: Path,
             scene / "K.json", "--bundle", mask_bundle, "--no-mirror"]
     out = {}
     for name, extra in (("rule", []), ("npy", ["--masks", scene / "masks.npy"]),
-                        ("png", ["--masks", scene / "labels.png"]), ("outside", ["--masks", scene / "outside.npy"])):
+                        ("png", ["--masks", scene / "labels.png"]), ("outside", ["--masks", scene / "outside.npy"]),
+                        ("eroded", ["--masks", scene / "masks.npy", "--mask-erode", "2"])):
         code, stdout, stderr = cli(*base, *extra)
         assert (code, stderr) == (0, "")
         out[name] = json.loads(stdout)["boxes"][0]
     assert out["rule"]["depth"] == 6.0 and out["npy"]["depth"] == 2.0
     assert out["npy"] == out["png"] and out["outside"] == out["rule"]
     assert out["npy"]["center_cam"][2] < 4.0 < out["rule"]["center_cam"][2]
-    python = catfree3d.detector.Detector3D(mask_bundle, mirror=False).predict(
-        scene / "im.png", [box], K=K, depth_map=scene / "map.png", masks=pole[None].astype(np.float32))
+    detector = catfree3d.detector.Detector3D(mask_bundle, mirror=False)
+    python = detector.predict(scene / "im.png", [box], K=K, depth_map=scene / "map.png",
+                              masks=pole[None].astype(np.float32))
     assert python[0].to_dict() == out["npy"]
+    eroded = detector.predict(scene / "im.png", [box], K=K, depth_map=scene / "map.png", masks=pole[None],
+                              mask_erode_px=2)
+    assert eroded[0].to_dict() == out["eroded"] and out["eroded"]["depth"] == 2.0
 
 
 def test_a_masks_folder_gives_each_image_its_own_masks(scene: Path, mask_bundle: Path, cli) -> None:
@@ -297,7 +303,7 @@ def test_a_masks_folder_gives_each_image_its_own_masks(scene: Path, mask_bundle:
     assert code == 2 and "no masks for image 'b.png'" in stderr and not (scene / "preds2").exists()
 
 
-@pytest.mark.parametrize("case", ["no map", "count", "size", "label", "values", "min score", "bundle"])
+@pytest.mark.parametrize("case", ["no map", "count", "size", "label", "values", "min score", "erode", "bundle"])
 def test_bad_masks_exit_2_with_one_line(case: str, scene: Path, mask_bundle: Path, tiny_bundle: Path,
                                         cli) -> None:
     np.save(scene / "map.npy", np.full((H, W), 2.0))
@@ -314,6 +320,8 @@ def test_bad_masks_exit_2_with_one_line(case: str, scene: Path, mask_bundle: Pat
                                                  "got up to 5")),
         "values": ("values.npy", [], mask_bundle, "values.npy: mask values must lie in [0, 1]"),
         "min score": ("ok.npy", ["--min-score", "0.5"], mask_bundle, "--masks: not with --min-score"),
+        "erode": ("ok.npy", ["--mask-erode", "51"], mask_bundle,
+                  "--mask-erode: must be a whole number of pixels in 0..50, got 51"),
         "bundle": ("ok.npy", [], tiny_bundle, "masks: this bundle was not trained on masked depth reads"),
     }[case]
     if case != "no map":
@@ -435,10 +443,11 @@ def _bad_inputs(scene: Path, tiny_bundle: Path) -> dict[str, tuple[list[object],
         "depth map size": (["--depth", None, "--depth-map", scene / "small.npy"],
                            "small.npy: depth map is 160x120, the image is 320x240"),
         "depth map holes": (["--depth", None, "--depth-map", scene / "holes.npy"],
-                            "holes.npy: box 2: no valid depth (finite, > 0) in its central region"),
+                            "holes.npy: box 2: no valid depth (finite, > 0) in its box"),
         "singular K": (["--K", write("k0.json", json.dumps({"fx": 0, "fy": 400, "cx": 160, "cy": 120}))],
                        "k0.json: singular intrinsics matrix"),
         "two K options": (["--fov", "50"], "give only one of --intrinsics, --K, --fov (got --K, --fov)"),
+        "erode without masks": (["--mask-erode", "1"], "--mask-erode: give --masks too"),
         "box kind": (["--box-kind", "amodal"],
                      "--box-kind: expected one of auto, tight, projected, exact, got 'amodal'"),
         "provider": (["--providers", "NoSuchExecutionProvider"],
@@ -450,7 +459,7 @@ def _bad_inputs(scene: Path, tiny_bundle: Path) -> dict[str, tuple[list[object],
 
 CASES = ["missing image", "corrupt image", "malformed json", "box shape", "x2 <= x1", "outside", "depth <= 0",
          "depth nan", "depth inf", "no depth", "depth map size", "depth map holes", "singular K", "two K options",
-         "box kind", "provider", "missing bundle", "tampered bundle"]
+         "erode without masks", "box kind", "provider", "missing bundle", "tampered bundle"]
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -56,8 +56,24 @@ def test_training_draws_are_fixed_per_image_and_within_their_bounds() -> None:
     assert all(training_degradation(i, 0.0) is None for i in range(50))
 
 
-@pytest.mark.parametrize("text", ["1.5", "a,b", "1,2,3", "-1,0.02", "1,nan"])
+def test_a_sparse_map_keeps_that_fraction_of_its_valid_pixels_unchanged() -> None:
+    """``keep``: a LiDAR's projected returns, a few per cent of the pixels, each with its exact (or noised) depth;
+    the dense draws before it are those of the same smear and noise without it."""
+    depth = _post_before_wall()
+    sparse = degrade_depth_map(depth, MapDegradation(0.0, 0.0, 0.05), np.random.default_rng(0))
+    kept = np.isfinite(sparse)
+    assert 0.03 < kept.sum() / np.isfinite(depth).sum() < 0.07
+    np.testing.assert_array_equal(sparse[kept], depth[kept])
+    dense = degrade_depth_map(depth, MapDegradation(0.0, 0.02), np.random.default_rng(1))
+    noisy = degrade_depth_map(depth, MapDegradation(0.0, 0.02, 0.05), np.random.default_rng(1))
+    np.testing.assert_array_equal(noisy[np.isfinite(noisy)], dense[np.isfinite(noisy)])
+    assert "5% of the pixels kept" in MapDegradation(0.0, 0.0, 0.05).describe()
+    assert "kept" not in MapDegradation(1.5, 0.02).describe()
+
+
+@pytest.mark.parametrize("text", ["1.5", "a,b", "1,2,3,4", "-1,0.02", "1,nan", "0,0,0", "0,0,1.5"])
 def test_a_bad_degradation_is_a_one_line_error(text: str) -> None:
     with pytest.raises(InputError, match="--depth-map-degrade|degradation"):
         MapDegradation.parse(text)
     assert MapDegradation.parse("1.5,0.02") == MapDegradation(1.5, 0.02)
+    assert MapDegradation.parse("0,0.01,0.05") == MapDegradation(0.0, 0.01, 0.05)

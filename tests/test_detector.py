@@ -190,3 +190,32 @@ def test_the_shipped_bundle_reads_a_thin_pole_over_its_mask() -> None:
     assert (masked.depth, rule.depth) == (2.0, 6.0)
     assert 2.0 < masked.center_cam[2] < 2.5 and sorted(masked.dimensions)[1] < 0.5
     assert rule.center_cam[2] > 5.0
+
+
+def test_mask_erode_px_reads_the_core_of_a_mask_that_spills_past_the_object() -> None:
+    """A 3 px pole 2 m before a wall at 6 m, whose map smears each edge (a pixel of half pole, half wall), and a
+    segmenter's mask that spills 3 px past it on each side: the masked median reads the wall. Eroding the mask by
+    4 px reads the pole's own pixels; an erosion that would empty a mask keeps it whole; a bad value or no masks
+    is a one-line error."""
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    box = [40, 48, 129, 167]
+    depth_map = np.full((240, 320), 6.0)
+    depth_map[48:168, 46:49] = 2.0
+    depth_map[48:168, [45, 49]] = 4.0
+    spilled = np.zeros((240, 320), dtype=bool)
+    spilled[48:168, 42:53] = True
+    detector = Detector3D()
+    as_given = detector.predict(image, [box], depth_map=depth_map, masks=spilled[None], K=K)[0]
+    eroded = detector.predict(image, [box], depth_map=depth_map, masks=spilled[None], mask_erode_px=4, K=K)[0]
+    assert as_given.depth == 6.0 and eroded.depth == 2.0
+    thin = np.zeros_like(spilled)
+    thin[100:103, 46:49] = True  # 3 x 3 px: a 4 px erosion would leave nothing
+    kept = detector.predict(image, [box], depth_map=depth_map, masks=thin[None], mask_erode_px=4, K=K)[0]
+    assert kept.depth == 2.0
+    for wrong, message in ((51, "mask_erode_px: must be a whole number of pixels in 0..50"),
+                           (1.5, "mask_erode_px: must be a whole number"), (True, "mask_erode_px: must be")):
+        with pytest.raises(InputError, match=message):
+            detector.predict(image, [box], depth_map=depth_map, masks=spilled[None], mask_erode_px=wrong, K=K)
+    with pytest.raises(InputError, match="mask_erode_px: give masks too"):
+        detector.predict(image, [box], depth_map=depth_map, mask_erode_px=1, K=K)

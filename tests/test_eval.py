@@ -190,6 +190,27 @@ def test_depth_map_degrade_reads_a_smeared_noisy_map_with_the_exact_masks(synth_
         EvalConfig(data=synth_set, out=tmp_path / "e", depth_map_degrade=smear)
 
 
+def test_a_sparse_map_is_read_where_it_has_returns(synth_set: Path, tmp_path: Path) -> None:
+    """--depth-map-degrade 0,0,KEEP keeps a KEEP fraction of each map's pixels, as a LiDAR's returns: every read
+    is then one of those pixels' depths, as a surface depth (the whole box's where the central region has none),
+    and the same draw for every seed; the report names the sparsity."""
+    ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
+    rule, sparse = DepthMapRule(percentile=0.001), MapDegradation(0.0, 0.0, 0.02)
+    _, dense, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule)
+    _, thin, thin_surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule,
+                                        map_degradation=sparse)
+    _, again, _ = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(3), "map", depth_map_rule=rule,
+                              map_degradation=sparse)
+    assert np.array_equal(thin, again) and not np.array_equal(thin[surface], dense[surface])
+    returns = ctx.cache["depth_map", sparse]
+    assert 0.01 < np.isfinite(returns).mean() < 0.03
+    values = returns[np.isfinite(returns)]
+    assert thin_surface.all() and all(np.isclose(values, z, rtol=1e-3).any() for z in thin)  # its nearest return
+    run_eval(EvalConfig(data=synth_set, out=tmp_path / "s", method="unprojection", seeds=1, depth_source="map",
+                        depth_map_degrade=sparse))
+    assert "2% of the pixels kept (sparse, as a LiDAR's)" in (tmp_path / "s" / "report.md").read_text()
+
+
 def test_mask_erode_reads_each_masks_core_pixels(synth_set: Path, tmp_path: Path) -> None:
     """--mask-erode N reads each ideal mask eroded by N px: on a smeared map its reads move back towards the exact
     map's (the smeared border pixels are left out), on the exact map they stay within the GT box's reach; the report

@@ -369,10 +369,23 @@ def test_box_depth_without_valid_pixels_names_the_box() -> None:
     depth = np.full((50, 50), np.nan)
     depth[:, :10] = 2.0
     boxes = np.array([[0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 40.0, 40.0]])
-    with pytest.raises(InputError, match=r"d\.png: box 7: no valid depth \(finite, > 0\) in its central region"):
-        depths_from_map(depth, boxes, "d.png", indices=[4, 7], rule=MEDIAN)
-    with pytest.raises(InputError, match=r"d\.png: box 7: no valid depth \(finite, > 0\) in its box x 20"):
-        depths_from_map(depth, boxes, "d.png", indices=[4, 7], rule=DepthMapRule(region=1.0))
+    for rule in (MEDIAN, DepthMapRule(region=1.0)):
+        with pytest.raises(InputError, match=r"d\.png: box 7: no valid depth \(finite, > 0\) in its box x 20\.\.40"):
+            depths_from_map(depth, boxes, "d.png", indices=[4, 7], rule=rule)
+
+
+def test_box_depth_reads_the_whole_box_where_its_central_region_holds_none() -> None:
+    """A LiDAR's returns projected into the image leave most pixels without depth: a small box's central region
+    may hold none while its margins hold a few. The read then takes the rule's percentile of the whole box's
+    instead of failing, and only a box without any valid depth is an error."""
+    depth = np.full((60, 60), np.nan)
+    depth[10, 10:30:4] = [5.0, 6.0, 7.0, 8.0, 9.0]  # one scan line through the box's top margin
+    depth[40, 40] = 1.0  # outside the box
+    box = np.array([[8.0, 8.0, 31.0, 31.0]])
+    for rule in (MEDIAN, DepthMapRule(percentile=25)):
+        assert depths_from_map(depth, box, rule=rule).tolist() == [np.percentile([5, 6, 7, 8, 9], rule.percentile)]
+    depth[20, 20] = 4.0  # one return in the central region: the region's read, as for a dense map
+    assert depths_from_map(depth, box, rule=MEDIAN).tolist() == [4.0]
 
 
 def test_tiny_box_samples_its_nearest_pixel() -> None:

@@ -70,7 +70,7 @@ def test_smoke_loss_falls_and_run_files_are_written(tiny_data: dict[str, Path], 
     assert ckpt["step"] == 60 and len(ckpt["alphas_cumprod"]) == ckpt["config"]["T"]
     # the surface prompts were read by the default depth-map rule, which the checkpoint's contract records
     assert ckpt["contract"]["depth_map_percentile"] == 25 and ckpt["contract"]["depth_map_region"] == 0.5
-    assert list(tiny_data["cache"].glob(f"train-*-depths-p25-r0.5-w{SPREAD_WIDTH}.npy"))
+    assert list(tiny_data["cache"].glob(f"train-*-depths-p25-r0.5-w{SPREAD_WIDTH}-wb.npy"))
 
 
 def test_surface_prompts_follow_the_depth_map_rule(tiny_data: dict[str, Path]) -> None:

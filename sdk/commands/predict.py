@@ -113,6 +113,11 @@ def predict(
         "in box order, or an (H, W) label image (.npy or .png, k + 1 = box k, 0 = none); a folder of <stem>.npy/"
         ".png for many images. Needs a bundle trained on masked reads."
     ),
+    mask_erode: int = typer.Option(
+        0, "--mask-erode", help="With --masks: erode each box's mask by this many pixels (0..50) before reading the "
+        "map over it, where the map's edges are smeared (a depth network's, a stereo sensor's) or the masks spill "
+        "past the object."
+    ),
     depth_kind: str = typer.Option(
         "center", "--depth-kind", help="What --depth and the boxes' own depths measure: center (the box centre's "
         "camera z) | surface (the visible surface, e.g. a LiDAR or depth-sensor reading). --depth-map is surface."
@@ -172,6 +177,7 @@ def predict(
     """Predict 3D boxes from an image (or a video), its 2D boxes, depths and intrinsics; JSON on stdout or --out."""
     from catfree3d.box_formats import open_boxes
     from catfree3d.detector import BOX_KINDS, DEPTH_KINDS
+    from catfree3d.masks import check_erode_px
     from catfree3d.video import is_video, predict_video
 
     samples, steps, seed = check_sampling_options(samples, steps, seed)
@@ -184,6 +190,8 @@ def predict(
         raise InputError("--masks: give --depth-map too (a mask selects the depth-map pixels a box reads)")
     if masks is not None and min_score is not None:
         raise InputError("--masks: not with --min-score (masks match boxes by order: drop both yourself)")
+    if check_erode_px(mask_erode, "--mask-erode") and masks is None:
+        raise InputError("--mask-erode: give --masks too (it erodes each box's mask before the map is read)")
     run = dict(samples=samples, steps=steps, seed=seed, all_proposals=all_proposals)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers is not None else None
     model = dict(providers=provider_list, threads=threads, variant=variant, mirror=mirror, refine=refine)
@@ -208,7 +216,7 @@ def predict(
         per_image_masks = depth_map_of(masks, path, "masks") if batch and masks is not None else masks
         plans.append(plan_image(path, source, depth=depth, depth_map=per_image_map, given_K=given_K, fov=fov,
                                 samples=samples, exif_orientation=exif_orientation, depth_kind=depth_kind,
-                                box_kind=box_kind, masks=per_image_masks))
+                                box_kind=box_kind, masks=per_image_masks, mask_erode_px=mask_erode))
     outputs = plan_outputs(plans, out, viz, jsonl, batch)
     check_paths(plans, outputs, source, K_file, bundle)
     todo = [plan for plan in plans if not (resume and is_complete(plan, outputs))]

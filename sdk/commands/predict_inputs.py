@@ -195,6 +195,7 @@ class Plan:
     depth_kind: str
     box_kind: str
     masks: Path | None = None  #: the boxes' masks file (catfree3d.masks), with ``depth_map`` only
+    mask_erode_px: int = 0  #: pixels each mask is eroded by before the map is read over it (with ``masks``)
 
 
 @dataclass(frozen=True)
@@ -215,13 +216,17 @@ class Job:
     depth_map: np.ndarray | None = None
     given: np.ndarray | None = None  #: (N,) the boxes file's depths, NaN where read from the map (with ``depth_map``)
     masks: Path | None = None  #: the --masks file the map's reads take each box's pixels from (with ``depth_map``)
+    mask_erode_px: int = 0  #: --mask-erode: pixels each mask is eroded by first (with ``masks``)
 
     def depth_arguments(self) -> dict[str, Any]:
         """Detector3D.predict's depth arguments: the depths, or with a depth map the given ones, the map (which
         fills the rest and gives the model each box's depth spread there) and the masks the map is read over."""
         if self.depth_map is None:
             return {"depth": self.depths}
-        return {"depth": self.given, "depth_map": self.depth_map, "masks": self.masks}
+        if self.masks is None:
+            return {"depth": self.given, "depth_map": self.depth_map}
+        return {"depth": self.given, "depth_map": self.depth_map, "masks": self.masks,
+                "mask_erode_px": self.mask_erode_px}
 
 
 def plan_image(
@@ -237,6 +242,7 @@ def plan_image(
     depth_kind: str,
     box_kind: str,
     masks: Path | None = None,
+    mask_erode_px: int = 0,
 ) -> Plan:
     """Check everything one image needs from headers and small files (no decoding), before any model runs."""
     import numpy as np
@@ -262,7 +268,7 @@ def plan_image(
     K, K_source, _ = resolve_K(size, prompts.K, prompts.source, given_K, fov)
     reads = missing.size and depth_map is not None
     return Plan(image_path, header, size, prompts, boxes, depth_map if reads else None, K, K_source,
-                depth_kind, box_kind, masks if reads else None)
+                depth_kind, box_kind, masks if reads else None, mask_erode_px)
 
 
 def prepare(plan: Plan, depth: float | None, exif_orientation: str, rule: DepthMapRule) -> Job:
@@ -275,7 +281,7 @@ def prepare(plan: Plan, depth: float | None, exif_orientation: str, rule: DepthM
                                     plan.size, plan.depth_kind, rule)
     return Job(plan.path, rgb, plan.boxes, z, kinds, resolve_box_kinds(plan.prompts, plan.box_kind),
                plan.prompts.labels, plan.K, plan.K_source, plan.prompts.scores, dmap, plan.prompts.depths,
-               plan.masks)
+               plan.masks, plan.mask_erode_px)
 
 
 def resolve_sampling(bundle: Path | None, samples: int | None, steps: int | None,

@@ -93,7 +93,8 @@ class ImageContext:
         ``box_noise``. ``depth_source`` "gt": the GT centre depth times
         exp(N(0, depth_noise^2)) (``surface`` False); "map": the visible-surface depth of each (noisy) box read from
         the image's depth map by the ``--depth-map`` rule ``depth_map_rule`` (the bundle's, required with "map";
-        ``surface`` True), or the GT centre depth where the rule's region of the box holds no valid depth;
+        ``surface`` True; the whole box's where the rule's region holds no valid depth), or the GT centre depth where
+        the box holds none;
         "map-masked": the same read over each object's ideal mask (:attr:`masked_reads`, which this sets for the
         method's own reads of the map); with ``map_degradation`` (:attr:`map_degradation`, set likewise) both read
         the map degraded as a real depth source's, the masks still from the exact map; ``mask_erode_px``

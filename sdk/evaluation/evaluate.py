@@ -15,7 +15,7 @@ from pathlib import Path
 from catfree3d.atomic import write_text_atomic
 from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
 from catfree3d.depth_degrade import MapDegradation
-from catfree3d.depth_prompts import MAX_ERODE_PX
+from catfree3d.masks import check_erode_px
 from catfree3d.errors import InputError
 from catfree3d.evaluation import plots
 from catfree3d.evaluation.methods import METHODS, BlindCubeMethod, GroundTruthMethod, Method, UnprojectionMethod
@@ -85,8 +85,7 @@ class EvalConfig:
             raise InputError("--depth-map-degrade degrades depth maps: it needs --depth-source map or map-masked")
         if self.mask_erode and self.depth_source != "map-masked":
             raise InputError("--mask-erode erodes the masks of --depth-source map-masked: give that too")
-        if not 0 <= self.mask_erode <= MAX_ERODE_PX:
-            raise InputError(f"--mask-erode: must be 0..{MAX_ERODE_PX} pixels, got {self.mask_erode}")
+        check_erode_px(self.mask_erode, "--mask-erode")
         if self.input_pixels is not None and not 1024 <= self.input_pixels <= 16_000_000:
             raise InputError(f"--input-pixels: must be between 1024 and 16000000, got {self.input_pixels}")
         if self.input_long_side is not None and not 32 <= self.input_long_side <= 8192:

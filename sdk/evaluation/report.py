@@ -107,7 +107,8 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
     )
     rule_read = (f"{DepthMapRule(**(depth_map_rule or {})).describe()}; "
                  f"{100 * summary.get('surface_prompts', 0):.1f}% of prompts; "
-                 "GT centre depth where the rule's region of a box has no valid depth")
+                 "the whole box's where its central region has no valid depth, GT centre depth where the box has "
+                 "none")
     depth = {"gt": "GT centre depth", "noisy": f"GT centre depth x exp(N(0, {summary['depth_noise']:.2f}^2))",
              "map": f"surface depth from the depth maps ({rule_read})",
              "map-masked": "surface depth from the depth maps (the median over each object's ideal mask where it "
