@@ -12,8 +12,8 @@ second one slid along its centre's ray until its own front face, read by the dep
 over the box's central region, a ray that misses the box counting as farther than any hit), lies at the map's
 depth. The last line gives, for the GT boxes, that rendered front face over the map's depth (median, 10th and 90th
 percentiles): a box is a bounding volume, so its front face lies in front of the surface a sensor sees.
-``--depth-map-degrade BLUR_PX,NOISE[,KEEP]`` reads every map degraded as a real depth source's first, as ``eval
---depth-map-degrade`` does (catfree3d.depth_degrade).
+``--depth-map-degrade BLUR_PX,NOISE[,KEEP or lidarBEAMS]`` reads every map degraded as a real depth source's first,
+as ``eval --depth-map-degrade`` does (catfree3d.depth_degrade).
 
 Printed (Markdown): per category the objects, IoU3D (%) of the three boxes, and the median error of the
 predicted centre depth, |z - z_GT| in metres and as a fraction of z_GT; then the averages over categories (the
@@ -104,7 +104,8 @@ def measure(data: Omni3DDataset, limit: int, bundle: Path | None, threads: int |
             degradation: MapDegradation | None = None) -> dict[str, dict[str, list]]:
     """Per category of the first ``limit`` images of ``data`` (loaded by eval's rules; maps degraded by
     ``degradation``): the IoU3D of each of :data:`BOXES` and the centre-depth error (m) of the surface-prompt box,
-    one entry per evaluated object whose central region holds a valid depth."""
+    one entry per evaluated object whose box holds a valid depth (the rule reads the whole box where its central
+    region holds none)."""
     pipeline, _ = load_pipeline(bundle, threads)
     method = ModelMethod(pipeline)
     out: dict[str, dict[str, list]] = {}

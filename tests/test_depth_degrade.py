@@ -6,10 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from catfree3d.depth_degrade import (
+    LIDAR_ELEVATION_DEG,
     MAX_BLUR_PX,
     MAX_NOISE,
     MapDegradation,
     degrade_depth_map,
+    lidar_pixels,
     training_degradation,
 )
 from catfree3d.errors import InputError
@@ -71,7 +73,35 @@ def test_a_sparse_map_keeps_that_fraction_of_its_valid_pixels_unchanged() -> Non
     assert "kept" not in MapDegradation(1.5, 0.02).describe()
 
 
-@pytest.mark.parametrize("text", ["1.5", "a,b", "1,2,3,4", "-1,0.02", "1,nan", "0,0,0", "0,0,1.5"])
+def test_a_lidar_map_keeps_the_pixels_its_level_beams_hit() -> None:
+    """``beams``: a level scanner's rows of returns. Down the centre column of a level camera each beam is one row,
+    at the row of its elevation, none above the top beam; a camera pitched down 10 degrees sees the same beams 10
+    degrees higher in its image; only hit pixels keep their depth, which needs the map's K."""
+    K = np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])
+    level = lidar_pixels((320, 240), K, 16)
+    low, high = LIDAR_ELEVATION_DEG
+    rows = np.flatnonzero(level[:, 160])
+    elevations = np.linspace(low, high, 16)
+    expected = np.rint(120 - 300 * np.tan(np.radians(elevations)))
+    np.testing.assert_array_equal(rows, np.sort(expected[(expected >= 0) & (expected < 240)]).astype(int))
+    pitch = np.radians(10.0)
+    pitched = lidar_pixels((320, 240), K, 16, (0.0, np.cos(pitch), np.sin(pitch)))
+    top = np.flatnonzero(pitched[:, 160])[0]
+    assert top == int(np.rint(120 - 300 * np.tan(np.radians(high + 10.0))))
+    depth = _post_before_wall()
+    K_map = np.array([[60.0, 0.0, 40.0], [0.0, 60.0, 30.0], [0.0, 0.0, 1.0]])
+    scanned = degrade_depth_map(depth, MapDegradation(0.0, 0.0, beams=32), np.random.default_rng(0), K_map)
+    hit = lidar_pixels((80, 60), K_map, 32) & np.isfinite(depth)
+    np.testing.assert_array_equal(np.isfinite(scanned), hit)
+    np.testing.assert_array_equal(scanned[hit], depth[hit])
+    with pytest.raises(ValueError, match="needs the map's intrinsics"):
+        degrade_depth_map(depth, MapDegradation(0.0, 0.0, beams=32), np.random.default_rng(0))
+    assert MapDegradation.parse("0,0,lidar64") == MapDegradation(0.0, 0.0, beams=64)
+    assert "64-beam LiDAR" in MapDegradation(0.0, 0.0, beams=64).describe()
+
+
+@pytest.mark.parametrize("text", ["1.5", "a,b", "1,2,3,4", "-1,0.02", "1,nan", "0,0,0", "0,0,1.5", "0,0,lidar0",
+                                  "0,0,lidarx", "0,0,lidar300"])
 def test_a_bad_degradation_is_a_one_line_error(text: str) -> None:
     with pytest.raises(InputError, match="--depth-map-degrade|degradation"):
         MapDegradation.parse(text)

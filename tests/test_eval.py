@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from catfree3d.box_noise import MIN_BOX_PX, BoxNoise, perturb_boxes
 from catfree3d.data import load_omni3d
-from catfree3d.depth_degrade import MapDegradation
+from catfree3d.depth_degrade import MapDegradation, lidar_pixels
 from catfree3d.errors import InputError
 from catfree3d.evaluation.context import ImageContext
 from catfree3d.evaluation.evaluate import EvalConfig, run_eval
@@ -193,7 +193,8 @@ def test_depth_map_degrade_reads_a_smeared_noisy_map_with_the_exact_masks(synth_
 def test_a_sparse_map_is_read_where_it_has_returns(synth_set: Path, tmp_path: Path) -> None:
     """--depth-map-degrade 0,0,KEEP keeps a KEEP fraction of each map's pixels, as a LiDAR's returns: every read
     is then one of those pixels' depths, as a surface depth (the whole box's where the central region has none),
-    and the same draw for every seed; the report names the sparsity."""
+    and the same draw for every seed; the report names the sparsity. 0,0,lidarBEAMS keeps the pixels that a level
+    scanner's beams hit, level with the ground the objects stand on."""
     ctx = ImageContext.from_record(load_omni3d(synth_set).images[0])
     rule, sparse = DepthMapRule(percentile=0.001), MapDegradation(0.0, 0.0, 0.02)
     _, dense, surface = ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule)
@@ -209,6 +210,12 @@ def test_a_sparse_map_is_read_where_it_has_returns(synth_set: Path, tmp_path: Pa
     run_eval(EvalConfig(data=synth_set, out=tmp_path / "s", method="unprojection", seeds=1, depth_source="map",
                         depth_map_degrade=sparse))
     assert "2% of the pixels kept (sparse, as a LiDAR's)" in (tmp_path / "s" / "report.md").read_text()
+    scan = MapDegradation(0.0, 0.0, beams=64)  # a level scanner's rows, level with the objects' upright axes
+    ctx.prompts(BoxNoise(), 0.0, np.random.default_rng(0), "map", depth_map_rule=rule, map_degradation=scan)
+    hit = np.isfinite(ctx.cache["depth_map", scan])
+    np.testing.assert_array_equal(hit, lidar_pixels((ctx.record.width, ctx.record.height), ctx.record.K, 64,
+                                                    ctx.ground_down()) & np.isfinite(ctx.cache["depth_map"]))
+    np.testing.assert_allclose(ctx.ground_down(), ctx.objects[0].R_cam[:, 1], atol=1e-6)
 
 
 def test_mask_erode_reads_each_masks_core_pixels(synth_set: Path, tmp_path: Path) -> None:

@@ -63,10 +63,10 @@ def eval_command(
         "exact (the GT tight boxes as exact: an annotator's or a mask's box)."),
     depth_noise: float = typer.Option(0.1, "--depth-noise", help="Relative depth noise s for --depth-source noisy."),
     depth_map_degrade: str | None = typer.Option(
-        None, "--depth-map-degrade", help="With --depth-source map / map-masked: BLUR_PX,NOISE[,KEEP] degrades each "
-        "map as a real depth source's first: edges smeared by a Gaussian of BLUR_PX pixels, per-pixel noise exp(N(0, "
-        "NOISE^2)), and only a random KEEP fraction of its pixels kept (a LiDAR's sparse returns), e.g. 1.5,0.02 or "
-        "0,0.01,0.05."),
+        None, "--depth-map-degrade", help="With --depth-source map / map-masked: BLUR_PX,NOISE[,KEEP or lidarBEAMS] "
+        "degrades each map as a real depth source's first: edges smeared by a Gaussian of BLUR_PX pixels, per-pixel "
+        "noise exp(N(0, NOISE^2)), and only a random KEEP fraction of its pixels kept, or only the pixels a level "
+        "BEAMS-beam LiDAR hits (a LiDAR's sparse returns), e.g. 1.5,0.02, 0,0.01,0.05 or 0,0,lidar64."),
     mask_erode: int = typer.Option(
         0, "--mask-erode", help="With --depth-source map-masked: erode each mask by this many pixels before reading "
         "the map (what a caller does when the map's edges are smeared or misaligned with the image)."),

@@ -131,7 +131,8 @@ class ImageContext:
         if self.map_degradation is not None:
             if ("depth_map", self.map_degradation) not in self.cache:
                 rng = np.random.default_rng([DEGRADE_SEED, self.record.id & _MASK])
-                self.cache["depth_map", self.map_degradation] = degrade_depth_map(exact, self.map_degradation, rng)
+                self.cache["depth_map", self.map_degradation] = degrade_depth_map(
+                    exact, self.map_degradation, rng, self.record.K, self.ground_down())
             read = self.cache["depth_map", self.map_degradation]
         key = ("map_depths", rule, self.masked_reads, self.map_degradation, self.mask_erode_px,
                np.ascontiguousarray(boxes, dtype=np.float64).tobytes())
@@ -140,6 +141,16 @@ class ImageContext:
                                                      self.mask_erode_px)
                                if self.masked_reads else surface_depths(read, boxes, rule))
         return self.cache[key]
+
+    def ground_down(self) -> np.ndarray:
+        """The ground's down direction (3,) in the camera frame, from the objects' GT rotations (an upright object's
+        height axis, ``R_cam[:, 1]``, points down; their mean, each turned to point down the image); (0, 1, 0) for
+        an image without objects. A LiDAR degradation casts its beams level with it."""
+        axes = np.array([obj.R_cam[:, 1] for obj in self.objects]).reshape(-1, 3)
+        if not len(axes):
+            return np.array([0.0, 1.0, 0.0])
+        mean = (axes * np.where(axes[:, 1:2] < 0, -1.0, 1.0)).mean(axis=0)
+        return mean / np.linalg.norm(mean)
 
     def box_kinds(self, prompt_boxes: str = "gt", box_kind: str = "auto") -> np.ndarray:
         """What the method is told each prompt box is, (N,) str of :data:`catfree3d.runtime.box_fit.BOX_KINDS`:
