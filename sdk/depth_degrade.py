@@ -65,13 +65,13 @@ class MapDegradation:
             if len(words) not in (2, 3):
                 raise ValueError
             blur, noise = float(words[0]), float(words[1])
-            sparse = words[2].strip().lower() if len(words) == 3 else "1"
-            if sparse.startswith("lidar"):
-                beams = int(sparse[len("lidar"):])
-                if beams < 1:
-                    raise ValueError
-                return cls(blur, noise, beams=beams)
-            return cls(blur, noise, float(sparse))
+            kept = words[2].strip().lower() if len(words) == 3 else "1"
+            if not kept.startswith("lidar"):
+                return cls(blur, noise, float(kept))
+            beams = int(kept[len("lidar"):])
+            if beams < 1:
+                raise ValueError
+            return cls(blur, noise, beams=beams)
         except ValueError:
             raise InputError(f"--depth-map-degrade: expected BLUR_PX,NOISE[,KEEP or lidarBEAMS] (e.g. 1.5,0.02, "
                              f"0,0.01,0.05 or 0,0,lidar64), got {text!r}") from None
@@ -98,7 +98,7 @@ def lidar_pixels(size: tuple[int, int], K: np.ndarray, beams: int,
     y = np.asarray(down, dtype=np.float64) / np.linalg.norm(down)
     z = np.array([0.0, 0.0, 1.0]) - y[2] * y  # the optical axis, made horizontal
     if np.linalg.norm(z) < 1e-6:  # looking straight down (or up): the image's up direction, made horizontal
-        z = np.array([0.0, -1.0, 0.0]) - y[1] * y
+        z = np.array([0.0, -1.0, 0.0]) + y[1] * y
     z /= np.linalg.norm(z)
     frame = np.stack([np.cross(y, z), y, z], axis=1)  # columns: the level frame's axes in the camera frame
     e = np.radians(np.linspace(*LIDAR_ELEVATION_DEG, beams))[:, None]
