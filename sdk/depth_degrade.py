@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from catfree3d.errors import InputError
+from catfree3d.lidar import depth_map_from_points
 
 #: Training's degradations are drawn uniformly up to these levels: an edge smear of 2.5 px (Gaussian sigma) and 3%
 #: multiplicative per-pixel noise.
@@ -33,6 +34,8 @@ DEGRADE_SEED = 5309
 #: degrees along each: a 64-beam driving scanner's field (about -25 to +2 deg) and a common azimuth resolution.
 LIDAR_ELEVATION_DEG = (-25.0, 3.0)
 LIDAR_AZIMUTH_STEP_DEG = 0.2
+#: How far along each beam :func:`lidar_pixels` places its return (m): any distance projects to the same pixel.
+_RAY_M = 1000.0
 
 
 @dataclass(frozen=True)
@@ -104,14 +107,8 @@ def lidar_pixels(size: tuple[int, int], K: np.ndarray, beams: int,
     e = np.radians(np.linspace(*LIDAR_ELEVATION_DEG, beams))[:, None]
     a = np.radians(np.arange(-180.0, 180.0, LIDAR_AZIMUTH_STEP_DEG))[None, :]
     level = np.stack(np.broadcast_arrays(np.cos(e) * np.sin(a), -np.sin(e), np.cos(e) * np.cos(a)), axis=-1)
-    rays = (level @ frame.T).reshape(-1, 3)
-    rays = rays[rays[:, 2] > 1e-6]
-    uv = rays @ K.T
-    u, v = np.rint(uv[:, 0] / uv[:, 2]), np.rint(uv[:, 1] / uv[:, 2])
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    hit = np.zeros((height, width), dtype=bool)
-    hit[v[inside].astype(int), u[inside].astype(int)] = True
-    return hit
+    returns = (level @ frame.T).reshape(-1, 3) * _RAY_M  # points along the rays, for the projection's z cut
+    return np.isfinite(depth_map_from_points(returns, K, (width, height)))
 
 
 def degrade_depth_map(depth_map: np.ndarray, degradation: MapDegradation, rng: np.random.Generator,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from catfree3d.errors import InputError
 from catfree3d.inputs import check_K, real_array
+from catfree3d.runtime.geometry import project_points
 
 #: Points closer to the camera plane than this (metres) are dropped: behind the camera or at its centre.
 MIN_Z_M = 0.05
@@ -41,9 +42,7 @@ def depth_map_from_points(points: np.ndarray, K: np.ndarray, size: tuple[int, in
                              f"shape {T.shape}")
         pts = pts @ T[:3, :3].T + T[:3, 3]
     pts = pts[pts[:, 2] >= MIN_Z_M]
-    uvw = pts @ K.T
-    u = np.rint(uvw[:, 0] / uvw[:, 2])
-    v = np.rint(uvw[:, 1] / uvw[:, 2])
+    u, v = np.rint(project_points(pts, K)).T
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     z, flat = pts[inside, 2], (v[inside] * width + u[inside]).astype(np.int64)
     nearest = np.full(width * height, np.inf)

@@ -98,8 +98,9 @@ class ImageContext:
         "map-masked": the same read over each object's ideal mask (:attr:`masked_reads`, which this sets for the
         method's own reads of the map); with ``map_degradation`` (:attr:`map_degradation`, set likewise) both read
         the map degraded as a real depth source's, the masks still from the exact map; ``mask_erode_px``
-        (:attr:`mask_erode_px`, set likewise) erodes each mask by that many pixels first. The generator is always advanced by the same draws (box noise
-        first, then depth), so two settings given generators in the same state see the same noise.
+        (:attr:`mask_erode_px`, set likewise) erodes each mask by that many pixels first. The generator is always
+        advanced by the same draws (box noise first, then depth), so two settings given generators in the same
+        state see the same noise.
         """
         clean = self.boxes_proj if prompt_boxes == "projected" else self.boxes
         boxes = perturb_boxes(clean, (self.record.width, self.record.height), box_noise, rng)
