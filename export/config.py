@@ -49,7 +49,8 @@ class TrainConfig:
     ``mask_erode_px``: mask reads take each ideal mask eroded by that many pixels (as ``eval --mask-erode``).
     ``photometric``: cache
     photometrically augmented image copies (catfree3d.export.photometric) with this seed; None caches the images
-    as they are.
+    as they are. ``adverse_prob``: each cached copy is seen at night or in haze (catfree3d.conditions, drawn by
+    ``draw_condition``, before the photometric augmentation) with this probability (0: daylight only).
     ``eta_weighting``: "paper" = mean_i eta_i chamfer_i + lambda_reg mean_i mu_i as written; "normalized" = the
     same mu gradient, but the box term weighted by eta_i / mean(eta) (detached), so the box gradient does not
     shrink ~100x as mu grows (see catfree3d.export.diffusion.training_loss).
@@ -111,6 +112,7 @@ class TrainConfig:
     map_degrade_prob: float = 0.0
     mask_erode_px: int = 0
     photometric: int | None = 0
+    adverse_prob: float = 0.0
     val_every: int = 1000
     val_images: int = 500
     val_samples: int = 10
@@ -138,7 +140,8 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise InputError(f"training option {name} must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")
-        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative", "mask_read_prob", "map_degrade_prob"):
+        for name in ("proj_box_prob", "map_context_drop", "box_noise_relative", "mask_read_prob", "map_degrade_prob",
+                     "adverse_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InputError(f"training option {name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 < self.depth_map_percentile <= 100.0:

@@ -5,7 +5,10 @@ through the backbone graph, which normalises them, exported to ONNX (onnxruntime
 one core; the features match torch to ~1e-4). With ``flip`` the horizontally mirrored ORIGINAL image is cached too (mirror
 first, then letterbox, so the label transform :func:`catfree3d.export.batches.flip_labels` applies unchanged). With
 ``augment`` every copy first goes through :func:`catfree3d.export.photometric.augment` with its own generator
-(seed, image index, copy): the cache holds differently augmented copies (augmentation before caching).
+(seed, image index, copy): the cache holds differently augmented copies (augmentation before caching). With
+``adverse`` > 0 a copy is first seen at night or in haze (:func:`catfree3d.conditions.draw_condition` and
+:func:`catfree3d.conditions.apply_condition`, over the image's depth map where it has one) with that probability,
+drawn by its own generator (CONDITION_SEED, image index, copy), so the daylight copies keep their augmentation.
 
 Layout of a cache folder (one per annotation file content, image size and flip setting)::
 
@@ -33,23 +36,28 @@ import numpy as np
 import torch
 
 from catfree3d.atomic import replace_dir
+from catfree3d.conditions import CONDITION_SEED, apply_condition, draw_condition
 from catfree3d.data import Omni3DDataset
 from catfree3d.errors import InputError
 from catfree3d.export import photometric
 from catfree3d.export.backbone import TAP_CHANNELS
 from catfree3d.export.config import spec
 from catfree3d.export.model import STRIDES, Backbone
+from catfree3d.inputs import load_depth_map
 from catfree3d.runtime.preprocess import LetterboxTransform, preprocess
 
 _FORMAT = 1
 
 
-def cache_key(dataset: Omni3DDataset, flip: bool, augment: int | None = None) -> str:
+def cache_key(dataset: Omni3DDataset, flip: bool, augment: int | None = None, adverse: float = 0.0) -> str:
     """Name of the cache folder of ``dataset``: annotation-file stem + hash of its bytes, the image spec, flip,
-    the augmentation seed (None: no augmentation) and the number of images used (a run may keep only the first N)."""
+    the augmentation seed (None: no augmentation), the share of adverse copies (0: none, hashed only when
+    set, so daylight caches keep their names) and the number of images used (a run may keep only the first N)."""
     h = hashlib.sha256(dataset.path.read_bytes())
-    h.update(json.dumps([_FORMAT, spec().data["image"], flip, len(dataset.images), augment], sort_keys=True).encode())
-    return f"{dataset.path.stem}-{h.hexdigest()[:12]}{'-flip' if flip else ''}{'-aug' if augment is not None else ''}"
+    key = [_FORMAT, spec().data["image"], flip, len(dataset.images), augment] + ([adverse] if adverse else [])
+    h.update(json.dumps(key, sort_keys=True).encode())
+    return (f"{dataset.path.stem}-{h.hexdigest()[:12]}{'-flip' if flip else ''}{'-aug' if augment is not None else ''}"
+            f"{f'-adverse{adverse:g}' if adverse else ''}")
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -86,11 +94,12 @@ def _torch_runner() -> Callable[[np.ndarray], list[np.ndarray]]:
     return run
 
 
-def _fill(folder: str, buckets: dict, jobs: list[tuple[int, str, int, int, list]], onnx: str | None,
-          shard: int, shards: int, augment: int | None) -> int:
-    """Compute and store the maps of ``jobs[shard::shards]`` (index, file, W, H, [(bucket, row) per flip]) into
-    the memmaps of ``folder``, photometrically augmented with seed ``augment`` unless None; returns the number of
-    images done. Runs in a worker process or in-process."""
+def _fill(folder: str, buckets: dict, jobs: list[tuple[int, str, int, int, list, str | None, float | None]],
+          onnx: str | None, shard: int, shards: int, augment: int | None, adverse: float = 0.0) -> int:
+    """Compute and store the maps of ``jobs[shard::shards]`` (index, file, W, H, [(bucket, row) per flip], depth
+    map file or None, its depth scale) into the memmaps of ``folder``, a share ``adverse`` of the copies seen at night
+    or in haze, then photometrically augmented with seed ``augment`` unless None; returns the number of images
+    done. Runs in a worker process or in-process."""
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     run = _ort_runner(Path(onnx)) if onnx else _torch_runner()
@@ -101,12 +110,19 @@ def _fill(folder: str, buckets: dict, jobs: list[tuple[int, str, int, int, list]
         for name, info in buckets.items()
     }
     done = 0
-    for index, file, width, height, entries in jobs[shard::shards]:
+    for index, file, width, height, entries, depth_file, depth_scale in jobs[shard::shards]:
         rgb = read_rgb(Path(file))
         if rgb.shape[:2] != (height, width):
             raise InputError(f"{file}: image is {rgb.shape[1]}x{rgb.shape[0]}, annotation says {width}x{height}")
+        depth = None
         for flipped, (name, row) in enumerate(entries):
             image = np.ascontiguousarray(rgb[:, ::-1]) if flipped else rgb
+            rng = np.random.default_rng([CONDITION_SEED, index, flipped])
+            if adverse and rng.random() < adverse:
+                if depth is None and depth_file is not None:
+                    depth = load_depth_map(depth_file, (width, height), scale=depth_scale)
+                seen = None if depth is None else (depth[:, ::-1] if flipped else depth)
+                image = apply_condition(image, draw_condition(rng, seen is not None), rng, seen)
             if augment is not None:
                 image = photometric.augment(image, np.random.default_rng([augment, index, flipped]))
             x, _ = preprocess(image, spec())
@@ -167,6 +183,7 @@ def build_cache(
     progress: Callable[[int, int], None] | None = None,
     engine: str = "onnx",
     augment: int | None = None,
+    adverse: float = 0.0,
 ) -> FeatureCache:
     """The feature cache of ``dataset`` under ``cache_dir`` (built now unless a complete one exists).
 
@@ -174,19 +191,20 @@ def build_cache(
     ~1e-4). ``threads``: worker processes (one thread each; processes share busy cores better than threads),
     started with "spawn": a calling script needs the usual ``if __name__ == "__main__":`` guard.
     ``progress(done, total)`` is called after each image. Concurrent callers wait on a lock file. ``augment``:
-    the seed of the photometric augmentation of every cached copy (None: the images as they are).
+    the seed of the photometric augmentation of every cached copy (None: the images as they are); ``adverse``:
+    the share of copies seen at night or in haze first (0: none).
     """
-    root = cache_dir / cache_key(dataset, flip, augment)
+    root = cache_dir / cache_key(dataset, flip, augment, adverse)
     cache_dir.mkdir(parents=True, exist_ok=True)
     with open(cache_dir / f".{root.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not (root / "done").exists():
-            _build(dataset, root, flip, engine, max(1, threads), progress, augment)
+            _build(dataset, root, flip, engine, max(1, threads), progress, augment, adverse)
     return open_cache(root)
 
 
 def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers: int,
-           progress: Callable[[int, int], None] | None, augment: int | None) -> None:
+           progress: Callable[[int, int], None] | None, augment: int | None, adverse: float) -> None:
     image_spec = spec().image
     if root.exists():
         shutil.rmtree(root)
@@ -204,7 +222,8 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
                 entries.append((name, info["rows"]))
                 info["rows"] += 1
             rows[str(i)] = entries
-            jobs.append((i, str(rec.file_path), rec.width, rec.height, entries))
+            jobs.append((i, str(rec.file_path), rec.width, rec.height, entries,
+                         None if rec.depth_path is None else str(rec.depth_path), getattr(rec, "depth_scale", None)))
         for name, info in buckets.items():
             (tmp / f"bucket_{name}").mkdir()
             for s, c in zip(STRIDES, TAP_CHANNELS):
@@ -216,7 +235,7 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
             _save_backbone_graph(Path(onnx))
         total = len(jobs)
         if workers == 1:
-            _fill(str(tmp), buckets, jobs, onnx, 0, 1, augment)
+            _fill(str(tmp), buckets, jobs, onnx, 0, 1, augment, adverse)
         else:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -224,7 +243,8 @@ def _build(dataset: Omni3DDataset, root: Path, flip: bool, engine: str, workers:
             chunks = [(k, workers * 8) for k in range(workers * 8)]  # small shards: progress and balance
             done = 0
             with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(_fill, str(tmp), buckets, jobs, onnx, k, n, augment) for k, n in chunks]
+                futures = [pool.submit(_fill, str(tmp), buckets, jobs, onnx, k, n, augment, adverse)
+                           for k, n in chunks]
                 for future in as_completed(futures):
                     done += future.result()
                     if progress is not None:

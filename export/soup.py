@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from catfree3d.export.checkpoint import read_checkpoint, write_checkpoint
 from catfree3d.export.contract import contract_depth_map_rule
+from catfree3d.export.model import ModelConfig
 from catfree3d.runtime.bundle import sha256_file
 from catfree3d.runtime.errors import InputError
 
@@ -49,6 +50,12 @@ def span_ranges(ranges: list[dict[str, list[float]] | None]) -> dict[str, list[f
     return {k: [min(r[k][0] for r in ranges if k in r), max(r[k][1] for r in ranges if k in r)] for k in sorted(keys)}
 
 
+def _normal_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's model config with every option it predates at its default (an option added later, such as
+    ``surface_adapter``, is absent from older checkpoints and means the same as its default there)."""
+    return ModelConfig.from_dict(config).to_dict()
+
+
 def average_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
     """The soup of the checkpoints at ``paths`` (two or more): each floating-point tensor of ``model`` the mean
     of the ingredients' (summed in float64, stored in its own dtype); every other tensor must be equal in all.
@@ -63,7 +70,7 @@ def average_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
     contract = _normal_contract(first.get("contract"))
     shapes = {k: tuple(v.shape) for k, v in first["model"].items()}
     for path, checkpoint in zip(paths[1:], rest):
-        if checkpoint["config"] != first["config"]:
+        if _normal_config(checkpoint["config"]) != _normal_config(first["config"]):
             raise InputError(f"{path}: its model config differs from {paths[0]}'s (a soup averages one architecture)")
         if _normal_contract(checkpoint.get("contract")) != contract:
             raise InputError(f"{path}: its contract (image section, time pairs, tap channels or depth-map rule) "

@@ -144,7 +144,7 @@ def _checked_field(mcfg: ModelConfig, name: str) -> str:
 def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Callable[[str], None],
                rank: int, rule: DepthMapRule, mask_read_prob: float, max_images: int | None = None,
                augment: int | None = None, degrade: float = 0.0,
-               erode_px: int = 0) -> tuple[ObjectTable, FeatureCache]:
+               erode_px: int = 0, adverse: float = 0.0) -> tuple[ObjectTable, FeatureCache]:
     dataset = load_omni3d(path, rules=IgnoreRules())
     if max_images is not None:
         dataset = replace(dataset, images=dataset.images[:max_images])
@@ -164,17 +164,18 @@ def _load_data(path: str, cache_root: Path, flip: bool, threads: int, say: Calla
         share = "" if only_masked else f" for {100 * mask_read_prob:g}% of prompts"
         read += f"the median over each object's ideal mask{eroded} where it shows a pixel{share}, else "
     say(f"{path}: {len(dataset.images)} images, {len(table.image)} usable objects (surface depths: "
-        f"{read}{rule.describe()}); feature cache ...")
+        f"{read}{rule.describe()}); feature cache"
+        f"{f' ({100 * adverse:g}% of the copies at night or in haze)' if adverse else ''} ...")
     if rank == 0:
         bar = _bar_callback("features", rank == 0)
         try:
-            cache = build_cache(dataset, cache_root, flip, threads, progress=bar, augment=augment)
+            cache = build_cache(dataset, cache_root, flip, threads, progress=bar, augment=augment, adverse=adverse)
         finally:
             bar(None, None)
     if dist.is_initialized():
         dist.barrier()
     if rank != 0:
-        cache = build_cache(dataset, cache_root, flip, threads, augment=augment)
+        cache = build_cache(dataset, cache_root, flip, threads, augment=augment, adverse=adverse)
     return table, cache
 
 
@@ -238,7 +239,8 @@ def train(tcfg: TrainConfig, resume: bool = False, say: Callable[[str], None] | 
     cache_root = Path(tcfg.cache) if tcfg.cache else out / "cache"
     cache_threads = tcfg.cache_threads or tcfg.threads
     table, cache = _load_data(tcfg.data, cache_root, tcfg.flip, cache_threads, say, rank, rule, tcfg.mask_read_prob,
-                              tcfg.max_train_images, tcfg.photometric, tcfg.map_degrade_prob, tcfg.mask_erode_px)
+                              tcfg.max_train_images, tcfg.photometric, tcfg.map_degrade_prob, tcfg.mask_erode_px,
+                              tcfg.adverse_prob)
     val = (_load_data(tcfg.val, cache_root, False, cache_threads, say, rank, rule, tcfg.mask_read_prob) if tcfg.val
            else None)
 

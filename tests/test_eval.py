@@ -242,6 +242,34 @@ def test_mask_erode_reads_each_masks_core_pixels(synth_set: Path, tmp_path: Path
             EvalConfig(data=synth_set, out=tmp_path / "x", **wrong)
 
 
+def test_image_condition_shows_the_model_each_image_at_night_or_in_haze(synth_set: Path, tmp_path: Path) -> None:
+    """--image-condition night darkens every image the method sees, with one fixed draw per image, so the shipped
+    model's boxes change; haze needs each image's depth map (one-line error without); the report names the
+    condition; a wrong name and --predictions with it are one-line errors."""
+    from dataclasses import replace
+
+    from catfree3d.conditions import parse_condition
+
+    record = load_omni3d(synth_set).images[0]
+    clean = ImageContext.from_record(record).image_rgb
+    night = ImageContext.from_record(record, parse_condition("night")).image_rgb
+    assert night.shape == clean.shape and night.mean() < 0.8 * clean.mean()
+    np.testing.assert_array_equal(night, ImageContext.from_record(record, parse_condition("night")).image_rgb)
+    hazy = ImageContext.from_record(record, parse_condition("haze")).image_rgb
+    assert hazy.std() < clean.std()  # the fog pulls every pixel towards one grey
+    with pytest.raises(InputError, match="--image-condition haze needs a depth map"):
+        _ = ImageContext.from_record(replace(record, depth_path=None), parse_condition("haze")).image_rgb
+    runs = {name: run_eval(EvalConfig(data=synth_set, out=tmp_path / str(name), seeds=1, limit=2,
+                                      image_condition=name)) for name in (None, "night")}
+    assert runs[None]["average"]["all"]["iou3d"] != runs["night"]["average"]["all"]["iou3d"]
+    assert "Images: every image seen at night" in (tmp_path / "night" / "report.md").read_text()
+    assert "Images:" not in (tmp_path / "None" / "report.md").read_text()
+    with pytest.raises(InputError, match="--image-condition must be one of night, haze"):
+        EvalConfig(data=synth_set, out=tmp_path / "x", image_condition="rain")
+    with pytest.raises(InputError, match="drop --image-condition"):
+        EvalConfig(data=synth_set, out=tmp_path / "x", image_condition="night", predictions=tmp_path / "p.json")
+
+
 def test_projected_prompt_boxes_are_the_clipped_projections(tiny_set: Path, tmp_path: Path) -> None:
     """--prompt-boxes projected prompts with the projected 3D box clipped to the image, also where a tight box
     exists (object 1), and the report says so; a wrong value is a one-line error."""
@@ -364,6 +392,10 @@ def test_cli_reports_bad_input_in_one_line(tiny_set: Path, tmp_path: Path) -> No
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 2
     assert res.stderr.strip().startswith("error: --box-noise") and len(res.stderr.strip().splitlines()) == 1
+    res = subprocess.run(cmd[:-4] + ["--image-condition", "rain", "--out", str(tmp_path / "o")], capture_output=True,
+                         text=True, check=False)
+    assert res.returncode == 2 and res.stderr.strip().splitlines() == [
+        "error: --image-condition must be one of night, haze, got 'rain'"]
 
 
 def test_cli_box_noise_relative_draws_detector_like_noise_and_says_so(tiny_set: Path, tmp_path: Path) -> None:

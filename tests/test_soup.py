@@ -19,9 +19,10 @@ RULE = DepthMapRule(percentile=25)
 
 
 def _checkpoint(path: Path, seed: int, ranges: dict[str, list[float]], rule: DepthMapRule = RULE,
-                legacy_contract: bool = False, **config: int) -> Path:
+                legacy_contract: bool = False, legacy_config: bool = False, **config: int) -> Path:
     """A tiny random-weight checkpoint (weights drawn from ``seed``) whose contract records ``rule`` (written
-    without the region field, as before it, when ``legacy_contract``)."""
+    without the region field, as before it, when ``legacy_contract``; its model config without the later
+    ``surface_adapter`` option when ``legacy_config``)."""
     from catfree3d.export.model import CatFree3D, ModelConfig
 
     torch.manual_seed(seed)
@@ -29,8 +30,11 @@ def _checkpoint(path: Path, seed: int, ranges: dict[str, list[float]], rule: Dep
     contract = contract_record(rule)
     if legacy_contract:
         del contract["depth_map_region"]
+    saved_config = model.config.to_dict()
+    if legacy_config:
+        del saved_config["surface_adapter"]
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": model.state_dict(), "config": model.config.to_dict(),
+    torch.save({"model": model.state_dict(), "config": saved_config,
                 "alphas_cumprod": model.alphas_cumprod.tolist(), "step": 10 + seed, "train_config": {"seed": seed},
                 "metrics": {"val_iou": 50.0}, "contract": contract, "training_ranges": ranges,
                 "optimizer": {}, "scheduler": {}}, path)
@@ -40,11 +44,12 @@ def _checkpoint(path: Path, seed: int, ranges: dict[str, list[float]], rule: Dep
 @pytest.fixture
 def ingredients(tmp_path: Path) -> list[Path]:
     """Three fine-tunes of one architecture and depth-map rule (one with a contract from before the region
-    field), trained on data of different ranges."""
+    field, one with a model config from before the surface adapter), trained on data of different ranges."""
     return [_checkpoint(tmp_path / "a" / "last.pt", 1, {"depth_m": [0.5, 60.0], "box_px": [4.0, 300.0], "dims_m": [0.05, 12.0]}),
             _checkpoint(tmp_path / "b" / "last.pt", 2, {"depth_m": [0.4, 50.0], "box_px": [5.0, 320.0], "dims_m": [0.02, 11.0]},
                         legacy_contract=True),
-            _checkpoint(tmp_path / "c" / "last.pt", 3, {"depth_m": [0.6, 75.0], "box_px": [3.0, 280.0], "dims_m": [0.04, 12.5]})]
+            _checkpoint(tmp_path / "c" / "last.pt", 3, {"depth_m": [0.6, 75.0], "box_px": [3.0, 280.0], "dims_m": [0.04, 12.5]},
+                        legacy_config=True)]
 
 
 def test_the_soup_is_the_mean_of_the_weights_and_exports_as_a_bundle(ingredients: list[Path], tmp_path: Path,

@@ -142,6 +142,31 @@ def test_map_degrade_prob_and_mask_erode_px_change_the_reads_they_name(tiny_data
         TrainConfig(data="d", out="o", mask_erode_px=-1)
 
 
+def test_adverse_prob_caches_a_share_of_the_copies_at_night_or_in_haze(tiny_data: dict[str, Path]) -> None:
+    """adverse_prob p: a cache of its own, whose copies drawn below p by their own generator (CONDITION_SEED, image,
+    copy) hold another image's features (seen at night or in haze) and whose other copies equal the daylight
+    cache's to the bit; the option must lie in [0, 1]."""
+    from catfree3d.conditions import CONDITION_SEED
+
+    dataset = load_omni3d(tiny_data["train"])
+    daylight = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch", augment=0)
+    adverse = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch", augment=0, adverse=0.5)
+    assert adverse.root.name.endswith("-aug-adverse0.5") and daylight.root != adverse.root
+    changed = []
+    for index in range(len(dataset.images)):
+        for flipped in (False, True):
+            drawn = np.random.default_rng([CONDITION_SEED, index, int(flipped)]).random() < 0.5
+            maps = []
+            for cache in (daylight, adverse):
+                bucket, row = cache.locate(index, flipped)
+                maps.append(cache.load(bucket, [row])[2])
+            assert torch.equal(*maps) != drawn
+            changed.append(drawn)
+    assert 0 < sum(changed) < len(changed)
+    with pytest.raises(InputError, match="adverse_prob must be in"):
+        TrainConfig(adverse_prob=1.5)
+
+
 def test_mask_read_prob_mixes_both_reads_and_flags_the_masked_ones(tiny_data: dict[str, Path]) -> None:
     """With 0 < mask_read_prob < 1 each surface prompt is read over the object's mask or by the rule, drawn per
     object and step, and its spread's masked column says which; 0 draws nothing more (earlier runs' batches)."""

@@ -70,6 +70,10 @@ def eval_command(
     mask_erode: int = typer.Option(
         0, "--mask-erode", help="With --depth-source map-masked: erode each mask by this many pixels before reading "
         "the map (what a caller does when the map's edges are smeared or misaligned with the image)."),
+    image_condition: str | None = typer.Option(
+        None, "--image-condition", help="night | haze: every image seen at night (10x darker, the camera's gain and "
+        "low-light sensor noise) or in a haze of 150 m visibility (over its depth map) first, to measure a bundle "
+        "on the frames a fleet records after dark and in bad weather."),
     out: Path = typer.Option(Path("out/eval"), "--out", help="Output folder."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N images."),
     image_root: Optional[Path] = typer.Option(None, "--image-root", help="Folder relative image paths resolve to."),
@@ -112,7 +116,7 @@ def eval_command(
                "--mirror / --no-mirror": mirror is not None, "--refine / --no-refine": refine is not None,
                "--box-noise": (sigma_scale, sigma_trans) != (0.0, 0.0), "--box-noise-relative": box_noise_relative,
                "--depth-source": depth_source != "gt", "--depth-map-degrade": depth_map_degrade is not None,
-               "--mask-erode": mask_erode != 0,
+               "--mask-erode": mask_erode != 0, "--image-condition": image_condition is not None,
                "--prompt-boxes": prompt_boxes != "gt", "--box-kind": box_kind != "auto",
                "--variant": variant is not None,
                "--input-pixels": input_pixels is not None, "--input-long-side": input_long_side is not None,
@@ -133,7 +137,7 @@ def eval_command(
             data=data, out=out, method=method, bundle=bundle, variant=variant, seeds=seeds, samples=samples, steps=steps,
             mirror=mirror, refine=refine, box_noise=BoxNoise(sigma_scale, sigma_trans, box_noise_relative), depth_source=depth_source, depth_noise=depth_noise,
             depth_map_degrade=None if depth_map_degrade is None else MapDegradation.parse(depth_map_degrade),
-            mask_erode=mask_erode,
+            mask_erode=mask_erode, image_condition=image_condition,
             prompt_boxes=prompt_boxes, box_kind=box_kind, limit=limit, image_root=image_root, threads=threads,
             input_pixels=input_pixels, input_long_side=input_long_side, predictions=predictions,
         )

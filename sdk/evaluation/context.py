@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from catfree3d.box_noise import BoxNoise, perturb_boxes, perturb_depths
+from catfree3d.conditions import CONDITION_SEED, Condition, apply_condition
 from catfree3d.data import ImageRecord, Object3D
 from catfree3d.depth_degrade import DEGRADE_SEED, MapDegradation, degrade_depth_map
 from catfree3d.depth_prompts import masked_surface_depths, record_depth_map, surface_depths
@@ -42,7 +43,9 @@ class ImageContext:
     :meth:`map_depths` reads over each object's ideal mask (set by :meth:`prompts`: ``--depth-source map-masked``);
     ``map_degradation``: how :meth:`map_depths` degrades the image's map first, as a real depth source's (set by
     :meth:`prompts`: ``--depth-map-degrade``; None: the exact map); ``mask_erode_px``: how many pixels each ideal
-    mask is eroded by first (set by :meth:`prompts`: ``--mask-erode``).
+    mask is eroded by first (set by :meth:`prompts`: ``--mask-erode``); ``condition``: the image is seen in it
+    (night, haze: :func:`catfree3d.conditions.apply_condition`, one fixed draw of its noise per image; None: as it
+    is), by every method and setting.
     """
 
     record: ImageRecord
@@ -56,11 +59,12 @@ class ImageContext:
     masked_reads: bool = False
     map_degradation: MapDegradation | None = None
     mask_erode_px: int = 0
+    condition: Condition | None = None
     _image: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @classmethod
-    def from_record(cls, record: ImageRecord) -> "ImageContext":
-        """The context of ``record`` with its non-ignored objects (possibly none)."""
+    def from_record(cls, record: ImageRecord, condition: Condition | None = None) -> "ImageContext":
+        """The context of ``record`` with its non-ignored objects (possibly none), seen in ``condition``."""
         objects = [obj for obj in record.objects if not obj.ignore]
         size = (record.width, record.height)
         pairs = [gt_box_2d(obj, record.K, size) for obj in objects]
@@ -73,13 +77,15 @@ class ImageContext:
                                 dtype=np.float64).reshape(-1, 4),
             depths=np.array([obj.depth for obj in objects], dtype=np.float64),
             gt_corners=np.array([gt_corners(obj) for obj in objects], dtype=np.float64).reshape(-1, 8, 3),
+            condition=condition,
         )
 
     @property
     def image_rgb(self) -> np.ndarray:
-        """The image (H, W, 3) uint8 RGB, read on first use; InputError when unreadable or of the wrong size."""
+        """The image (H, W, 3) uint8 RGB, read on first use and seen in :attr:`condition`; InputError when
+        unreadable or of the wrong size, or when a condition needs the image's depth map and it has none."""
         if self._image is None:
-            self._image = read_image_rgb(self.record)
+            self._image = seen_image(self.record, self.condition)
         return self._image
 
     def prompts(
@@ -178,6 +184,19 @@ def read_image_rgb(record: ImageRecord) -> np.ndarray:
             f"annotated {record.width}x{record.height}"
         )
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def seen_image(record: ImageRecord, condition: Condition | None) -> np.ndarray:
+    """``record``'s image (H, W, 3) uint8 RGB (:func:`read_image_rgb`) seen in ``condition`` (None: as it is), with
+    one fixed draw of its noise per image; InputError when the condition needs a depth map and the image has none."""
+    rgb = read_image_rgb(record)
+    if condition is None:
+        return rgb
+    depth = record_depth_map(record)
+    if depth is None and condition.needs_depth:
+        raise InputError(f"{record.file_path}: image {record.id}: --image-condition {condition.name} needs a depth "
+                         "map (depth_path) for every image")
+    return apply_condition(rgb, condition, np.random.default_rng([CONDITION_SEED, record.id & _MASK]), depth)
 
 
 def image_rng(seed: int, image_id: int, stream: int) -> np.random.Generator:

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
+from catfree3d.conditions import parse_condition
 from catfree3d.data import IgnoreRules, Omni3DDataset, load_omni3d
 from catfree3d.depth_degrade import MapDegradation
 from catfree3d.masks import check_erode_px
@@ -39,7 +40,8 @@ class EvalConfig:
     """Options of ``catfree3d eval`` (see the command's help). ``samples`` / ``steps`` None: the bundle's
     sampling defaults; ``depth_noise`` is the relative std used when ``depth_source`` is ``noisy``;
     ``depth_map_degrade`` degrades the maps of ``map`` / ``map-masked`` as a real depth source's; ``mask_erode``
-    erodes each mask of ``map-masked`` by that many pixels."""
+    erodes each mask of ``map-masked`` by that many pixels; ``image_condition`` ("night" / "haze", None: as they
+    are) shows the model every image in that condition first (catfree3d.conditions.EVAL_CONDITIONS)."""
 
     data: Path
     out: Path
@@ -56,6 +58,7 @@ class EvalConfig:
     depth_noise: float = 0.1
     depth_map_degrade: MapDegradation | None = None
     mask_erode: int = 0
+    image_condition: str | None = None
     prompt_boxes: str = "gt"
     box_kind: str = "auto"
     limit: int | None = None
@@ -86,6 +89,8 @@ class EvalConfig:
         if self.mask_erode and self.depth_source != "map-masked":
             raise InputError("--mask-erode erodes the masks of --depth-source map-masked: give that too")
         check_erode_px(self.mask_erode, "--mask-erode")
+        if self.image_condition is not None:
+            parse_condition(self.image_condition)
         if self.input_pixels is not None and not 1024 <= self.input_pixels <= 16_000_000:
             raise InputError(f"--input-pixels: must be between 1024 and 16000000, got {self.input_pixels}")
         if self.input_long_side is not None and not 32 <= self.input_long_side <= 8192:
@@ -95,6 +100,7 @@ class EvalConfig:
                    "--depth-source": self.depth_source != "gt", "--prompt-boxes": self.prompt_boxes != "gt",
                    "--box-kind": self.box_kind != "auto", "--variant": self.variant is not None,
                    "--bundle": self.bundle is not None, "--input-pixels": self.input_pixels is not None,
+                   "--image-condition": self.image_condition is not None,
                    "--mirror / --no-mirror": self.mirror is not None,
                    "--refine / --no-refine": self.refine is not None,
                    "--input-long-side": self.input_long_side is not None}
@@ -176,7 +182,8 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
                       config.depth_source if from_map else "gt", config.prompt_boxes, config.box_kind, rule,
                       config.depth_map_degrade, config.mask_erode)
     start = time.perf_counter()
-    pred = run_settings(dataset, [setting], config.limit, progress)[setting.name]
+    condition = None if config.image_condition is None else parse_condition(config.image_condition)
+    pred = run_settings(dataset, [setting], config.limit, progress, condition)[setting.name]
     inference = time.perf_counter() - start
     if not pred.categories:
         raise InputError(f"{config.data}: no evaluated objects (all images empty or every object ignored)")
@@ -194,6 +201,7 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
         "depth_map_rule": None if rule is None else asdict(rule),
         "depth_map_degrade": None if config.depth_map_degrade is None else asdict(config.depth_map_degrade),
         "mask_erode": config.mask_erode,
+        "image_condition": None if condition is None else condition.record(),
         "n_images_visited": n_images,
         "n_ignored": sum(1 for im in images for obj in im.objects if obj.ignore),
         "seconds_inference": inference,
@@ -210,7 +218,8 @@ def run_eval(config: EvalConfig, progress: Progress | None = None) -> dict:
     plots.per_category_bars(summary, out / figures["per-category IoU3D and NHD"])
     plots.histograms(pred, scores, out / figures["IoU3D and NHD histograms"])
     records = {im.id: im for im in images}
-    plots.gallery(pred, scores, records, out / figures["best and worst predictions"], per_row=config.gallery)
+    plots.gallery(pred, scores, records, out / figures["best and worst predictions"], per_row=config.gallery,
+                  condition=condition)
     write_json(out / "metrics.json", {"meta": meta, "results": [summary]})
     write_text_atomic(out / "report.md", eval_report(summary, meta, figures))
     return {"meta": meta, **summary}

@@ -13,7 +13,8 @@ import numpy as np
 
 from catfree3d.atomic import write_bytes_atomic
 from catfree3d.data import ImageRecord
-from catfree3d.evaluation.context import read_image_rgb
+from catfree3d.conditions import Condition
+from catfree3d.evaluation.context import seen_image
 from catfree3d.evaluation.runner import Predictions
 from catfree3d.evaluation.scores import Scores
 
@@ -97,9 +98,11 @@ def histograms(pred: Predictions, scores: Scores, path: Path) -> None:
     save_figure(fig, path)
 
 
-def _thumbnail(record: ImageRecord, gt: np.ndarray, box: np.ndarray, pred_corners: np.ndarray) -> np.ndarray:
-    """The image cropped around ``box`` (xyxy px, CROP_MARGIN context), resized to THUMB_PX on its long side, with
-    the GT and predicted boxes drawn at that resolution (the crop's intrinsics: shift, then scale)."""
+def _thumbnail(record: ImageRecord, gt: np.ndarray, box: np.ndarray, pred_corners: np.ndarray,
+               condition: Condition | None = None) -> np.ndarray:
+    """The image (seen in ``condition``, as the method saw it) cropped around ``box`` (xyxy px, CROP_MARGIN
+    context), resized to THUMB_PX on its long side, with the GT and predicted boxes drawn at that resolution (the
+    crop's intrinsics: shift, then scale)."""
     import cv2
 
     from catfree3d.viz import draw_boxes
@@ -110,7 +113,7 @@ def _thumbnail(record: ImageRecord, gt: np.ndarray, box: np.ndarray, pred_corner
     x1, y1 = int(min(record.width, np.ceil(box[2] + m))), int(min(record.height, np.ceil(box[3] + m)))
     f = THUMB_PX / max(x1 - x0, y1 - y0)
     size = (max(1, round((x1 - x0) * f)), max(1, round((y1 - y0) * f)))
-    crop = cv2.resize(read_image_rgb(record)[y0:y1, x0:x1], size, interpolation=cv2.INTER_LINEAR)
+    crop = cv2.resize(seen_image(record, condition)[y0:y1, x0:x1], size, interpolation=cv2.INTER_LINEAR)
     # Pixel centres at integers: x' = (x - x0 + 0.5) f - 0.5.
     A = np.array([[f, 0.0, (0.5 - x0) * f - 0.5], [0.0, f, (0.5 - y0) * f - 0.5], [0.0, 0.0, 1.0]])
     return draw_boxes(crop, np.stack([gt, pred_corners]), A @ record.K, colors=[GT_RGB, PRED_RGB])
@@ -122,8 +125,10 @@ def gallery(
     records: dict[int, ImageRecord],
     path: Path,
     per_row: int = 5,
+    condition: Condition | None = None,
 ) -> None:
-    """The ``per_row`` best and worst objects by IoU3D (first seed) drawn over their images, cropped around them.
+    """The ``per_row`` best and worst objects by IoU3D (first seed) drawn over their images (seen in
+    ``condition``, as the method saw them), cropped around them.
 
     Green: ground truth, red: prediction; each thumbnail is cropped around the object's 2D prompt box.
     """
@@ -136,7 +141,7 @@ def gallery(
         for c, i in enumerate(idx):
             ax = fig.add_subplot(2, k, r * k + c + 1)
             record = records[int(pred.image_ids[i])]
-            thumb = _thumbnail(record, pred.gt_corners[i], pred.prompt_boxes[i], pred.corners[0, i])
+            thumb = _thumbnail(record, pred.gt_corners[i], pred.prompt_boxes[i], pred.corners[0, i], condition)
             ax.imshow(thumb)
             ax.set_title(
                 f"{label}: {pred.categories[i]}\nIoU {100 * iou[i]:.1f}  NHD {scores.nhd[0, i]:.3f}", fontsize=8

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from catfree3d.atomic import write_text_atomic
+from catfree3d.conditions import Condition
 from catfree3d.depth_degrade import MapDegradation
 from catfree3d.evaluation.scores import AP_THRESHOLDS
 from catfree3d.models_spec import DepthMapRule
@@ -122,6 +123,15 @@ def prompts_line(summary: dict, depth_source: str, prompt_boxes: str, box_kind: 
     return f"Prompts: GT 2D boxes ({boxes}){box_noise}; {depth}. Box kind: {box_kind} ({kind})."
 
 
+def condition_lines(condition: dict | None) -> list[str]:
+    """The report's sentence on the image condition (a :meth:`~catfree3d.conditions.Condition.record`; None: the
+    images as they are, no sentence), then a blank line."""
+    if condition is None:
+        return []
+    seen = Condition(**{k: tuple(v) if isinstance(v, list) else v for k, v in condition.items()}).describe()
+    return [f"Images: every image seen {seen} (`--image-condition {condition['name']}`).", ""]
+
+
 def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
     """The Markdown report of one ``catfree3d eval`` run; ``figures`` maps captions to PNG file names."""
     lines = [
@@ -134,6 +144,7 @@ def eval_report(summary: dict, meta: dict, figures: dict[str, str]) -> str:
         prompts_line(summary, meta["depth_source"], meta["prompt_boxes"], meta["box_kind"],
                      meta.get("depth_map_rule"), meta.get("depth_map_degrade"), meta.get("mask_erode", 0)),
         "",
+        *condition_lines(meta.get("image_condition")),
         f"Time: {meta['seconds']:.1f} s ({meta['seconds_inference']:.1f} s inference, the rest scoring), "
         f"{meta['seconds_per_100_images']:.1f} s per 100 images.",
         "",

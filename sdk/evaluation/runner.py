@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from catfree3d.conditions import Condition
 from catfree3d.data import Omni3DDataset
 from catfree3d.evaluation.methods import Method
 from catfree3d.box_noise import BoxNoise
@@ -124,9 +125,11 @@ Progress = Callable[[int, int], None]
 
 
 def run_settings(
-    dataset: Omni3DDataset, settings: Sequence[Setting], limit: int | None = None, progress: Progress | None = None
+    dataset: Omni3DDataset, settings: Sequence[Setting], limit: int | None = None, progress: Progress | None = None,
+    condition: Condition | None = None,
 ) -> dict[str, Predictions]:
     """Run every setting on the first ``limit`` images (all when None) of ``dataset``; results by setting name.
+    ``condition``: every method sees each image in it (night, haze; ImageContext.condition; None: as it is).
 
     Images without evaluated objects are skipped. Each image's context (and so its cached features) lives
     only while that image is processed. ``progress(done, total)`` is told after each image.
@@ -137,7 +140,7 @@ def run_settings(
     images = dataset.images if limit is None else dataset.images[:limit]
     acc = {s.name: _Accumulator(s) for s in settings}
     for done, record in enumerate(images, 1):
-        ctx = ImageContext.from_record(record)
+        ctx = ImageContext.from_record(record, condition)
         if ctx.objects:
             for setting in settings:
                 _run_one(ctx, setting, acc[setting.name])
