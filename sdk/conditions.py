@@ -55,6 +55,11 @@ class Condition:
         return {"name": self.name, **{k: list(v) if isinstance(v, tuple) else v
                                       for k, v in asdict(self).items() if k in used}}
 
+    @classmethod
+    def from_record(cls, record: dict) -> Condition:
+        """The condition of a :meth:`record` (JSON lists back to tuples)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in record.items()})
+
     def describe(self) -> str:
         """One phrase for reports, e.g. "at night: the scene x0.1 in linear light, ..."."""
         if self.name == "night":

@@ -1,5 +1,7 @@
 """Night and haze looks of a daylight image (catfree3d.conditions): what each does to the pixels, errors."""
 
+import json
+
 import numpy as np
 import pytest
 from catfree3d.conditions import (
@@ -63,8 +65,7 @@ def test_eval_severities_by_name_and_a_record_that_rebuilds_them() -> None:
     for name in ("night", "haze"):
         c = parse_condition(name)
         record = c.record()
-        assert record["name"] == name and Condition(**{k: tuple(v) if isinstance(v, list) else v
-                                                       for k, v in record.items()}) == c
+        assert record["name"] == name and Condition.from_record(json.loads(json.dumps(record))) == c
     assert "150 m visibility" in parse_condition("haze").describe()
     with pytest.raises(InputError, match="--image-condition must be one of night, haze, got 'rain'"):
         parse_condition("rain")

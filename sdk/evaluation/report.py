@@ -128,7 +128,7 @@ def condition_lines(condition: dict | None) -> list[str]:
     images as they are, no sentence), then a blank line."""
     if condition is None:
         return []
-    seen = Condition(**{k: tuple(v) if isinstance(v, list) else v for k, v in condition.items()}).describe()
+    seen = Condition.from_record(condition).describe()
     return [f"Images: every image seen {seen} (`--image-condition {condition['name']}`).", ""]
 
 
