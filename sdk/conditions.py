@@ -50,7 +50,7 @@ class Condition:
     airlight: float = 0.8
 
     def record(self) -> dict:
-        """The fields the condition uses, JSON-ready (a report's ``meta``; ``Condition(**record)`` rebuilds it)."""
+        """The fields the condition uses, JSON-ready (a report's ``meta``; :meth:`from_record` rebuilds it)."""
         used = ("gain", "sky", "cast", "shot", "read", "boost") if self.name == "night" else ("visibility", "airlight")
         return {"name": self.name, **{k: list(v) if isinstance(v, tuple) else v
                                       for k, v in asdict(self).items() if k in used}}
