@@ -1,12 +1,12 @@
 """Photos the way bad weather and night give them, made from the synthetic engine's daylight renders.
 
-Driving fleets record at night and in haze, fog and rain as well as in daylight (nuScenes: about a tenth of its
-scenes at night, a fifth in rain), and a deployed detector sees those frames. The frozen backbone's features of
+Driving fleets record at night and in haze, fog and rain as well as in daylight (nuScenes, for one, holds night
+and rain scenes), and a deployed detector sees those frames. The frozen backbone's features of
 such a frame differ from a sunny one's, so a model trained on daylight only places their boxes worse. Two
 conditions, each worked in linear light (sRGB decoded with gamma 2.2, re-encoded after):
 
-- ``night``: the scene ``gain`` times darker (street lighting instead of the sun, 1.5-4.5 stops), its sky a
-  further ``sky`` times darker where the depth map says there is no surface, a colour cast of sodium and LED
+- ``night``: the scene times ``gain`` (street lighting instead of the sun, 1.5-4.5 stops darker), its sky a
+  further times ``sky`` where the depth map says there is no surface, a colour cast of sodium and LED
   street lights, then the camera's sensor at low light: shot noise (variance ``shot`` x signal) and read noise
   (``read``), amplified by the camera's auto gain ``boost`` that brings the frame back towards a visible level;
 - ``haze``: fog or haze by Koschmieder's law over the depth map, I = J t + A (1 - t) with transmission
