@@ -142,15 +142,17 @@ def test_map_degrade_prob_and_mask_erode_px_change_the_reads_they_name(tiny_data
         TrainConfig(data="d", out="o", mask_erode_px=-1)
 
 
-def test_adverse_prob_caches_a_share_of_the_copies_at_night_or_in_haze(tiny_data: dict[str, Path]) -> None:
+def test_adverse_prob_caches_a_share_of_the_copies_at_night_or_in_haze(tiny_data: dict[str, Path],
+                                                                        tmp_path: Path) -> None:
     """adverse_prob p: a cache of its own, whose copies drawn below p by their own generator (CONDITION_SEED, image,
     copy) hold another image's features (seen at night or in haze) and whose other copies equal the daylight
     cache's to the bit; the option must lie in [0, 1]."""
     from catfree3d.conditions import CONDITION_SEED
 
     dataset = load_omni3d(tiny_data["train"])
-    daylight = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch", augment=0)
-    adverse = build_cache(dataset, tiny_data["cache"], flip=True, engine="torch", augment=0, adverse=0.5)
+    # both built here by one engine (a shared cache folder may hold an ONNX-built copy, equal only to ~1e-4)
+    daylight = build_cache(dataset, tmp_path, flip=True, engine="torch", augment=0)
+    adverse = build_cache(dataset, tmp_path, flip=True, engine="torch", augment=0, adverse=0.5)
     assert adverse.root.name.endswith("-aug-adverse0.5") and daylight.root != adverse.root
     changed = []
     for index in range(len(dataset.images)):
