@@ -1,18 +1,19 @@
 """Depth maps the way real depth sources give them, made from the synthetic engine's exact ones.
 
 A rendered depth map is exact to the pixel. A user's is not: an RGB-D sensor, a stereo pair or a metric depth
-network smears depth across object edges (pixels there mix the object with what lies behind it) and adds noise
-that is roughly proportional to the depth. A LiDAR projected into the camera gives depth at a few pixels only (a
-64-beam scanner covers about 5% of a driving frame's pixels, a 32-beam one 1-2%). :func:`degrade_depth_map` does
-all three to a metric map, so that training sees such maps (the training option ``map_degrade_prob``, smear and
-noise) and ``catfree3d eval --depth-map-degrade`` measures a bundle on them. It is an imitation, not a sensor model:
-Gaussian edge smear of ``blur_px`` pixels (a normalised convolution over the valid pixels, so that missing depth
-does not pull the neighbours towards 0), per-pixel multiplicative noise exp(N(0, ``noise``^2)), then a uniform random
-``keep`` fraction of the valid pixels kept (the rest read as missing), as depth-completion work samples sparse depth,
-or only the pixels a scanning LiDAR's ``beams`` hit: rows of returns evenly spaced in elevation over
-LIDAR_ELEVATION_DEG above the horizon, one return every LIDAR_AZIMUTH_STEP_DEG along each, cast from the camera's
-centre by a scanner standing level on the ground, as a car's does, whatever the camera's pitch (a real scanner sits
-a little apart from the camera, so its returns also see past an object's edges).
+network smears depth across object edges (pixels there mix the object with what lies behind it) and adds noise that
+is roughly proportional to the depth. A LiDAR projected into the camera gives depth at a few pixels only (the
+scanner below covers 3.5% of a KITTI frame's pixels with 64 beams and 1.7% with 32: docs/REAL_WORLD.md section 36).
+:func:`degrade_depth_map` does all three to a metric map, so that training sees such maps (the training option
+``map_degrade_prob``, smear and noise) and ``catfree3d eval --depth-map-degrade`` measures a bundle on them. It is
+an imitation, not a sensor model: Gaussian edge smear of ``blur_px`` pixels (a normalised convolution over the valid
+pixels, so that missing depth does not pull the neighbours towards 0), per-pixel multiplicative noise exp(N(0,
+``noise``^2)), then a uniform random ``keep`` fraction of the valid pixels kept (the rest read as missing), as
+depth-completion work samples sparse depth, or only the pixels a scanning LiDAR's ``beams`` hit: rows of returns
+evenly spaced in elevation over LIDAR_ELEVATION_DEG (degrees from the horizon, up positive), one return every
+LIDAR_AZIMUTH_STEP_DEG along each, cast from the camera's centre by a scanner standing level on the ground, as a
+car's does, whatever the camera's pitch (a real scanner sits a little apart from the camera, so its returns also see
+past an object's edges).
 """
 
 from __future__ import annotations
