@@ -7,9 +7,11 @@ ingredients' architecture, so its bundle has the same graphs, size and latency a
 
 The ingredients must share the model config (every shape and prompt field) and the contract (image section, time
 pairs, tap channels and the depth-map rule their surface prompts were read with: a bundle reads depth maps by one
-rule). The soup's ``training_ranges`` span every ingredient's, its ``soup`` key lists the ingredients (file as
-folder/name, sha256, step), it has no training config, step or metrics of its own, and it holds no optimiser state: it is a
-start (``init_from``) or an export (``catfree3d export --ckpt``), not a run to resume.
+rule). An ingredient may be a bundle folder, which stands for the checkpoint it was exported from (its trained
+weights are in its graphs), so a shipped bundle joins a soup without its checkpoint. The soup's
+``training_ranges`` span every ingredient's, its ``soup`` key lists the ingredients (file as folder/name, the
+checkpoint's sha256, step), it has no training config, step or metrics of its own, and it holds no optimiser state:
+it is a start (``init_from``) or an export (``catfree3d export --ckpt``), not a run to resume.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import torch
 from catfree3d.export.checkpoint import read_checkpoint, write_checkpoint
 from catfree3d.export.contract import contract_depth_map_rule
 from catfree3d.export.model import ModelConfig
+from catfree3d.export.warm_start import bundle_checkpoint
 from catfree3d.runtime.bundle import sha256_file
 from catfree3d.runtime.errors import InputError
 
@@ -30,7 +33,12 @@ _SHARED = ("config", "alphas_cumprod")
 
 
 def _load(path: Path) -> dict[str, Any]:
-    return read_checkpoint(path, ("model", *_SHARED), "not a catfree3d checkpoint (no model weights and config)")
+    """The checkpoint file ``path`` with its ``sha256``, or the checkpoint a bundle folder was exported from
+    (:func:`catfree3d.export.warm_start.bundle_checkpoint`: a shipped bundle joins a soup without its checkpoint)."""
+    if path.is_dir():
+        return bundle_checkpoint(path)
+    checkpoint = read_checkpoint(path, ("model", *_SHARED), "not a catfree3d checkpoint (no model weights and config)")
+    return {**checkpoint, "sha256": sha256_file(path)}
 
 
 def _normal_contract(contract: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -57,7 +65,7 @@ def _normal_config(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def average_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
-    """The soup of the checkpoints at ``paths`` (two or more): each floating-point tensor of ``model`` the mean
+    """The soup of the checkpoints at ``paths`` (two or more checkpoint files or bundle folders): each floating-point tensor of ``model`` the mean
     of the ingredients' (summed in float64, stored in its own dtype); every other tensor must be equal in all.
 
     InputError naming the first ingredient that differs from the first one in model config, contract or tensor
@@ -86,7 +94,7 @@ def average_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
             model[name] = tensor.clone()
         else:
             raise InputError(f"{paths[0]}: {name}: a tensor of integers differs between the ingredients")
-    soup = [{"file": f"{p.parent.name}/{p.name}", "sha256": sha256_file(p), "step": c.get("step")}
+    soup = [{"file": f"{p.parent.name}/{p.name}", "sha256": c["sha256"], "step": c.get("step")}
             for p, c in zip(paths, checkpoints)]
     return {"model": model, **{k: first[k] for k in _SHARED}, "contract": contract,
             "training_ranges": span_ranges([c.get("training_ranges") for c in checkpoints]),

@@ -9,18 +9,23 @@ exporter's initializer names are deterministic for one model config and one torc
 come from the same torch version and model config (checked, InputError naming what differs), except that the
 new model may append prompt fields: their input weights start at zero (:func:`_widen_prompt_inputs`), and may add
 a gated adapter (model options ``masked_adapter``, ``surface_adapter``), which starts at its zero output.
+
+:func:`bundle_checkpoint` rebuilds from a bundle folder what a model soup needs of the checkpoint it was exported
+from (checkpoints are never shipped; the bundle is).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnx
 import torch
 from catfree3d.errors import InputError
 from catfree3d.export.checkpoint import read_checkpoint
+from catfree3d.export.contract import tap_symbols
 from catfree3d.export.graphs import (
     EXAMPLE_SIZES,
     example_inputs,
@@ -55,6 +60,32 @@ def recorded_ranges(source: str | Path) -> dict[str, list[float]] | None:
         return read_checkpoint(path, ("model",), "init_from: not a catfree3d checkpoint").get("training_ranges")
     ranges = read_spec(path).training_ranges  # the spec alone: the graphs are not needed
     return {k: [float(v) for v in span] for k, span in asdict(ranges).items()} if ranges else None
+
+
+def bundle_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint the bundle folder ``path`` was exported from, as far as its weights and contract go: ``model``
+    (the state dict of :class:`CatFree3D`: the bundle's trained weights, the packaged frozen backbone), ``config``,
+    ``alphas_cumprod`` (float64 (T,)), ``contract`` (the training-time record its spec holds: format, image
+    section, time pairs, tap channels, depth-map rule), ``training_ranges`` and ``step``; ``sha256`` is the
+    checkpoint's, as the bundle's manifest records it. No optimiser, training config or metrics.
+
+    InputError (BundleError) for a folder that is no bundle of this torch version's exporter.
+    """
+    bundle = Bundle.load(path)
+    saved = bundle.manifest.get("training", {}).get("model_config")
+    if not isinstance(saved, dict):
+        raise InputError(f"{path}: its manifest records no model config")
+    mcfg = ModelConfig.from_dict(saved)
+    data = bundle.spec.data
+    model = CatFree3D(mcfg, np.asarray(data["diffusion"]["alphas_cumprod"], dtype=np.float64))
+    state = {**model.state_dict(), **initial_weights(path, mcfg)}
+    rule = bundle.spec.depth_map_rule
+    contract = {"format_version": bundle.spec.format_version, "image": data["image"],
+                "time_pairs": data["sampling"]["time_pairs"], "dims": {s: data["dims"][s] for s in tap_symbols(data)},
+                "depth_map_percentile": float(rule.percentile), "depth_map_region": float(rule.region)}
+    return {"model": state, "config": saved, "alphas_cumprod": model.alphas_cumprod.tolist(), "contract": contract,
+            "training_ranges": recorded_ranges(path), "step": bundle.manifest["checkpoint"].get("step"),
+            "sha256": bundle.checkpoint_sha256}
 
 
 def _check_config(where: str, saved: dict | None, mcfg: ModelConfig, new_fields_ok: bool = False) -> None:

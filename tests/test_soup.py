@@ -20,13 +20,18 @@ RULE = DepthMapRule(percentile=25)
 
 def _checkpoint(path: Path, seed: int, ranges: dict[str, list[float]], rule: DepthMapRule = RULE,
                 legacy_contract: bool = False, legacy_config: bool = False, **config: int) -> Path:
-    """A tiny random-weight checkpoint (weights drawn from ``seed``) whose contract records ``rule`` (written
-    without the region field, as before it, when ``legacy_contract``; its model config without the later
-    ``surface_adapter`` option when ``legacy_config``)."""
+    """A tiny random-weight checkpoint (weights drawn from ``seed``, the trained ones moved off their init so
+    that no two are alike, as after training) whose contract records ``rule`` (written without the region field,
+    as before it, when ``legacy_contract``; its model config without the later ``surface_adapter`` option when
+    ``legacy_config``)."""
     from catfree3d.export.model import CatFree3D, ModelConfig
 
     torch.manual_seed(seed)
     model = CatFree3D(ModelConfig(**{**TINY, **config}))
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name.startswith(("prompt_encoder.", "denoiser.")):
+                p.add_(0.01 * torch.randn(p.shape))
     contract = contract_record(rule)
     if legacy_contract:
         del contract["depth_map_region"]
@@ -118,3 +123,22 @@ def test_a_soup_is_not_a_run_to_resume(ingredients: list[Path], tmp_path: Path) 
     config = TrainConfig(data=str(tmp_path / "absent.json"), out=str(tmp_path / "run"), steps=1)
     with pytest.raises(InputError, match="weight average .* init_from"):
         train(config, resume=True)
+
+
+def test_a_bundle_joins_a_soup_as_the_checkpoint_it_was_exported_from(ingredients: list[Path], tmp_path: Path,
+                                                                      cli) -> None:
+    """A shipped bundle comes without its checkpoint: the soup reads its trained weights from its graphs."""
+    from catfree3d.runtime.bundle import sha256_file
+
+    code, _, stderr = cli("export", "--ckpt", ingredients[0], "--out", tmp_path / "shipped")
+    assert code == 0, stderr
+    from_files, from_bundle = tmp_path / "files.pt", tmp_path / "bundle.pt"
+    assert cli("soup", ingredients[0], ingredients[1], "--out", from_files)[0] == 0
+    code, stdout, stderr = cli("soup", tmp_path / "shipped", ingredients[1], "--out", from_bundle)
+    assert code == 0, stderr
+    first = json.loads(stdout)["ingredients"][0]
+    assert first["sha256"] == sha256_file(ingredients[0]) and first["step"] == 11
+    want, got = (torch.load(p, weights_only=False) for p in (from_files, from_bundle))
+    assert got["contract"] == want["contract"] and got["training_ranges"] == want["training_ranges"]
+    trained = [k for k in want["model"] if k.startswith(("prompt_encoder.", "denoiser."))]
+    assert trained and all(torch.equal(got["model"][k], want["model"][k]) for k in trained)

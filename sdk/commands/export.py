@@ -87,7 +87,8 @@ def register(app: typer.Typer) -> None:
     @app.command("soup")
     def soup_command(
         ckpts: Annotated[list[Path], typer.Argument(help="Two or more training checkpoints (runs/NAME/last.pt) of "
-                                                         "fine-tunes from one start.")],
+                                                         "fine-tunes from one start, or bundle folders (a bundle "
+                                                         "stands for the checkpoint it was exported from).")],
         out: Annotated[Path, typer.Option("--out", help="Checkpoint file to write (a new file; then `catfree3d "
                                                         "export --ckpt OUT`).")],
     ) -> None:
