@@ -65,8 +65,9 @@ def _normal_config(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def average_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
-    """The soup of the checkpoints at ``paths`` (two or more checkpoint files or bundle folders): each floating-point tensor of ``model`` the mean
-    of the ingredients' (summed in float64, stored in its own dtype); every other tensor must be equal in all.
+    """The soup of the checkpoints at ``paths`` (two or more checkpoint files or bundle folders): each
+    floating-point tensor of ``model`` the mean of the ingredients' (summed in float64, stored in its own dtype);
+    every other tensor must be equal in all.
 
     InputError naming the first ingredient that differs from the first one in model config, contract or tensor
     names and shapes.
