@@ -116,7 +116,8 @@ def summary_of(config: EvalConfig, resume: bool) -> dict:
 def synthetic_rows(bundle: Path, splits: dict[str, Path], out: Path, limit: int, seeds: int, threads: int,
                    resume: bool = False) -> list[dict]:
     """Every shift on every split it applies to, then each split's small-objects row: dicts of split, row,
-    objects, IoU3D (fraction), NHD. ``resume``: see :func:`summary_of`."""
+    objects, IoU3D (fraction), NHD and ``shift`` (False for the images as rendered and the small objects).
+    ``resume``: see :func:`summary_of`."""
     rows, small = [], []
     for shift in SHIFTS:
         for split in shift.splits:
@@ -127,12 +128,12 @@ def synthetic_rows(bundle: Path, splits: dict[str, Path], out: Path, limit: int,
             summary = summary_of(config, resume)
             avg = summary["average"]["all"]
             rows.append({"split": split, "row": shift.name, "objects": summary["n_objects"],
-                         "iou3d": avg["iou3d"], "nhd": avg["nhd"]})
+                         "iou3d": avg["iou3d"], "nhd": avg["nhd"], "shift": bool(shift.options)})
             print(f"{bundle.name}: {split}, {shift.name}: IoU3D {100 * avg['iou3d']:.1f}%", file=sys.stderr, flush=True)
             if not shift.options:
                 iou, n = small_objects(summary)
                 small.append({"split": split, "row": f"as rendered, objects under {SMALL_PX:.0f} px tall",
-                              "objects": n, "iou3d": iou, "nhd": None})
+                              "objects": n, "iou3d": iou, "nhd": None, "shift": False})
     return rows + small
 
 
@@ -147,7 +148,7 @@ def real_rows(bundle: Path, sources: dict[str, Path], image_root: Path, out: Pat
         if name.startswith("model") and source != "all":
             told = {"model": "told tight", "model_exact": "told exact", "model_projected": "told projected"}[name]
             rows.append({"split": f"real: {source}", "row": told, "objects": r["n"], "iou3d": r["iou3d"],
-                         "nhd": r["nhd"]})
+                         "nhd": r["nhd"], "shift": False})
     return rows
 
 
@@ -187,8 +188,7 @@ def table(names: list[str], results: dict[str, list[dict]]) -> tuple[str, list[s
             cells.append(f"{100 * v:.1f} ({100 * (v - row['iou3d']):+.1f})")
         body.append(cells)
     for name in names[1:]:
-        deltas = [100 * (b["iou3d"] - a["iou3d"]) for a, b in zip(ref, results[name])
-                  if not a["split"].startswith("real") and a["row"] != "as rendered" and "px tall" not in a["row"]]
+        deltas = [100 * (b["iou3d"] - a["iou3d"]) for a, b in zip(ref, results[name]) if a["shift"]]
         won, lost = sum(d >= MARGIN for d in deltas), sum(d <= -MARGIN for d in deltas)
         lines.append(f"{name}: mean change over the {len(deltas)} synthetic shift rows {np.mean(deltas):+.2f} points; "
                      f"{won} won and {lost} lost by {MARGIN} or more")

@@ -50,6 +50,15 @@ def contract_record(depth_map_rule: DepthMapRule) -> dict[str, Any]:
             "depth_map_region": float(depth_map_rule.region)}
 
 
+def spec_contract(spec: Spec) -> dict[str, Any]:
+    """The contract a trained spec holds, as :func:`contract_record` writes it: the record its checkpoint carried
+    (for a bundle, whose checkpoint is not shipped)."""
+    data, rule = spec.data, spec.depth_map_rule
+    return {"format_version": spec.format_version, "image": data["image"],
+            "time_pairs": data["sampling"]["time_pairs"], "dims": {s: data["dims"][s] for s in tap_symbols(data)},
+            "depth_map_percentile": float(rule.percentile), "depth_map_region": float(rule.region)}
+
+
 def contract_depth_map_rule(contract: dict[str, Any] | None) -> DepthMapRule:
     """The depth-map rule a checkpoint's ``contract`` records; each field missing from a record from before it (or
     from a checkpoint without a record) is the legacy one (:data:`catfree3d.models_spec.LEGACY_DEPTH_MAP_RULE`)."""

@@ -25,7 +25,7 @@ import onnx
 import torch
 from catfree3d.errors import InputError
 from catfree3d.export.checkpoint import read_checkpoint
-from catfree3d.export.contract import tap_symbols
+from catfree3d.export.contract import spec_contract
 from catfree3d.export.graphs import (
     EXAMPLE_SIZES,
     example_inputs,
@@ -34,6 +34,7 @@ from catfree3d.export.graphs import (
     scene_inputs,
 )
 from catfree3d.export.model import ADAPTERS, CatFree3D, ModelConfig
+from catfree3d.models_spec import Spec
 from catfree3d.runtime.bundle import Bundle, read_spec
 from onnx import numpy_helper
 
@@ -48,7 +49,7 @@ def initial_weights(source: str | Path, mcfg: ModelConfig) -> dict[str, torch.Te
     if path.is_file():
         return _from_checkpoint(path, mcfg)
     if path.is_dir():
-        return _from_bundle(path, mcfg)
+        return _from_bundle(Bundle.load(path), mcfg)
     raise InputError(f"{path}: init_from: neither a bundle folder nor a checkpoint file")
 
 
@@ -58,7 +59,12 @@ def recorded_ranges(source: str | Path) -> dict[str, list[float]] | None:
     path = Path(source)
     if path.is_file():
         return read_checkpoint(path, ("model",), "init_from: not a catfree3d checkpoint").get("training_ranges")
-    ranges = read_spec(path).training_ranges  # the spec alone: the graphs are not needed
+    return _ranges_record(read_spec(path))  # the spec alone: the graphs are not needed
+
+
+def _ranges_record(spec: Spec) -> dict[str, list[float]] | None:
+    """A spec's ``training_ranges`` as a checkpoint records them ({key: [low, high]}), None where it has none."""
+    ranges = spec.training_ranges
     return {k: [float(v) for v in span] for k, span in asdict(ranges).items()} if ranges else None
 
 
@@ -76,16 +82,11 @@ def bundle_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(saved, dict):
         raise InputError(f"{path}: its manifest records no model config")
     mcfg = ModelConfig.from_dict(saved)
-    data = bundle.spec.data
-    model = CatFree3D(mcfg, np.asarray(data["diffusion"]["alphas_cumprod"], dtype=np.float64))
-    state = {**model.state_dict(), **initial_weights(path, mcfg)}
-    rule = bundle.spec.depth_map_rule
-    contract = {"format_version": bundle.spec.format_version, "image": data["image"],
-                "time_pairs": data["sampling"]["time_pairs"], "dims": {s: data["dims"][s] for s in tap_symbols(data)},
-                "depth_map_percentile": float(rule.percentile), "depth_map_region": float(rule.region)}
-    return {"model": state, "config": saved, "alphas_cumprod": model.alphas_cumprod.tolist(), "contract": contract,
-            "training_ranges": recorded_ranges(path), "step": bundle.manifest["checkpoint"].get("step"),
-            "sha256": bundle.checkpoint_sha256}
+    model = CatFree3D(mcfg, np.asarray(bundle.spec.diffusion.alphas_cumprod, dtype=np.float64))
+    state = {**model.state_dict(), **_from_bundle(bundle, mcfg)}
+    return {"model": state, "config": saved, "alphas_cumprod": model.alphas_cumprod.tolist(),
+            "contract": spec_contract(bundle.spec), "training_ranges": _ranges_record(bundle.spec),
+            "step": bundle.manifest["checkpoint"].get("step"), "sha256": bundle.checkpoint_sha256}
 
 
 def _check_config(where: str, saved: dict | None, mcfg: ModelConfig, new_fields_ok: bool = False) -> None:
@@ -134,8 +135,8 @@ def _from_checkpoint(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
     return _widen_prompt_inputs(weights, len(saved["prompt_fields"]), mcfg)
 
 
-def _from_bundle(path: Path, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
-    bundle = Bundle.load(path)
+def _from_bundle(bundle: Bundle, mcfg: ModelConfig) -> dict[str, torch.Tensor]:
+    path = bundle.path
     saved = bundle.manifest.get("training", {}).get("model_config")
     _check_config(str(path), saved, mcfg, new_fields_ok=True)
     made_with = bundle.manifest.get("versions", {}).get("torch")
